@@ -1,0 +1,40 @@
+"""Exceptions raised by the driver layer; the CLI turns them into one-line messages."""
+
+from __future__ import annotations
+
+
+class DriverError(Exception):
+    """Base class: anything the driver layer cannot do, said in one sentence."""
+
+
+class OpenNI2NotFoundError(DriverError):
+    """libOpenNI2 (or its drivers) could not be found or loaded."""
+
+
+class DeviceNotFoundError(DriverError):
+    """No device is connected, or none answers to the given URI."""
+
+
+class RecordingError(DriverError):
+    """A recording could not be written, or does not play back complete."""
+
+
+class OniFormatError(DriverError):
+    """A file is not an ``.oni`` recording, or is damaged.
+
+    ``offset`` is the byte offset of the damaged record when known, ``record``
+    a short description of it (e.g. ``"NEW_DATA #12 of stream 2"``).
+    """
+
+    def __init__(self, message: str, *, path: str | None = None,
+                 offset: int | None = None, record: str | None = None) -> None:
+        self.path = path
+        self.offset = offset
+        self.record = record
+        parts = [message]
+        if record is not None:
+            parts.append(f"record {record}")
+        if offset is not None:
+            parts.append(f"at byte {offset}")
+        text = ", ".join(parts)
+        super().__init__(f"{path}: {text}" if path else text)

@@ -1,0 +1,3 @@
+from handtrack.cli import main
+
+main()

@@ -1,0 +1,31 @@
+"""Exceptions of the hand pipeline; the CLI turns them into one-line messages in one place."""
+
+from __future__ import annotations
+
+
+class HandtrackError(Exception):
+    """Base class: a problem the user can act on, said in one sentence."""
+
+
+class InputFileError(HandtrackError):
+    """An input file is missing, unreadable or of the wrong kind (the message names it)."""
+
+
+class OutputExistsError(HandtrackError):
+    """An output file exists and ``--force`` was not given."""
+
+
+class CalibrationError(HandtrackError):
+    """Calibration cannot be computed, or a calibration file is invalid (names the field/marker)."""
+
+
+class DetectionError(HandtrackError):
+    """The frame does not show what the detector or auto-labelling needs."""
+
+
+class TrackingError(HandtrackError):
+    """Tracking cannot start or continue (mismatched calibration, missing streams, ...)."""
+
+
+class TrackFileError(HandtrackError):
+    """A file is not handtrack tracking output, or of an unsupported version (names what is missing)."""
