@@ -27,3 +27,20 @@ def run_cli(*args: str, timeout: float = 300, cwd: Path | None = None,
 def cli():
     """The real CLI entry point as a function: ``cli("info", path)``."""
     return run_cli
+
+
+_EXIT_STATUS: list[int] = []
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS.append(int(exitstatus))
+
+
+def pytest_unconfigure(config):
+    """Leave without OpenNI2's ``unload()`` at interpreter exit, which can crash
+    after a device was opened and would turn a green run into exit code 139."""
+    module = sys.modules.get("primesense.openni2")
+    if module is not None and module.is_initialized() and _EXIT_STATUS:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT_STATUS[-1])
