@@ -1,0 +1,73 @@
+"""Timing of the hand model: batched FK + projection (K = 53 sigma points, K = 1000) and IK per solve.
+
+Run: .venv/bin/python benchmarks/bench_kinematics.py   (prints a table; numbers depend on the machine)
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from drivers.base import Intrinsics
+from handtrack.geometry import HandGeometry, RigidTransform
+from handtrack.ik import solve_ik
+from handtrack.kinematics import JOINT_LIMITS_DEG, markers_in_camera, markers_in_w0, project, synthetic_calibration_points
+from handtrack.rotations import so3_exp
+
+
+def best_of(fn, repeats: int, rounds: int = 5) -> float:
+    """Best mean seconds per call over ``rounds`` rounds of ``repeats`` calls."""
+    best = np.inf
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / repeats)
+    return best
+
+
+def main() -> None:
+    rng = np.random.default_rng(0)
+    geometry = HandGeometry.from_points_w0(synthetic_calibration_points())
+    R = so3_exp(np.array([np.pi, 0.0, 0.0]))          # camera looking down on the back of the hand
+    g = RigidTransform(R, -R @ np.array([90.0, 0.0, 650.0]))
+    intr = Intrinsics.default_for(640, 480)
+    lim = np.deg2rad(JOINT_LIMITS_DEG)
+    rows = []
+    for K in (1, 53, 1000):
+        theta = rng.uniform(lim[:, 0], lim[:, 1], size=(K, 17))
+        T = rng.normal(scale=20, size=(K, 3))
+        e = rng.normal(scale=0.3, size=(K, 3))
+        reps = max(3, 2000 // K)
+        t_w0 = best_of(lambda: markers_in_w0(geometry, theta), reps)
+        t_cam = best_of(lambda: project(markers_in_camera(geometry, g, theta, T, e), intr), reps)
+        rows.append((f"markers_in_w0, K={K}", t_w0))
+        rows.append((f"markers_in_camera + project, K={K}", t_cam))
+    cases = []
+    for _ in range(100):
+        theta = rng.uniform(lim[:, 0], lim[:, 1])
+        T = rng.normal(scale=30, size=3)
+        e = rng.uniform(-0.8, 0.8, size=3)
+        cases.append(markers_in_camera(geometry, g, theta[None], T[None], e[None])[0])
+    times = []
+    for y in cases:
+        t0 = time.perf_counter()
+        solve_ik(geometry, g, y)
+        times.append(time.perf_counter() - t0)
+    noisy = []
+    for y in cases:
+        yn = y + rng.normal(scale=1.0, size=y.shape)
+        t0 = time.perf_counter()
+        solve_ik(geometry, g, yn)
+        noisy.append(time.perf_counter() - t0)
+    print(f"{'operation':45s} {'µs per call':>12s}")
+    for name, t in rows:
+        print(f"{name:45s} {t * 1e6:12.1f}")
+    print(f"{'solve_ik (wrist + 17 joints), exact, median':45s} {np.median(times) * 1e6:12.1f}")
+    print(f"{'solve_ik, exact, max of 100':45s} {np.max(times) * 1e6:12.1f}")
+    print(f"{'solve_ik, 1 mm noise, median':45s} {np.median(noisy) * 1e6:12.1f}")
+
+
+if __name__ == "__main__":
+    main()

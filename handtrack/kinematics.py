@@ -1,0 +1,303 @@
+"""The hand kinematic model as data, and batched forward kinematics (conventions §2, §3).
+
+Each chain is a table of standard Denavit–Hartenberg rows
+``T_i = Rz(θ_i) · Tz(0) · Tx(a_i) · Rx(α_i)``; a row's ``a`` is one of the
+chain's link lengths (or 0) and its ``θ`` is ``coef · theta[joint]`` (the DIP
+row of a long finger is 2/3 of the PIP angle). Markers are the origins of the
+frames after given rows. Forward kinematics runs all five chains at once on
+``(K, 5, 5)`` arrays (long fingers padded with an identity row), so the only
+Python loop is over the ≤ 5 rows.
+
+    p_i(Θ)            markers_in_w0(geometry, Θ)            (K, 21, 3) mm, W0
+    g_w0c g(t) p_i    markers_in_camera(geometry, g_w0c, Θ, T, euler)
+    π(·)              project(points, intrinsics)           (..., 2) px
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from handtrack.conventions import (
+    CHAIN_MARKERS, CHAIN_NAMES, DIP_PIP_RATIO, JOINT_INDEX, JOINT_NAMES, N_JOINTS,
+    N_MARKERS,
+)
+from drivers.base import Intrinsics
+from handtrack.geometry import HandGeometry, RigidTransform, _w0_frame, base_frames_from_palm
+from handtrack.rotations import euler_zyx_to_matrix
+
+__all__ = [
+    "DHRow", "ChainModel", "CHAINS", "JOINT_LIMITS_DEG", "NAMED_POSES_DEG", "ABDUCTION_JOINTS",
+    "joint_limits_deg", "named_pose_deg", "mirror_angles", "dip_from_pip", "chain_frames",
+    "markers_in_w0", "markers_in_camera", "project", "synthetic_calibration_points",
+    "TYPICAL_LINK_LENGTHS_MM",
+]
+
+
+@dataclass(frozen=True)
+class DHRow:
+    """One standard DH row: ``a = link_lengths[link]`` (0 if ``link`` is None), ``α``, ``θ = coef · theta[joint]``."""
+
+    name: str
+    link: int | None
+    alpha_rad: float
+    joint: int            # index into the 17 joint angles
+    coef: float = 1.0
+
+
+@dataclass(frozen=True)
+class ChainModel:
+    """A finger/thumb chain: DH rows and the rows after which a marker sits (1-based; 0 = base)."""
+
+    name: str
+    rows: tuple[DHRow, ...]
+    marker_after: tuple[int, int, int, int]
+    markers: tuple[int, int, int, int]
+
+
+def _long_finger(f: str) -> ChainModel:
+    j = JOINT_INDEX
+    rows = (
+        DHRow(f"{f}_mcp_abd", None, -np.pi / 2, j[f"{f}_mcp_abd"]),
+        DHRow(f"{f}_mcp_flex", 0, 0.0, j[f"{f}_mcp_flex"]),
+        DHRow(f"{f}_pip_flex", 1, 0.0, j[f"{f}_pip_flex"]),
+        DHRow(f"{f}_dip_flex", 2, 0.0, j[f"{f}_pip_flex"], DIP_PIP_RATIO),
+    )
+    return ChainModel(f, rows, (0, 2, 3, 4), CHAIN_MARKERS[f])
+
+
+_j = JOINT_INDEX
+CHAINS: tuple[ChainModel, ...] = (
+    ChainModel("thumb", (
+        DHRow("thumb_tm_abd", None, -np.pi / 2, _j["thumb_tm_abd"]),
+        DHRow("thumb_tm_flex", 0, +np.pi / 2, _j["thumb_tm_flex"]),
+        DHRow("thumb_mcp_abd", None, -np.pi / 2, _j["thumb_mcp_abd"]),
+        DHRow("thumb_mcp_flex", 1, 0.0, _j["thumb_mcp_flex"]),
+        DHRow("thumb_ip_flex", 2, 0.0, _j["thumb_ip_flex"]),
+    ), (0, 2, 4, 5), CHAIN_MARKERS["thumb"]),
+    _long_finger("index"), _long_finger("middle"), _long_finger("ring"), _long_finger("little"),
+)
+assert tuple(c.name for c in CHAINS) == CHAIN_NAMES
+
+# Physiological active ranges, model signs for a RIGHT hand (deg); see docs/hand-model.md for sources.
+_LIMITS_RIGHT_DEG: dict[str, tuple[float, float]] = {
+    "thumb_tm_abd": (-35.0, 45.0),
+    "thumb_tm_flex": (-20.0, 60.0),
+    "thumb_mcp_abd": (-15.0, 15.0),
+    "thumb_mcp_flex": (-10.0, 60.0),
+    "thumb_ip_flex": (-15.0, 80.0),
+    **{f"{f}_mcp_abd": (-25.0, 25.0) for f in ("index", "middle", "ring", "little")},
+    **{f"{f}_mcp_flex": (-30.0, 90.0) for f in ("index", "middle", "ring", "little")},
+    **{f"{f}_pip_flex": (0.0, 110.0) for f in ("index", "middle", "ring", "little")},
+}
+JOINT_LIMITS_DEG: np.ndarray = np.array([_LIMITS_RIGHT_DEG[n] for n in JOINT_NAMES])
+JOINT_LIMITS_DEG.flags.writeable = False
+
+ABDUCTION_JOINTS: tuple[int, ...] = tuple(i for i, n in enumerate(JOINT_NAMES) if n.endswith("_abd"))
+
+# Named poses, model signs for a RIGHT hand (deg), §3 order.
+#                tm_abd tm_flex mcp_abd mcp_flex ip | index abd mcp pip | middle | ring | little
+NAMED_POSES_DEG: dict[str, np.ndarray] = {
+    "zero": np.zeros(N_JOINTS),
+    # Fingers extended, thumb adducted alongside the index (negative tm_abd, §3), wrist neutral.
+    "calibration": np.array([-18.0, 10.0, -5.0, 10.0, 5.0,
+                             2.0, 5.0, 5.0, 0.0, 5.0, 5.0, -2.0, 5.0, 5.0, -4.0, 5.0, 5.0]),
+    "fist": np.array([-10.0, 35.0, 0.0, 50.0, 60.0,
+                      0.0, 85.0, 100.0, 0.0, 85.0, 100.0, 0.0, 85.0, 100.0, 0.0, 85.0, 100.0]),
+    "spread": np.array([30.0, 0.0, 0.0, 0.0, 0.0,
+                        15.0, 0.0, 0.0, 0.0, 0.0, 0.0, -10.0, 0.0, 0.0, -20.0, 0.0, 0.0]),
+    "hook": np.array([-15.0, 5.0, 0.0, 5.0, 5.0,
+                      0.0, 0.0, 90.0, 0.0, 0.0, 90.0, 0.0, 0.0, 90.0, 0.0, 0.0, 90.0]),
+    # Tip pinch: thumb opposed to the index fingertip.
+    "pinch": np.array([20.0, 45.0, 0.0, 20.0, 20.0,
+                       0.0, 45.0, 50.0, 0.0, 20.0, 20.0, 0.0, 20.0, 20.0, 0.0, 20.0, 20.0]),
+}
+for _pose in NAMED_POSES_DEG.values():
+    _pose.flags.writeable = False
+
+
+def mirror_angles(theta: np.ndarray) -> np.ndarray:
+    """Right-hand model angles ↔ left-hand model angles: the abduction joints change sign (…, 17)."""
+    out = np.array(theta, dtype=float, copy=True)
+    out[..., list(ABDUCTION_JOINTS)] *= -1.0
+    return out
+
+
+def joint_limits_deg(handedness: str = "right") -> np.ndarray:
+    """``(17, 2)`` [min, max] in model signs for this hand (abduction limits mirrored for a left hand)."""
+    if handedness == "right":
+        return JOINT_LIMITS_DEG.copy()
+    if handedness != "left":
+        raise ValueError(f"handedness must be 'right' or 'left', got {handedness!r}")
+    mirrored = mirror_angles(JOINT_LIMITS_DEG.T).T
+    return np.sort(mirrored, axis=1)
+
+
+def named_pose_deg(name: str, handedness: str = "right") -> np.ndarray:
+    """A named pose ``(17,)`` deg in model signs for this hand."""
+    if name not in NAMED_POSES_DEG:
+        raise KeyError(f"unknown pose {name!r}; known: {', '.join(NAMED_POSES_DEG)}")
+    pose = NAMED_POSES_DEG[name]
+    return mirror_angles(pose) if handedness == "left" else pose.copy()
+
+
+def dip_from_pip(theta: np.ndarray) -> np.ndarray:
+    """Derived DIP angles ``2/3 · pip`` of index..little: ``(..., 17)`` → ``(..., 4)``."""
+    theta = np.asarray(theta, dtype=float)
+    pip = [JOINT_INDEX[f"{f}_pip_flex"] for f in ("index", "middle", "ring", "little")]
+    return DIP_PIP_RATIO * theta[..., pip]
+
+
+# ---- the tables as padded arrays (derived once from CHAINS) -------------------------------------
+_N_ROWS = 5
+_THETA_MAP = np.zeros((N_JOINTS, 5 * _N_ROWS))     # theta_rows (K, 25) = theta (K, 17) @ _THETA_MAP
+_LINK_INDEX = np.full((5, _N_ROWS), -1)             # index into link_lengths[c], -1 → a = 0
+_ALPHA = np.zeros((5, _N_ROWS))
+for _c, _chain in enumerate(CHAINS):
+    for _r, _row in enumerate(_chain.rows):
+        _THETA_MAP[_row.joint, _c * _N_ROWS + _r] = _row.coef
+        _LINK_INDEX[_c, _r] = -1 if _row.link is None else _row.link
+        _ALPHA[_c, _r] = _row.alpha_rad
+_COS_ALPHA, _SIN_ALPHA = np.cos(_ALPHA), np.sin(_ALPHA)
+_COS_ALPHA[np.abs(_COS_ALPHA) < 1e-15] = 0.0
+_MARKER_CHAIN = np.array([c for c, ch in enumerate(CHAINS) for _ in ch.markers])
+_MARKER_FRAME = np.array([k for ch in CHAINS for k in ch.marker_after])
+_MARKER_SLOT = np.array([m for ch in CHAINS for m in ch.markers])
+assert sorted(_MARKER_SLOT.tolist()) == list(range(1, N_MARKERS))
+
+
+def _as_theta(theta_rad: np.ndarray) -> np.ndarray:
+    theta = np.asarray(theta_rad, dtype=float)
+    if theta.ndim == 1:
+        theta = theta[None]
+    if theta.ndim != 2 or theta.shape[1] != N_JOINTS:
+        raise ValueError(f"theta_rad must have shape (K, 17), got {np.shape(theta_rad)}")
+    return theta
+
+
+def _forward(geometry: HandGeometry, theta_rad: np.ndarray, want_frames: bool
+             ) -> tuple[np.ndarray | None, np.ndarray]:
+    """Column form of ``R_r = R_{r-1} Rz(θ) Rx(α)``, ``p_r = p_{r-1} + a · R_{r-1} Rz(θ) e_x``.
+
+    With R's columns (x, y, z): ``x' = cθ x + sθ y``, ``y° = −sθ x + cθ y``,
+    ``y' = cα y° + sα z``, ``z' = −sα y° + cα z``, ``p' = p + a x'`` — all
+    elementwise on ``(K, 5, 3)`` arrays (faster than batched 3×3 matmuls).
+    """
+    theta = _as_theta(theta_rad)
+    K = theta.shape[0]
+    th = (theta @ _THETA_MAP).reshape(K, 5, _N_ROWS, 1)
+    ct, st = np.cos(th), np.sin(th)
+    L = np.asarray(geometry.link_lengths_mm)
+    a = np.where(_LINK_INDEX >= 0, np.take_along_axis(L, np.maximum(_LINK_INDEX, 0), axis=1), 0.0)[..., None]
+    ca, sa = _COS_ALPHA[..., None], _SIN_ALPHA[..., None]
+    base = np.asarray(geometry.base_R)
+    x = np.broadcast_to(base[:, :, 0], (K, 5, 3))
+    y = np.broadcast_to(base[:, :, 1], (K, 5, 3))
+    z = np.broadcast_to(base[:, :, 2], (K, 5, 3))
+    p = np.empty((K, 5, _N_ROWS + 1, 3))
+    p[:, :, 0] = geometry.base_T_mm
+    frames = [np.stack([x, y, z], axis=-1)] if want_frames else None
+    for r in range(_N_ROWS):
+        c, s_ = ct[:, :, r], st[:, :, r]
+        x, y_t = c * x + s_ * y, c * y - s_ * x
+        p[:, :, r + 1] = p[:, :, r] + a[:, r] * x
+        y, z = ca[:, r] * y_t + sa[:, r] * z, ca[:, r] * z - sa[:, r] * y_t
+        if want_frames:
+            frames.append(np.stack([x, y, z], axis=-1))
+    R = np.stack(frames, axis=2) if want_frames else None
+    return R, p
+
+
+def chain_frames(geometry: HandGeometry, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All DH frames of the five chains in W0.
+
+    Returns ``R (K, 5, 6, 3, 3)`` and ``origins_mm (K, 5, 6, 3)``: frame 0 is the
+    chain base, frame r the frame after DH row r (long fingers: frame 5 = frame 4,
+    an identity pad row). ``R_r = R_{r-1} Rz(θ_r) Rx(α_r)``,
+    ``p_r = p_{r-1} + R_{r-1} (a_r cθ_r, a_r sθ_r, 0)``.
+    """
+    R, p = _forward(geometry, theta_rad, want_frames=True)
+    return R, p
+
+
+def markers_in_w0(geometry: HandGeometry, theta_rad: np.ndarray) -> np.ndarray:
+    """``p_i(Θ)``: the 21 markers in W0 with ``g = identity``; ``theta_rad (K, 17)`` → ``(K, 21, 3)`` mm."""
+    _, p = _forward(geometry, theta_rad, want_frames=False)
+    out = np.zeros((p.shape[0], N_MARKERS, 3))          # WRIST = W0 origin
+    out[:, _MARKER_SLOT] = p[:, _MARKER_CHAIN, _MARKER_FRAME]
+    return out
+
+
+def markers_in_camera(geometry: HandGeometry, g_w0c: RigidTransform, theta_rad: np.ndarray,
+                      T_mm: np.ndarray, euler_rad: np.ndarray) -> np.ndarray:
+    """``R_w0c (R(euler) p_i(Θ) + T) + T_w0c``: ``(K, 17), (K, 3), (K, 3)`` → ``(K, 21, 3)`` mm, camera frame."""
+    p = markers_in_w0(geometry, theta_rad)
+    K = p.shape[0]
+    T = np.broadcast_to(np.asarray(T_mm, dtype=float).reshape(-1, 3), (K, 3))
+    R = euler_zyx_to_matrix(np.broadcast_to(np.asarray(euler_rad, dtype=float).reshape(-1, 3), (K, 3)))
+    M = g_w0c.R @ R                                                  # (K, 3, 3)
+    t = T @ g_w0c.R.T + g_w0c.T_mm                                   # (K, 3)
+    return p @ np.swapaxes(M, 1, 2) + t[:, None, :]
+
+
+def project(points_cam_mm: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Pinhole ``u = fx X/Z + cx``, ``v = fy Y/Z + cy``: ``(..., 3)`` → ``(..., 2)`` px; NaN where Z ≤ 0."""
+    P = np.asarray(points_cam_mm, dtype=float)
+    Z = P[..., 2]
+    Zs = np.where(Z > 0, Z, np.nan)
+    u = intrinsics.fx * P[..., 0] / Zs + intrinsics.cx
+    v = intrinsics.fy * P[..., 1] / Zs + intrinsics.cy
+    return np.stack([u, v], axis=-1)
+
+
+# ---- a plausible adult hand for tests and synthesis ----------------------------------------------
+# Marker-to-marker link lengths (mm) of an adult hand, [L_P, L_M, L_D] (thumb: TM→MCP, MCP→IP, IP→TIP).
+TYPICAL_LINK_LENGTHS_MM: np.ndarray = np.array([
+    [46.0, 32.0, 25.0],   # thumb
+    [40.0, 24.0, 20.0],   # index
+    [45.0, 28.0, 21.0],   # middle
+    [42.0, 27.0, 21.0],   # ring
+    [33.0, 20.0, 18.0],   # little
+])
+TYPICAL_LINK_LENGTHS_MM.flags.writeable = False
+# Palm markers of a right hand, palm down (mm): x distal, y radial (thumb side), z dorsal. The MCP
+# markers sit on the knuckles, a few mm above the plane of WRIST and THUMB_TM.
+_PALM_DESIGN_RIGHT_MM = np.array([
+    [0.0, 0.0, 0.0],       # WRIST
+    [30.0, 28.0, -8.0],    # THUMB_TM
+    [86.0, 24.0, 5.0],     # INDEX_MCP
+    [90.0, 3.0, 7.0],      # MIDDLE_MCP
+    [84.0, -16.0, 5.0],    # RING_MCP
+    [75.0, -33.0, 1.0],    # LITTLE_MCP
+])
+
+
+def synthetic_calibration_points(hand_scale: float = 1.0, handedness: str = "right") -> np.ndarray:
+    """``(21, 3)`` mm in W0: a plausible adult hand in the calibration posture.
+
+    Palm markers from a fixed design (palm down, knuckles slightly above the
+    wrist plane), scaled by ``hand_scale``; fingers by forward kinematics with
+    :data:`TYPICAL_LINK_LENGTHS_MM` · scale and the ``"calibration"`` pose. A
+    left hand is the mirror image (y → −y). Z points dorsally (towards a camera
+    looking down at the back of the hand): place it in a camera with a
+    ``g_w0c`` whose Z column points from the hand towards the camera centre.
+    ``HandGeometry.from_points_w0`` of the result returns the same geometry and
+    IK returns the ``"calibration"`` pose.
+    """
+    if handedness not in ("right", "left"):
+        raise ValueError(f"handedness must be 'right' or 'left', got {handedness!r}")
+    if not hand_scale > 0:
+        raise ValueError(f"hand_scale must be positive, got {hand_scale!r}")
+    palm = _PALM_DESIGN_RIGHT_MM * hand_scale
+    if handedness == "left":
+        palm = palm * np.array([1.0, -1.0, 1.0])
+    full = np.zeros((N_MARKERS, 3))
+    full[[0, 1, 5, 9, 13, 17]] = palm
+    g = _w0_frame(full, toward_mm=np.array([0.0, 0.0, 1e4]))
+    full_w0 = g.inverse().apply(full)
+    base_R, base_T = base_frames_from_palm(full_w0)
+    geometry = HandGeometry(TYPICAL_LINK_LENGTHS_MM * hand_scale, base_R, base_T, handedness)
+    theta = np.deg2rad(named_pose_deg("calibration", handedness))
+    return markers_in_w0(geometry, theta[None])[0]
+
