@@ -1,0 +1,291 @@
+"""Replaying an ``.oni`` file through OpenNI2's own player, as a frame source.
+
+Contract (each point is a trap of Debian's OpenNI2 2.2.0.33 build):
+
+* manual stepping: ``set_speed(-1.0)`` — a float; an int leaves the player
+  free-running and skipping frames — so frames come as fast as we read them;
+* the exact per-stream frame count comes from the player
+  (``get_number_of_frames``); reading stops when every stream has delivered
+  its count, and a stream that stays silent for ``read_timeout_s`` ends the
+  replay (a warning, or :class:`~drivers.errors.OniFormatError` with
+  ``strict=True``): a truncated file, a corrupt record or a stream the player
+  drops never blocks;
+* ``PlaybackControl.seek`` deadlocks, so ``start=k`` reads forward (frames
+  before ``k`` are read and released without decoding into numpy);
+* in manual mode reading one stream can advance the other, so we read
+  whichever stream is ready and queue frames per stream;
+* the Recorder rebases each stream's timestamps to 0 and renumbers frames, so
+  the k-th colour frame is paired with the k-th depth frame; pairs whose
+  timestamps differ by more than ``pair_tolerance_us`` (half a frame period)
+  are counted in ``disagreements`` and reported with a warning;
+* FOV properties error on playback: intrinsics come from the recorded
+  ``xnFOV`` property (read with the pure-Python reader when it is installed),
+  else from the documented default with a warning (``intrinsics.source``
+  says which).
+
+``frame_count`` is the number of pairs in the file, ``min(n_colour, n_depth)``;
+``Frame.index`` is the pair's position in the file (so ``start=k`` yields
+indices ``k, k+1, ...``). A replay can be iterated once (no seek).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import warnings
+from collections import deque
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from drivers.base import Frame, Intrinsics
+from drivers.errors import DriverError, OniFormatError
+from drivers.openni2_device import DriverWarning, frame_to_numpy, stop_and_destroy
+from drivers.openni2_lib import load_openni2
+
+ONI_MAGIC = b"NI10"
+
+
+class RecordingNotFoundError(DriverError):
+    """The recording file does not exist or is not a file."""
+
+
+def check_oni_file(path: Path) -> None:
+    """Raise a :class:`DriverError` naming ``path`` unless it is an existing file starting with the ONI magic."""
+    if not path.exists():
+        raise RecordingNotFoundError(f"{path}: no such file")
+    if not path.is_file():
+        raise RecordingNotFoundError(f"{path}: is not a file")
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(len(ONI_MAGIC))
+    except OSError as exc:
+        raise RecordingNotFoundError(f"{path}: cannot be read ({exc.strerror})") from exc
+    if head != ONI_MAGIC:
+        raise OniFormatError("not an OpenNI2 recording (.oni): the file does not start with 'NI10'",
+                             path=str(path))
+
+
+def _open_player(openni2: Any, path: Path) -> Any:
+    try:
+        return openni2.Device(os.fsencode(path))
+    except Exception as exc:
+        raise OniFormatError("OpenNI2's player cannot open it: the recording is truncated or damaged "
+                             "(header, stream list or seek tables incomplete)", path=str(path)) from exc
+
+
+def player_frame_counts(path: str | os.PathLike[str], *, redist: str | None = None) -> tuple[int, int]:
+    """(colour, depth) frame counts the player reports for ``path`` (0 for a missing stream)."""
+    path = Path(path)
+    check_oni_file(path)
+    openni2 = load_openni2(redist)
+    device = _open_player(openni2, path)
+    streams = [device.create_color_stream(), device.create_depth_stream()]
+    try:
+        return tuple(int(s.get_number_of_frames()) if s is not None else 0 for s in streams)  # type: ignore[return-value]
+    finally:
+        for s in streams:
+            if s is not None:
+                with contextlib.suppress(Exception):
+                    s.close()  # never started: no settle time needed
+        with contextlib.suppress(Exception):
+            device.close()
+
+
+def recorded_intrinsics(path: Path, width: int, height: int) -> Intrinsics | None:
+    """Intrinsics from the recording's colour ``xnFOV`` property via the pure-Python reader, if available."""
+    try:
+        from drivers.oni.reader import OniFileReader
+    except ImportError:
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the caller says what it falls back to
+            with OniFileReader(path) as reader:
+                intr = reader.intrinsics
+    except Exception:
+        return None
+    if intr is None or not str(intr.source).startswith("recording"):
+        return None
+    if (intr.width, intr.height) != (width, height):
+        return None
+    return intr
+
+
+class OniReplay:
+    """Frames of an ``.oni`` file as played by OpenNI2 (see the module docstring)."""
+
+    def __init__(self, path: str | os.PathLike[str], *, start: int = 0, strict: bool = False,
+                 read_timeout_s: float = 2.0, pair_tolerance_us: int | None = None,
+                 redist: str | None = None) -> None:
+        self.path = Path(path)
+        self.start_index = int(start)
+        self.strict = bool(strict)
+        self.read_timeout_s = float(read_timeout_s)
+        self._closed = False
+        self._iterated = False
+        self._color = self._depth = self._device = None
+        self.delivered = (0, 0)
+        self.disagreements = 0
+        self.max_disagreement_us = 0
+        self.complete: bool | None = None
+        check_oni_file(self.path)
+        if self.start_index < 0:
+            raise DriverError(f"{self.path}: start frame must be >= 0, got {start}")
+        self._openni2 = openni2 = load_openni2(redist)
+        self._device = _open_player(openni2, self.path)
+        try:
+            self._open_streams()
+        except BaseException:
+            self.close()
+            raise
+        self.pair_tolerance_us = (int(pair_tolerance_us) if pair_tolerance_us is not None
+                                  else int(0.5e6 / self.fps))
+
+    def _open_streams(self) -> None:
+        device, path = self._device, self.path
+        playback = device.playback
+        if playback is None:
+            raise OniFormatError("OpenNI2 did not open it as a recording", path=str(path))
+        playback.set_speed(-1.0)  # manual stepping; must be a float (an int free-runs)
+        playback.set_repeat_enabled(False)
+        self._color = device.create_color_stream()
+        self._depth = device.create_depth_stream()
+        missing = [name for name, s in (("colour", self._color), ("depth", self._depth)) if s is None]
+        if missing:
+            raise OniFormatError(f"the recording has no {' and no '.join(missing)} stream", path=str(path))
+        self.stream_frame_counts = (int(self._color.get_number_of_frames()),
+                                    int(self._depth.get_number_of_frames()))
+        mode = self._color.get_video_mode()
+        self.width, self.height = int(mode.resolutionX), int(mode.resolutionY)
+        self.fps = float(mode.fps) if mode.fps else 30.0
+        dmode = self._depth.get_video_mode()
+        if (dmode.resolutionX, dmode.resolutionY) != (self.width, self.height):
+            raise OniFormatError(f"colour {self.width}x{self.height} and depth "
+                                 f"{dmode.resolutionX}x{dmode.resolutionY} differ: depth is not registered "
+                                 "to colour", path=str(path))
+        self.frame_count = min(self.stream_frame_counts)
+        if self.frame_count == 0:
+            raise OniFormatError(f"the recording holds no frames (colour {self.stream_frame_counts[0]}, "
+                                 f"depth {self.stream_frame_counts[1]})", path=str(path))
+        if self.stream_frame_counts[0] != self.stream_frame_counts[1]:
+            warnings.warn(f"{path}: colour has {self.stream_frame_counts[0]} frames and depth "
+                          f"{self.stream_frame_counts[1]}; the first {self.frame_count} of each are paired in order",
+                          DriverWarning, stacklevel=3)
+        self.intrinsics = self._intrinsics()
+
+    def _intrinsics(self) -> Intrinsics:
+        try:
+            return Intrinsics.from_fov(self.width, self.height, float(self._color.get_horizontal_fov()),
+                                       float(self._color.get_vertical_fov()), source="recording")
+        except Exception:
+            pass  # Debian's player errors on FOV properties
+        intr = recorded_intrinsics(self.path, self.width, self.height)
+        if intr is not None:
+            return intr
+        intr = Intrinsics.default_for(self.width, self.height)
+        warnings.warn(f"{self.path}: no field of view available from the recording; using the documented "
+                      f"default of {intr.source.split(':', 1)[1]} ({intr.hfov_rad:.4f} x {intr.vfov_rad:.4f} rad)",
+                      DriverWarning, stacklevel=4)
+        return intr
+
+    def __len__(self) -> int:
+        return self.frame_count
+
+    def __iter__(self) -> Iterator[Frame]:
+        if self._closed:
+            raise DriverError(f"{self.path}: replay is closed")
+        if self._iterated:
+            raise DriverError(f"{self.path}: a replay can be read once (OpenNI2's seek deadlocks); open it again")
+        self._iterated = True
+        return self._frames()
+
+    def _frames(self) -> Iterator[Frame]:
+        streams = {"color": self._color, "depth": self._depth}
+        expected = {"color": self.stream_frame_counts[0], "depth": self.stream_frame_counts[1]}
+        delivered = {"color": 0, "depth": 0}
+        queues: dict[str, deque[tuple[int, int, np.ndarray | None]]] = {"color": deque(), "depth": deque()}
+        for s in streams.values():
+            s.start()
+        pair_index = 0
+        try:
+            while pair_index < self.frame_count:
+                if queues["color"] and queues["depth"]:
+                    tc, ic, rgb = queues["color"].popleft()
+                    td, id_, depth = queues["depth"].popleft()
+                    index, pair_index = pair_index, pair_index + 1
+                    if index < self.start_index:
+                        continue
+                    offset = abs(tc - td)
+                    if offset > self.pair_tolerance_us:
+                        self.disagreements += 1
+                        self.max_disagreement_us = max(self.max_disagreement_us, offset)
+                    yield Frame(index=index, timestamp_us=tc, rgb=rgb, depth=depth, depth_timestamp_us=td,
+                                meta={"color_frame_id": ic, "depth_frame_id": id_})
+                    continue
+                waiting = [s for k, s in streams.items() if delivered[k] < expected[k]]
+                ready = self._openni2.wait_for_any_stream(waiting, self.read_timeout_s) if waiting else None
+                if ready is None:
+                    self._stalled(delivered, expected)
+                    return
+                kind = "color" if ready is self._color else "depth"
+                raw = ready.read_frame()
+                try:
+                    skip = delivered[kind] < self.start_index
+                    data = None if skip else (frame_to_numpy(raw, 3, np.uint8) if kind == "color"
+                                              else frame_to_numpy(raw, 1, np.uint16))
+                    queues[kind].append((int(raw.timestamp), int(raw.frameIndex), data))
+                finally:
+                    raw.close()
+                delivered[kind] += 1
+                self.delivered = (delivered["color"], delivered["depth"])
+            # drain what the longer stream still holds so `delivered` is complete
+            while any(delivered[k] < expected[k] for k in streams):
+                waiting = [s for k, s in streams.items() if delivered[k] < expected[k]]
+                ready = self._openni2.wait_for_any_stream(waiting, self.read_timeout_s)
+                if ready is None:
+                    self._stalled(delivered, expected)
+                    return
+                kind = "color" if ready is self._color else "depth"
+                ready.read_frame().close()
+                delivered[kind] += 1
+                self.delivered = (delivered["color"], delivered["depth"])
+            self.complete = True
+        finally:
+            if self.disagreements:
+                warnings.warn(f"{self.path}: colour and depth timestamps differ by more than "
+                              f"{self.pair_tolerance_us / 1000:g} ms in {self.disagreements} pairs "
+                              f"(up to {self.max_disagreement_us / 1000:g} ms); frames are paired by order",
+                              DriverWarning, stacklevel=2)
+
+    def _stalled(self, delivered: dict[str, int], expected: dict[str, int]) -> None:
+        self.complete = False
+        short = [f"{k.replace('color', 'colour')} {delivered[k]}/{expected[k]}" for k in delivered
+                 if delivered[k] < expected[k]]
+        message = (f"OpenNI2's player delivered no frame for {self.read_timeout_s:g} s "
+                   f"({', '.join(short)} frames): the file is truncated, damaged or lacks a property the player needs")
+        if self.strict:
+            raise OniFormatError(message, path=str(self.path))
+        warnings.warn(f"{self.path}: {message}", DriverWarning, stacklevel=3)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        stop_and_destroy([self._color, self._depth], getattr(self, "fps", 30.0) or 30.0)
+        self._color = self._depth = None
+        device, self._device = self._device, None
+        if device is not None:
+            with contextlib.suppress(Exception):
+                device.close()
+
+    def __enter__(self) -> "OniReplay":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # pragma: no cover - best effort
+        with contextlib.suppress(Exception):
+            self.close()

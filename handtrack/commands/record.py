@@ -1,0 +1,107 @@
+"""``handtrack record``: record a session from the depth camera to an ``.oni`` file."""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import click
+
+from handtrack.commands.devices import REDIST_HELP
+from handtrack.errors import OutputExistsError
+
+
+class _ProgressLine:
+    """The live status line on stderr: rewritten in place on a terminal, one line a second otherwise."""
+
+    def __init__(self) -> None:
+        self.tty = sys.stderr.isatty()
+        self.last_print = -1.0
+        self.width = 0
+
+    def __call__(self, p) -> None:
+        text = (f"recording {int(p.elapsed_s // 60):02d}:{p.elapsed_s % 60:04.1f}  {p.frames} frames  "
+                f"{p.fps:4.1f} fps  {p.dropped} dropped")
+        if self.tty:
+            sys.stderr.write("\r" + text.ljust(self.width))
+            self.width = len(text)
+        elif time.monotonic() - self.last_print >= 1.0:
+            sys.stderr.write(text + "\n")
+            self.last_print = time.monotonic()
+        sys.stderr.flush()
+
+    def finish(self) -> None:
+        if self.tty and self.width:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+@click.command("record")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="The recording to write, e.g. session.oni.")
+@click.option("--device", "uri", metavar="URI", default=None,
+              help="Which camera (a URI from 'handtrack devices'); default: the first one connected. "
+                   "'Dummy' is OpenNI2's test device.")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), metavar="S", default=None,
+              help="Stop after S seconds.")
+@click.option("--frames", type=click.IntRange(min=1), metavar="N", default=None,
+              help="Stop after N frames.")
+@click.option("--lossless/--lossy", default=True, show_default=True,
+              help="Lossless keeps every colour value (large files); lossy stores colour as JPEG "
+                   "(about 10x smaller, slight colour error). Depth is always lossless.")
+@click.option("--force", is_flag=True, help="Overwrite the output file if it exists.")
+@click.option("--openni2-redist", "redist", metavar="DIR", default=None, help=REDIST_HELP)
+def command(output: Path, uri: str | None, duration: float | None, frames: int | None, lossless: bool,
+            force: bool, redist: str | None) -> None:
+    """Record colour and depth from the camera to an .oni file.
+
+    \b
+    Examples:
+      handtrack record -o session.oni --duration 60
+      handtrack record -o test.oni --device Dummy --frames 90
+
+    Without --duration or --frames it records until you press Ctrl-C. Either
+    way the file is closed properly and checked to play back complete; a
+    status line shows elapsed time, frames, frame rate and dropped frames.
+    Depth is registered to colour and the two are synchronised when the
+    camera supports it (you are told when it does not).
+    """
+    from drivers.errors import RecordingError
+    from drivers.openni2_device import DriverWarning
+    from drivers.recorder import check_output_path, record_oni
+
+    if duration is not None and frames is not None:
+        raise click.UsageError("give --duration or --frames, not both")
+    if output.exists() and not force and not output.is_dir():
+        raise OutputExistsError(f"{output}: already exists (use --force to overwrite it)")
+    check_output_path(output, overwrite=force)
+
+    progress = _ProgressLine()
+
+    def started(device) -> None:
+        for note in device.notes:
+            click.echo(f"note: {note}", err=True)
+        limit = (f"for {duration:g} s" if duration is not None else f"{frames} frames" if frames is not None
+                 else "until Ctrl-C")
+        click.echo(f"recording {device.uri} ({device.width}x{device.height} @ {device.fps:g} fps, "
+                   f"{'lossless' if lossless else 'lossy'}) to {output} {limit}", err=True)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DriverWarning)
+        try:
+            result = record_oni(output, uri=uri, duration_s=duration, frames=frames, lossy=not lossless,
+                                overwrite=force, progress=progress, on_start=started, redist=redist)
+        finally:
+            progress.finish()
+    for repair in result.repairs:
+        click.echo(f"note: repaired: {repair}", err=True)
+    if result.interrupted:
+        click.echo("stopped by Ctrl-C", err=True)
+    n = min(result.color_frames, result.depth_frames)
+    if n == 0:  # pragma: no cover - verify_playback refuses empty files already
+        raise RecordingError(f"{output}: no frames were recorded")
+    click.echo(f"wrote {output}: {n} frames (colour {result.color_frames}, depth {result.depth_frames}), "
+               f"{result.width}x{result.height} @ {result.fps:g} fps, {'lossy' if result.lossy else 'lossless'}, "
+               f"{result.elapsed_s:.1f} s, {result.dropped} dropped")
