@@ -1,0 +1,139 @@
+"""Clinical names, signs and normal ranges of the 17 joint angles (conventions §3).
+
+The state and the HDF5 ``joints/*`` hold *model* signs: flexion positive
+towards the palm (both hands), abduction positive towards +y0 of the chain
+base, which is radial for a right hand and ulnar for a left hand. Reports and
+exports use *clinical* names and signs:
+
+===============  ==============================  =======  =======  =====================
+model joint      clinical name                   right    left     positive means
+===============  ==============================  =======  =======  =====================
+thumb_tm_abd     thumb_cmc_radial_abduction      +1       -1       first metacarpal radially, in the palm plane
+thumb_tm_flex    thumb_cmc_palmar_abduction      +1       +1       first metacarpal out of the palm plane, palmarly
+thumb_mcp_abd    thumb_mcp_radial_deviation      +1       -1       radial
+thumb_mcp_flex   thumb_mcp_flexion               +1       +1       flexion
+thumb_ip_flex    thumb_ip_flexion                +1       +1       flexion
+index_mcp_abd    index_mcp_abduction             +1       -1       away from the middle finger (radial)
+middle_mcp_abd   middle_mcp_radial_deviation     +1       -1       radial (the middle finger is the reference)
+ring_mcp_abd     ring_mcp_abduction              -1       +1       away from the middle finger (ulnar)
+little_mcp_abd   little_mcp_abduction            -1       +1       away from the middle finger (ulnar)
+f_mcp_flex       f_mcp_flexion                   +1       +1       flexion (negative = hyperextension)
+f_pip_flex       f_pip_flexion                   +1       +1       flexion
+===============  ==============================  =======  =======  =====================
+
+Zero points are the model's: the thumb's ``tm_abd`` is measured from the
+WRIST→THUMB_TM line, not from the index metacarpal as a goniometer would, so
+clinical *ranges* (max − min) compare with the literature, absolute values
+only roughly. Normal adult active ROM below is the AAOS table (American Academy
+of Orthopaedic Surgeons, *Joint Motion: Method of Measuring and Recording*,
+1965, as tabulated by Norkin & White, *Measurement of Joint Motion*), with
+the functional flexion postures of Hume et al. 1990 (J Hand Surg Am
+15(2):240-243) for context; see docs/report.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from handtrack.conventions import JOINT_NAMES, N_JOINTS
+
+AAOS = "AAOS 1965"
+EATON = "Eaton, Electronic Textbook of Hand Surgery (typical range)"
+CLINICAL_REF = "clinical reference (Norkin & White)"
+
+
+@dataclass(frozen=True)
+class ClinicalJoint:
+    """One joint angle in clinical terms.
+
+    ``sign[h]`` turns the model angle into the clinical one for handedness h;
+    ``normal_deg`` is the normal adult active arc (lo, hi) in clinical signs
+    (None where no accepted norm exists); ``functional_deg`` the mean flexion
+    posture in daily activities (Hume et al. 1990) or None.
+    """
+
+    model_name: str
+    clinical_name: str
+    label: str                      # what a therapist reads
+    sign_right: int
+    sign_left: int
+    normal_deg: tuple[float, float] | None
+    normal_source: str | None
+    functional_deg: float | None = None
+
+    def sign(self, handedness: str) -> int:
+        if handedness == "right":
+            return self.sign_right
+        if handedness == "left":
+            return self.sign_left
+        raise ValueError(f"handedness must be 'right' or 'left', not {handedness!r}")
+
+    @property
+    def normal_arc_deg(self) -> float | None:
+        return None if self.normal_deg is None else self.normal_deg[1] - self.normal_deg[0]
+
+
+def _long_finger(f: str, abd_sign: int) -> list[ClinicalJoint]:
+    F = f.capitalize()
+    if f == "middle":
+        abd = ClinicalJoint(f"{f}_mcp_abd", f"{f}_mcp_radial_deviation", f"{F} MCP radial deviation",
+                            1, -1, None, None)
+    else:
+        abd = ClinicalJoint(f"{f}_mcp_abd", f"{f}_mcp_abduction", f"{F} MCP abduction",
+                            abd_sign, -abd_sign, (0.0, 20.0), CLINICAL_REF)
+    return [
+        abd,
+        ClinicalJoint(f"{f}_mcp_flex", f"{f}_mcp_flexion", f"{F} MCP flexion", 1, 1, (0.0, 90.0), AAOS, 61.0),
+        ClinicalJoint(f"{f}_pip_flex", f"{f}_pip_flexion", f"{F} PIP flexion", 1, 1, (0.0, 100.0), AAOS, 60.0),
+    ]
+
+
+CLINICAL_JOINTS: tuple[ClinicalJoint, ...] = (
+    ClinicalJoint("thumb_tm_abd", "thumb_cmc_radial_abduction", "Thumb CMC radial abduction",
+                  1, -1, (0.0, 60.0), EATON),
+    ClinicalJoint("thumb_tm_flex", "thumb_cmc_palmar_abduction", "Thumb CMC palmar abduction",
+                  1, 1, (0.0, 70.0), AAOS),
+    ClinicalJoint("thumb_mcp_abd", "thumb_mcp_radial_deviation", "Thumb MCP radial deviation",
+                  1, -1, None, None),
+    ClinicalJoint("thumb_mcp_flex", "thumb_mcp_flexion", "Thumb MCP flexion", 1, 1, (0.0, 50.0), AAOS, 21.0),
+    ClinicalJoint("thumb_ip_flex", "thumb_ip_flexion", "Thumb IP flexion", 1, 1, (0.0, 80.0), AAOS, 18.0),
+    *_long_finger("index", +1),
+    *_long_finger("middle", +1),
+    *_long_finger("ring", -1),
+    *_long_finger("little", -1),
+)
+assert tuple(j.model_name for j in CLINICAL_JOINTS) == JOINT_NAMES
+CLINICAL_NAMES: tuple[str, ...] = tuple(j.clinical_name for j in CLINICAL_JOINTS)
+# DIP (derived, = 2/3 PIP): AAOS normal flexion 0..90, functional posture 39 deg (Hume 1990)
+DIP_NORMAL_DEG = (0.0, 90.0)
+
+
+def clinical_signs(handedness: str) -> np.ndarray:
+    """(17,) ±1: clinical angle = sign * model angle, for ``handedness``."""
+    return np.array([j.sign(handedness) for j in CLINICAL_JOINTS], dtype=float)
+
+
+def to_clinical(angles_deg: np.ndarray, handedness: str) -> dict[str, np.ndarray]:
+    """Model angles (N,17) deg -> {clinical name: (N,) deg in clinical signs}, in §3 order."""
+    angles_deg = np.asarray(angles_deg, dtype=float)
+    if angles_deg.shape[-1] != N_JOINTS:
+        raise ValueError(f"angles_deg: last axis must be {N_JOINTS}, got shape {angles_deg.shape}")
+    clinical = angles_deg * clinical_signs(handedness)
+    return {name: clinical[..., i] for i, name in enumerate(CLINICAL_NAMES)}
+
+
+def clinical_rom(rom_min_deg: np.ndarray, rom_max_deg: np.ndarray,
+                 handedness: str) -> tuple[np.ndarray, np.ndarray]:
+    """Model ROM (17,) min/max -> clinical (min, max): a sign flip swaps and negates the ends."""
+    s = clinical_signs(handedness)
+    lo, hi = s * np.asarray(rom_min_deg, float), s * np.asarray(rom_max_deg, float)
+    return np.fmin(lo, hi), np.fmax(lo, hi)
+
+
+def below_normal(rom_range_deg: np.ndarray) -> np.ndarray:
+    """(17,) bool: the measured range is smaller than the normal arc (False where no norm or NaN)."""
+    arc = np.array([np.nan if j.normal_arc_deg is None else j.normal_arc_deg for j in CLINICAL_JOINTS])
+    with np.errstate(invalid="ignore"):
+        return np.asarray(rom_range_deg, float) < arc

@@ -1,0 +1,190 @@
+"""Overlay video: the recording with the tracking drawn on it, one video frame per tracked frame.
+
+Drawn on the colour frame ``time/frame_index[k]`` of the recording:
+
+- the estimated skeleton: ``markers/position`` (FK, camera frame, mm) projected
+  with the calibration's pinhole intrinsics, ``u = fx X/Z + cx``,
+  ``v = fy Y/Z + cy`` (conventions §2), bones along each chain from WRIST, the
+  MCP knuckle line, dots at the 21 markers (green);
+- the associated measurements ``markers/observed`` (px), with a thin line to the
+  marker they were given to (yellow);
+- clutter: the points of an optional ``quality/clutter_px`` (N, K, 2) dataset,
+  NaN-padded (red crosses); a file without it shows only the clutter count;
+- a status line: frame, time, markers found (of 21), clutter count, and the
+  tracker's frame status (``quality/status``) when the file has it.
+
+Video: OpenCV ``VideoWriter`` with the ``mp4v`` codec at the recording's fps,
+written to a temporary name and renamed when complete.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Iterator
+
+import cv2
+import numpy as np
+
+from handtrack.conventions import CHAIN_MARKERS, MARKER_NAMES
+from handtrack.errors import InputFileError, TrackFileError
+from handtrack.export import atomic_output
+from handtrack.trackio import TrackData, read_track, status_names
+
+CLUTTER_DATASET = "quality/clutter_px"
+# bones: WRIST -> chain base -> ... -> tip, and the knuckle line index..little MCP
+BONES: tuple[tuple[int, ...], ...] = tuple((0, *CHAIN_MARKERS[c]) for c in CHAIN_MARKERS) + ((5, 9, 13, 17),)
+COLOR_SKELETON = (60, 220, 60)    # BGR
+COLOR_OBSERVED = (0, 220, 255)
+COLOR_CLUTTER = (40, 40, 255)
+
+
+def intrinsics_from_track(track: TrackData) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) from the ``calibration`` JSON root attribute (TrackFileError if absent)."""
+    cal = track.calibration_dict()
+    intr = cal.get("intrinsics")
+    try:
+        return tuple(float(intr[k]) for k in ("fx", "fy", "cx", "cy"))  # type: ignore[return-value]
+    except (TypeError, KeyError, ValueError) as exc:
+        raise TrackFileError(f"{track.path}: the 'calibration' attribute has no intrinsics "
+                             f"fx, fy, cx, cy") from exc
+
+
+def project(points_mm: np.ndarray, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """(..., 3) camera-frame mm -> (..., 2) px; NaN where Z <= 0 or the point is NaN."""
+    p = np.asarray(points_mm, dtype=float)
+    z = p[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        uv = np.stack([fx * p[..., 0] / z + cx, fy * p[..., 1] / z + cy], axis=-1)
+    uv[~(z > 0) | ~np.all(np.isfinite(p), axis=-1)] = np.nan
+    return uv
+
+
+def _diamonds(uv: np.ndarray, r: float) -> list[np.ndarray]:
+    """(n,2) px -> list of (4,1,2) int32 diamond polygons around the finite points."""
+    uv = uv[np.all(np.isfinite(uv), axis=1)]
+    offsets = np.array([[0, -r], [r, 0], [0, r], [-r, 0]])
+    return list(np.round(uv[:, None, :] + offsets[None]).astype(np.int32)[:, :, None, :])
+
+
+def _crosses(uv: np.ndarray, r: float) -> list[np.ndarray]:
+    """(n,2) px -> list of 2-point segments forming an x at each finite point."""
+    uv = uv[np.all(np.isfinite(uv), axis=1)]
+    d = np.array([[[-r, -r], [r, r]], [[-r, r], [r, -r]]])
+    segs = np.round(uv[:, None, None, :] + d[None]).astype(np.int32).reshape(-1, 2, 2)
+    return list(segs[:, :, None, :])
+
+
+def _polylines(img: np.ndarray, pts: list[np.ndarray], closed: bool, color, thickness: int) -> None:
+    if pts:
+        cv2.polylines(img, pts, isClosed=closed, color=color, thickness=thickness, lineType=cv2.LINE_AA)
+
+
+def draw_frame(bgr: np.ndarray, model_px: np.ndarray, observed_px: np.ndarray,
+               clutter_px: np.ndarray | None, status: str) -> np.ndarray:
+    """Draw one frame's tracking on a BGR image (in place, returned)."""
+    finite = np.all(np.isfinite(model_px), axis=1)
+    # measurements first, the model on top
+    has_obs = np.all(np.isfinite(observed_px), axis=1) & finite
+    links = np.stack([model_px[has_obs], observed_px[has_obs]], axis=1)
+    _polylines(bgr, list(np.round(links).astype(np.int32)[:, :, None, :]), False, COLOR_OBSERVED, 1)
+    _polylines(bgr, _diamonds(observed_px, 5), True, COLOR_OBSERVED, 2)
+    if clutter_px is not None and clutter_px.size:
+        _polylines(bgr, _crosses(clutter_px.reshape(-1, 2), 4), False, COLOR_CLUTTER, 2)
+    bones = [np.round(model_px[list(chain)]).astype(np.int32)[:, None, :]
+             for chain in BONES if finite[list(chain)].all()]  # 6 polylines
+    _polylines(bgr, bones, False, COLOR_SKELETON, 2)
+    dots = _diamonds(model_px, 4)
+    if dots:
+        cv2.fillPoly(bgr, dots, COLOR_SKELETON, lineType=cv2.LINE_AA)
+    h, w = bgr.shape[:2]
+    scale = max(0.35, h / 1200)
+    (tw, th), base = cv2.getTextSize(status, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+    cv2.rectangle(bgr, (0, 0), (min(w - 1, tw + 10), th + base + 8), (0, 0, 0), thickness=-1)
+    cv2.putText(bgr, status, (5, th + 4), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1,
+                cv2.LINE_AA)
+    return bgr
+
+
+def _open_recording(path: Path) -> Any:
+    """The replay source of H1 (``drivers.sources.open_replay``), or the .oni reader directly."""
+    if not path.is_file():
+        raise InputFileError(f"{path}: no such recording")
+    try:
+        from drivers.sources import open_replay
+    except ImportError:
+        from drivers.oni.reader import OniFileReader
+        return OniFileReader(path)
+    return open_replay(path)
+
+
+def _frames_at(source: Any, indices: np.ndarray, path: Path) -> Iterator[np.ndarray]:
+    """RGB images of the recording at 0-based positions ``indices`` (non-decreasing expected)."""
+    count = getattr(source, "frame_count", None)
+    if count is not None and indices.size and int(indices.max()) >= count:
+        raise TrackFileError(f"the track refers to frame {int(indices.max())} but {path} has "
+                             f"{count} frames (is it the right recording?)")
+    if hasattr(source, "read"):
+        for k in indices:
+            yield source.read(int(k)).rgb
+        return
+    wanted = iter(indices.tolist())
+    target = next(wanted, None)
+    for pos, frame in enumerate(source):
+        while target is not None and target == pos:
+            yield frame.rgb
+            target = next(wanted, None)
+        if target is None:
+            return
+    if target is not None:
+        raise TrackFileError(f"the track refers to frame {target} beyond the end of {path}")
+
+
+def render_overlay(recording: str | os.PathLike, track_path: str | os.PathLike,
+                   out_path: str | os.PathLike, *, overwrite: bool = False) -> int:
+    """Write the overlay video; returns the number of video frames (= tracked frames)."""
+    recording = Path(recording)
+    track = read_track(track_path)
+    if track.n_frames == 0:
+        raise TrackFileError(f"{track.path}: no tracked frames to draw")
+    fx, fy, cx, cy = intrinsics_from_track(track)
+    model_px = project(track.markers_position_mm, fx, fy, cx, cy)           # (N,21,2)
+    clutter = track.extra.get(CLUTTER_DATASET)
+    if clutter is not None and (clutter.ndim != 3 or clutter.shape[-1] != 2):
+        clutter = None
+    t = track.time_s()
+    status = track.extra.get("quality/status")
+    if status is not None and status.shape != (track.n_frames,):
+        status = None
+    names = status_names()
+    n_written = 0
+    with atomic_output(out_path, overwrite=overwrite) as tmp:
+        source = _open_recording(recording)
+        writer = None
+        try:
+            fps = float(track.fps or getattr(source, "fps", 30.0) or 30.0)
+            for k, rgb in enumerate(_frames_at(source, track.frame_index, recording)):
+                if writer is None:
+                    h, w = rgb.shape[:2]
+                    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+                    if not writer.isOpened():
+                        raise InputFileError(f"{out_path}: OpenCV cannot write an mp4v video here")
+                bgr = np.ascontiguousarray(rgb[..., ::-1])
+                status_text = (f"frame {int(track.frame_index[k])}  t={t[k]:.2f}s  "
+                          f"markers {int(track.n_associated[k])}/{len(MARKER_NAMES)}  "
+                          f"clutter {int(track.n_clutter[k])}")
+                if status is not None:
+                    code = int(status[k])
+                    status_text += f"  {names[code] if 0 <= code < len(names) else code}"
+                draw_frame(bgr, model_px[k], track.markers_observed_px[k],
+                           None if clutter is None else clutter[k], status_text)
+                writer.write(bgr)
+                n_written += 1
+        finally:
+            if writer is not None:
+                writer.release()
+            source.close()
+        if n_written != track.n_frames:
+            raise TrackFileError(f"{track.path}: only {n_written} of {track.n_frames} tracked frames "
+                                 f"found in {recording}")
+    return n_written

@@ -1,0 +1,171 @@
+"""Matplotlib (Agg) figures of a tracking session; pure functions TrackData -> Figure.
+
+Figures are built with the object API (``Figure`` + ``FigureCanvasAgg``), so
+no pyplot state is touched and nothing needs a display.
+"""
+
+from __future__ import annotations
+
+import io
+from typing import Sequence
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from handtrack.clinical import CLINICAL_JOINTS, clinical_signs
+from handtrack.conventions import CHAIN_JOINTS, CHAIN_NAMES, JOINT_INDEX
+from handtrack.trackio import TrackData
+
+# Per finger: (flexion/extension joints, abduction/adduction joints), model indices.
+FE_AA: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
+    "thumb": ((JOINT_INDEX["thumb_mcp_flex"], JOINT_INDEX["thumb_ip_flex"]),
+              (JOINT_INDEX["thumb_tm_abd"], JOINT_INDEX["thumb_tm_flex"], JOINT_INDEX["thumb_mcp_abd"])),
+    **{f: ((CHAIN_JOINTS[f][1], CHAIN_JOINTS[f][2]), (CHAIN_JOINTS[f][0],))
+       for f in ("index", "middle", "ring", "little")},
+}
+
+
+def uncertain_frames(track: TrackData) -> np.ndarray:
+    """(N,) bool: frames the tracker did not measure well (``quality/status`` != 0 when the file
+    has it, else no marker associated)."""
+    status = track.extra.get("quality/status")
+    if status is not None and status.shape == (track.n_frames,):
+        return status != 0
+    return track.n_associated == 0
+
+
+def _runs(mask: np.ndarray) -> np.ndarray:
+    """(R, 2) [start, stop) index pairs of the True runs of a bool mask."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return np.stack([np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]], axis=1)
+
+
+def _shade_uncertain(ax, t: np.ndarray, runs: np.ndarray, label: bool) -> None:
+    """Grey spans over runs of uncertain frames (half a frame period beyond each end)."""
+    if not len(runs) or not len(t):
+        return
+    half = 0.5 * (np.median(np.diff(t)) if len(t) > 1 else 1.0 / 30)
+    for k, (a, b) in enumerate(runs):  # one span per run (few), not per frame
+        ax.axvspan(t[a] - half, t[b - 1] + half, color="0.85", zorder=0,
+                   label="tracking uncertain" if label and k == 0 else None)
+
+
+def _new_figure(w_in: float, h_in: float) -> Figure:
+    fig = Figure(figsize=(w_in, h_in), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def joint_angles_figure(track: TrackData) -> Figure:
+    """5 rows (thumb..little) x 2 columns (F/E, A/A), clinical names and signs, deg over s."""
+    t = track.time_s()
+    clin = track.angles_deg * clinical_signs(track.handedness)
+    runs = _runs(uncertain_frames(track))
+    fig = _new_figure(11, 13)
+    axes = fig.subplots(5, 2, sharex=True, squeeze=False)
+    for row, finger in enumerate(CHAIN_NAMES):
+        fe, aa = FE_AA[finger]
+        for col, (idx, title) in enumerate(((fe, "flexion / extension"), (aa, "abduction / adduction"))):
+            ax = axes[row, col]
+            _shade_uncertain(ax, t, runs, label=True)
+            for i in idx:
+                ax.plot(t, clin[:, i], lw=1.2, label=CLINICAL_JOINTS[i].label)
+            if col == 0 and finger != "thumb":
+                k = ("index", "middle", "ring", "little").index(finger)
+                ax.plot(t, track.dip_deg[:, k], lw=1.0, ls="--",
+                        label=f"{finger.capitalize()} DIP flexion (derived)")
+            ax.set_title(f"{finger.capitalize()}: {title}", fontsize=10)
+            ax.set_ylabel("deg")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7, loc="upper right")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    return fig
+
+
+def wrist_figure(track: TrackData) -> Figure:
+    """Wrist position and velocity (camera frame) over time, speed, and the trajectory."""
+    t = track.time_s()
+    p, v = track.wrist_position_mm, track.wrist_velocity_mm_s
+    fig = _new_figure(11, 8)
+    grid = fig.add_gridspec(2, 3)
+    ax_p = fig.add_subplot(grid[0, :2])
+    ax_v = fig.add_subplot(grid[1, :2], sharex=ax_p)
+    ax_xy = fig.add_subplot(grid[0, 2])
+    ax_xz = fig.add_subplot(grid[1, 2])
+    runs = _runs(uncertain_frames(track))
+    _shade_uncertain(ax_p, t, runs, label=True)
+    _shade_uncertain(ax_v, t, runs, label=True)
+    start = p[0] if len(p) else np.zeros(3)
+    for k, axis in enumerate("xyz"):
+        ax_p.plot(t, p[:, k] - start[k], lw=1.2, label=axis)
+        ax_v.plot(t, v[:, k], lw=1.0, label=axis)
+    ax_v.plot(t, np.linalg.norm(v, axis=1), color="k", lw=1.0, label="speed")
+    ax_p.set_title("Wrist displacement from the first frame (camera frame)\n"
+                   f"start at x={start[0]:.0f}, y={start[1]:.0f}, z={start[2]:.0f} mm", fontsize=10)
+    ax_p.set_ylabel("mm")
+    ax_v.set(title="Wrist velocity (camera frame)", ylabel="mm/s", xlabel="time (s)")
+    for ax in (ax_p, ax_v):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    for ax, (a, b), title in ((ax_xy, (0, 1), "Trajectory, camera view (x, y)"),
+                              (ax_xz, (0, 2), "Trajectory, top view (x, z)")):
+        ax.plot(p[:, a], p[:, b], lw=0.8, color="0.4")
+        sc = ax.scatter(p[:, a], p[:, b], c=t, s=6, cmap="viridis")
+        if len(p):
+            ax.plot(p[0, a], p[0, b], "go", ms=6, label="start")
+            ax.plot(p[-1, a], p[-1, b], "rs", ms=6, label="end")
+            ax.legend(fontsize=7)
+        ax.set(title=title, xlabel="x (mm)", ylabel=f"{'xyz'[b]} (mm)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+        if b == 1:
+            ax.invert_yaxis()  # image y points down
+        fig.colorbar(sc, ax=ax, label="time (s)", shrink=0.8)
+    return fig
+
+
+def rom_figure(track: TrackData) -> Figure:
+    """Measured range per joint (bars) next to the normal adult arc (outline), clinical names."""
+    fig = _new_figure(11, 5)
+    ax = fig.add_subplot()
+    x = np.arange(len(CLINICAL_JOINTS))
+    normal = np.array([j.normal_arc_deg if j.normal_arc_deg is not None else np.nan
+                       for j in CLINICAL_JOINTS])
+    rng = np.nan_to_num(track.rom_range_deg, nan=0.0)
+    below = rng < normal
+    ax.bar(x, normal, color="none", edgecolor="0.3", ls="--", label="normal adult arc")
+    ax.bar(x, rng, width=0.6, color=np.where(below, "#d9534f", "#5b9bd5"),
+           label="measured range (red: below normal)")
+    ax.set_xticks(x, [j.label for j in CLINICAL_JOINTS], rotation=60, ha="right", fontsize=8)
+    ax.set(ylabel="deg", title="Range of motion per joint")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def progress_figure(tracks: Sequence[TrackData], labels: Sequence[str]) -> Figure:
+    """ROM range per joint across sessions (date order), one line per finger group."""
+    fig = _new_figure(11, 8)
+    axes = fig.subplots(len(CHAIN_NAMES), 1, sharex=True, squeeze=False)[:, 0]
+    x = np.arange(len(tracks))
+    ranges = np.array([t.rom_range_deg for t in tracks])  # (S,17)
+    for ax, finger in zip(axes, CHAIN_NAMES):
+        for i in CHAIN_JOINTS[finger]:
+            ax.plot(x, ranges[:, i], "o-", lw=1.2, label=CLINICAL_JOINTS[i].label)
+        ax.set_ylabel("ROM (deg)")
+        ax.set_title(finger.capitalize(), fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    axes[-1].set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
+    axes[-1].set_xlabel("session")
+    return fig
+
+
+def png_bytes(fig: Figure) -> bytes:
+    """Render a figure to PNG bytes."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+

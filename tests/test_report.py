@@ -1,0 +1,221 @@
+"""Clinical conventions and the HTML report (opened in real headless Chromium, offline)."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from handtrack.clinical import (CLINICAL_JOINTS, CLINICAL_NAMES, below_normal, clinical_rom,
+                                clinical_signs, to_clinical)
+from handtrack.conventions import JOINT_INDEX, JOINT_NAMES
+from handtrack.errors import OutputExistsError, TrackFileError
+from handtrack.report import build_report, render_report, load_sessions
+from handtrack.trackio import read_track, status_names
+from test_trackio import synthetic_frames, write_track
+
+NORMAL_ARC = np.array([j.normal_arc_deg or 20.0 for j in CLINICAL_JOINTS])
+
+
+def clinical_session(path: Path, *, rom_fraction: float, date: str, handedness: str = "right",
+                     n: int = 240) -> Path:
+    """A session whose joints move sinusoidally over ``rom_fraction`` of the normal arc
+    (clinical signs, from 0 towards flexion/abduction), converted to model signs."""
+    frames = synthetic_frames(n, seed=sum(date.encode()))
+    t = np.arange(n) / 30.0
+    phase = np.linspace(0, np.pi, 17)
+    clin = rom_fraction * NORMAL_ARC * 0.5 * (1 - np.cos(2 * np.pi * 0.25 * t[:, None] + phase))
+    frames["angles_deg"] = clin * clinical_signs(handedness)
+    write_track(path, frames, handedness=handedness, attrs={"recorded_utc": date},
+                source=f"{path.stem}.oni")
+    return path
+
+
+# -- clinical conventions ----------------------------------------------------------------------
+def test_clinical_table_covers_the_17_joints_in_order():
+    assert tuple(j.model_name for j in CLINICAL_JOINTS) == JOINT_NAMES
+    assert len(set(CLINICAL_NAMES)) == 17
+    for j in CLINICAL_JOINTS:
+        if j.normal_deg is not None:
+            assert j.normal_deg[0] < j.normal_deg[1] and j.normal_source
+
+
+@pytest.mark.parametrize("handedness", ["right", "left"])
+def test_to_clinical_signs(handedness):
+    model = np.zeros((2, 17))
+    model[:, JOINT_INDEX["index_mcp_abd"]] = 10.0   # towards +y0
+    model[:, JOINT_INDEX["ring_mcp_abd"]] = 10.0
+    model[:, JOINT_INDEX["index_mcp_flex"]] = 30.0
+    model[:, JOINT_INDEX["thumb_tm_flex"]] = 25.0
+    c = to_clinical(model, handedness)
+    # +y0 is radial for a right hand: index away from the middle finger, ring towards it
+    radial = 1 if handedness == "right" else -1
+    assert c["index_mcp_abduction"].tolist() == [10.0 * radial] * 2
+    assert c["ring_mcp_abduction"].tolist() == [-10.0 * radial] * 2
+    assert c["thumb_cmc_radial_abduction"].tolist() == [0.0, 0.0]
+    assert c["index_mcp_flexion"].tolist() == [30.0, 30.0]       # flexion: same sign both hands
+    assert c["thumb_cmc_palmar_abduction"].tolist() == [25.0, 25.0]
+    with pytest.raises(ValueError):
+        to_clinical(model, "both")
+
+
+def test_clinical_rom_swaps_ends_on_sign_flip():
+    lo, hi = np.full(17, -5.0), np.full(17, 12.0)
+    clo, chi = clinical_rom(lo, hi, "right")
+    i = JOINT_INDEX["little_mcp_abd"]
+    assert (clo[i], chi[i]) == (-12.0, 5.0)
+    assert np.all(chi - clo == hi - lo)
+    rng = np.array([j.normal_arc_deg or 0.0 for j in CLINICAL_JOINTS]) - 1.0
+    flags = below_normal(rng)
+    assert flags.tolist() == [j.normal_deg is not None for j in CLINICAL_JOINTS]
+    assert not below_normal(np.full(17, np.nan)).any()
+
+
+# -- report content ----------------------------------------------------------------------------
+def _rom_rows(html: str, section: str) -> dict[str, tuple[float, float, float]]:
+    body = html.split(f"id='{section}'")[1].split("</section>")[0]
+    rows = re.findall(r"data-joint='(\w+)' data-rom-min='([^']+)' data-rom-max='([^']+)' "
+                      r"data-rom-range='([^']+)'>(.*?)</tr>", body)
+    return {name: (float(a), float(b), float(c), cells) for name, a, b, c, cells in rows}
+
+
+def test_report_rom_equals_file_and_flags_below_normal(tmp_path):
+    p = clinical_session(tmp_path / "weak.h5", rom_fraction=0.5, date="2026-01-05T10:00:00+00:00",
+                         handedness="left")
+    html, pngs = render_report(load_sessions([p]))
+    t = read_track(p)
+    rows = _rom_rows(html, "session-1")
+    assert list(rows) == list(JOINT_NAMES)
+    clo, chi = clinical_rom(t.rom_min_deg, t.rom_max_deg, t.handedness)
+    for i, name in enumerate(JOINT_NAMES):
+        lo, hi, rng, cells = rows[name]
+        assert (lo, hi, rng) == (t.rom_min_deg[i], t.rom_max_deg[i], t.rom_range_deg[i])
+        shown = re.findall(r"<td>([-\d.]+)</td>", cells)
+        assert shown[:3] == [f"{clo[i]:.1f}".replace("-0.0", "0.0"), f"{chi[i]:.1f}".replace("-0.0", "0.0"),
+                             f"{t.rom_range_deg[i]:.1f}"]
+        assert ("below normal" in cells) == (CLINICAL_JOINTS[i].normal_deg is not None)
+    assert set(pngs) == {"session1_joint_angles.png", "session1_wrist.png", "session1_rom.png"}
+    assert all(v[:8] == b"\x89PNG\r\n\x1a\n" for v in pngs.values())
+
+
+def test_facts_show_status_counts_and_tracker_settings(tmp_path):
+    frames = synthetic_frames(10)
+    status = np.array([0] * 7 + [1, 1, 3], np.int8)
+    p = tmp_path / "q.h5"
+    write_track(p, frames, extra={"quality/status": ((), "int8", "1")},
+                extra_values={"quality/status": status}, attrs={"smoothed": 1})
+    html, _ = render_report(load_sessions([p]))
+    names = status_names() or tuple(f"code {c}" for c in range(4))
+    assert f"{names[0]} 7, {names[1]} 2, {names[3]} 1" in html
+    assert "smoothed=1" in html
+
+
+def test_full_rom_is_not_flagged(tmp_path):
+    p = clinical_session(tmp_path / "good.h5", rom_fraction=1.1, date="2026-01-05T10:00:00+00:00")
+    html, _ = render_report(load_sessions([p]))
+    assert "No joint is below the normal adult range" in html
+    assert "below normal</span>" not in html
+
+
+def test_sessions_in_date_order_with_rom_change(tmp_path):
+    late = clinical_session(tmp_path / "a_late.h5", rom_fraction=0.8, date="2026-03-01T09:00:00+00:00")
+    early = clinical_session(tmp_path / "b_early.h5", rom_fraction=0.4, date="2026-01-10T09:00:00+00:00")
+    mid = clinical_session(tmp_path / "c_mid.h5", rom_fraction=0.6, date="2026-02-01T09:00:00+00:00")
+    html, pngs = render_report(load_sessions([late, early, mid]))
+    assert html.index("b_early.oni") < html.index("c_mid.oni") < html.index("a_late.oni")
+    assert "Progress across sessions" in html and "progress_rom.png" in pngs
+    changes = dict(re.findall(r"data-joint='(\w+)' data-rom-change='([^']+)'", html))
+    r_early, r_late = read_track(early).rom_range_deg, read_track(late).rom_range_deg
+    for i, name in enumerate(JOINT_NAMES):
+        assert float(changes[name]) == r_late[i] - r_early[i]
+        assert r_late[i] > r_early[i]
+
+
+def test_report_cli_png_dir_and_errors(tmp_path, cli):
+    p = clinical_session(tmp_path / "s.h5", rom_fraction=0.7, date="2026-01-05T10:00:00+00:00")
+    out, png_dir = tmp_path / "r.html", tmp_path / "figs"
+    r = cli("report", p, "-o", out, "--png", png_dir)
+    assert r.returncode == 0, r.stderr
+    assert sorted(f.name for f in png_dir.iterdir()) == [
+        "session1_joint_angles.png", "session1_rom.png", "session1_wrist.png"]
+    r = cli("report", p, "-o", out)
+    assert r.returncode == 1 and "already exists" in r.stderr
+    bad = tmp_path / "bad.h5"
+    import h5py
+    with h5py.File(bad, "w") as f:
+        f.attrs["format"] = "handtrack-track"
+        f.attrs["format_version"] = 2
+    r = cli("report", p, bad, "-o", tmp_path / "r2.html")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "bad.h5" in r.stderr and "root attribute" in r.stderr
+    assert not (tmp_path / "r2.html").exists()
+    with pytest.raises(OutputExistsError):
+        build_report([p], out)
+    with pytest.raises(TrackFileError):
+        build_report([tmp_path / "none.h5"], tmp_path / "r3.html")
+
+
+# -- in a real browser, offline ----------------------------------------------------------------
+CHROMIUM = "/usr/bin/chromium"
+
+
+@pytest.mark.slow
+@pytest.mark.chromium
+@pytest.mark.skipif(shutil.which(CHROMIUM) is None, reason="Debian chromium not installed")
+def test_report_opens_offline_in_headless_chromium(tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    a = clinical_session(tmp_path / "s1.h5", rom_fraction=0.5, date="2026-01-05T10:00:00+00:00")
+    b = clinical_session(tmp_path / "s2.h5", rom_fraction=0.9, date="2026-02-05T10:00:00+00:00")
+    out = build_report([b, a], tmp_path / "report.html")
+    requests: list[str] = []
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=[
+            "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+            "--disable-component-update", "--disable-sync", "--no-first-run"])
+        try:
+            context = browser.new_context(viewport={"width": 1200, "height": 900})
+
+            def route(r):
+                requests.append(r.request.url)
+                if r.request.url.startswith(("file:", "data:")):
+                    r.continue_()
+                else:
+                    r.abort()
+
+            context.route("**/*", route)
+            page = context.new_page()
+            page.goto(out.as_uri())
+            headings = page.eval_on_selector_all("h1,h2,h3", "els => els.map(e => e.textContent)")
+            images = page.evaluate(
+                "Array.from(document.images).map(i => [i.complete, i.naturalWidth, i.naturalHeight])")
+            page.locator("#session-1 img").first.scroll_into_view_if_needed()
+            shot = tmp_path / "shot.png"
+            page.screenshot(path=str(shot))
+        finally:
+            browser.close()
+    assert headings[0] == "Hand movement report"
+    for h in ("Progress across sessions", "ROM change per joint", "Session facts",
+              "Joint angles over time", "Wrist movement", "Range of motion"):
+        assert h in headings, h
+    assert sum(h.startswith("Session ") and ":" in h for h in headings) == 2
+    assert len(images) == 7 and all(c and w > 500 and h > 300 for c, w, h in images)
+    assert all(u.startswith(("file:", "data:")) for u in requests)  # nothing left the machine
+    import cv2
+    img = cv2.imread(str(shot))
+    assert img is not None and img.shape[:2] == (900, 1200)
+    assert img.std() > 20  # plots drawn, not a blank page
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50
+
+
+def test_report_of_a_run_cut_before_any_frame(tmp_path):
+    from handtrack.trackio import TrackWriter
+    p = tmp_path / "empty.h5"
+    with TrackWriter(p, source="s.oni", calibration_json="{}", fps=30.0, handedness="right"):
+        pass
+    html, pngs = render_report(load_sessions([p]))
+    assert "0 at 30.0 fps" in html and len(pngs) == 3
+    assert html.count("not measured") == 17
