@@ -1,0 +1,510 @@
+"""A synthetic clip: scene layout, per-frame primitives, rendered frames and the ground truth.
+
+The truth follows the tracker's conventions (§2, §4, §5): ``theta`` (17) model
+angles; wrist pose ``g(t) = {R(euler), T}`` of the hand relative to W0, with
+``T`` the WRIST marker's displacement in W0 (the hand rotates about the wrist
+joint centre, not about the marker); markers in the camera frame by
+:func:`handtrack.kinematics.markers_in_camera`; pixels by
+:func:`handtrack.kinematics.project`. ``visible[k, i]``: marker i is in view,
+not dropped out, and at least half of its camera-facing disc pixels (≥ 4)
+are painted in frame k. ``in_view``: its projected centre lies in the image.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from handtrack.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, MARKER_NAMES, N_MARKERS
+from handtrack.geometry import RigidTransform
+from handtrack.kinematics import chain_frames, markers_in_camera, project
+from handtrack.rotations import euler_zyx_to_matrix, rot_x
+from handtrack.synth.motions import HOLD_S, MOTIONS, sample_motion, wrist_translation_mm
+from handtrack.synth.renderer import (
+    LIGHT_DIR_CAM, TABLE_LABEL, Capsules, Discs, Renderer, SensorModel, Slab,
+)
+from handtrack.synth.scene import (
+    FOREARM_ELEVATION_DEG, MARKER_DIAMETER_MM, MARKER_LIFT_MM, CameraConfig, HandBody, SceneConfig,
+    camera_pose, make_hand,
+)
+
+FOREARM_ASPECT = 1.45             # forearm width / thickness
+THENAR_RADIUS_MM = 11.0
+# skin capsules per frame: 15 phalanges, 3 knuckle, thenar, 3 forearm (moving clutter follows)
+N_SKIN_CAPSULES = 15 + 3 + 1 + 3
+SKIN_ALBEDO = np.array([0.86, 0.64, 0.52])
+MARKER_ALBEDO = np.array([0.10, 0.24, 0.74])
+OBJECT_ALBEDO = np.array([0.78, 0.30, 0.20])
+BAR_ALBEDO = np.array([0.62, 0.60, 0.55])
+POST_ALBEDO = np.array([0.55, 0.55, 0.57])
+POST_RADIUS_MM = 6.0               # the two posts holding the grasped dowel above the table
+MIN_VISIBLE_PX = 4
+VIEW_MARGIN_PX = 12
+TABLE_ALBEDOS = (np.array([0.66, 0.53, 0.38]), np.array([0.42, 0.31, 0.22]),
+                 np.array([0.56, 0.55, 0.52]), np.array([0.82, 0.80, 0.76]))
+
+# DH frames (start, end, joint-axis frame) of the three skin segments of each chain; see chain_frames.
+_SEG_LONG = ((0, 2, 1), (2, 3, 2), (3, 4, 3))
+_SEG_THUMB = ((0, 2, 1), (2, 4, 3), (4, 5, 4))
+_SEG = np.array([_SEG_THUMB] + [_SEG_LONG] * 4)                  # (5, 3, 3)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+@dataclass(frozen=True, eq=False)
+class ClipTruth:
+    """Ground truth of every frame (N frames): see the module docstring for conventions.
+
+    ``timestamp_us (N,)``, ``theta_rad (N, 17)``, ``euler_rad (N, 3)``, ``T_w0_mm (N, 3)``,
+    ``markers_cam_mm (N, 21, 3)``, ``pixels (N, 21, 2)``, ``in_view (N, 21)``; ``visible``
+    and ``n_clutter_visible`` are filled as frames are rendered.
+    """
+
+    timestamp_us: np.ndarray
+    theta_rad: np.ndarray
+    euler_rad: np.ndarray
+    T_w0_mm: np.ndarray
+    markers_cam_mm: np.ndarray
+    pixels: np.ndarray
+    in_view: np.ndarray
+    visible: np.ndarray
+    n_clutter_visible: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.timestamp_us)
+
+    def wrist_position_cam_mm(self, g_w0c: RigidTransform) -> np.ndarray:
+        """WRIST in the camera frame, ``R_w0c T + T_w0c`` (N, 3)."""
+        return self.T_w0_mm @ g_w0c.R.T + g_w0c.T_mm
+
+    def wrist_velocity_cam_mm_s(self, g_w0c: RigidTransform) -> np.ndarray:
+        """``R_w0c dT/dt`` (N, 3) mm/s by central differences over the frame timestamps."""
+        if self.n_frames < 2:
+            return np.zeros((self.n_frames, 3))
+        t = self.timestamp_us * 1e-6
+        return np.gradient(self.T_w0_mm, t, axis=0) @ g_w0c.R.T
+
+
+@dataclass(frozen=True, eq=False)
+class _Poses:
+    """The hand at N instants: times, state (θ, euler, T), arm translation, DH frames, markers (camera)."""
+
+    t_s: np.ndarray
+    theta_rad: np.ndarray
+    euler_rad: np.ndarray
+    T_w0_mm: np.ndarray
+    arm_mm: np.ndarray
+    frames_R: np.ndarray
+    frames_p: np.ndarray
+    markers_cam_mm: np.ndarray
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One rendered frame: ``rgb (H, W, 3)`` uint8, ``depth (H, W)`` uint16 mm, ``timestamp_us``."""
+
+    index: int
+    timestamp_us: int
+    rgb: np.ndarray
+    depth: np.ndarray
+
+
+class SyntheticClip:
+    """Lays out the scene of ``config`` and renders its frames on demand (deterministic per seed)."""
+
+    def __init__(self, config: SceneConfig) -> None:
+        self.config = config
+        rng = np.random.default_rng(config.seed)
+        self.hand: HandBody = make_hand(config.hand_scale, config.handedness)
+        cam = config.camera
+        # per-seed variation of the set-up (seed 0 included): camera height/tilt/yaw, skin tone, light
+        jitter = np.random.default_rng([config.seed, 1])
+        cam = CameraConfig(
+            width=cam.width, height=cam.height, hfov_rad=cam.hfov_rad, vfov_rad=cam.vfov_rad,
+            height_mm=cam.height_mm + jitter.uniform(-40.0, 40.0),
+            tilt_deg=cam.tilt_deg + jitter.uniform(-3.0, 3.0),
+            yaw_deg=cam.yaw_deg + jitter.uniform(-8.0, 8.0),
+            projector_baseline_mm=cam.projector_baseline_mm)
+        self.camera = cam
+        self.intrinsics = cam.intrinsics
+        self.skin_albedo = np.clip(SKIN_ALBEDO * jitter.uniform(0.85, 1.05) +
+                                   jitter.uniform(-0.03, 0.03, 3), 0.0, 1.0)
+        self.skin_albedo[2] = min(self.skin_albedo[2], 0.8 * self.skin_albedo[0])
+        n = config.n_frames
+        self.t_s = np.arange(n) / config.fps
+        self.timestamp_us = np.rint(self.t_s * 1e6).astype(np.int64)
+        pts0 = self.hand.calibration_points_w0()
+        palm_xy = pts0[[0, 1, 5, 9, 13, 17], :2].mean(axis=0)
+        reach_x = 65.0 if config.motion == "grasp" else 0.0
+        target = np.array([palm_xy[0] + 35.0 * self.hand.scale + reach_x, palm_xy[1]])
+        self.g_w0c = self._fit_view(cam, target, pts0)
+        self._grasp_lift_mm = 0.0
+        self._grasped = self._grasp_layout() if MOTIONS[config.motion].grasp_s is not None else None
+        self.pose = self._poses(self.t_s)
+        e = config.exposure_ms * 1e-3
+        # motion blur: the exposure's three sub-intervals sampled at their middles (0 = the frame time)
+        self._blur_poses = [self._poses(self.t_s + off) for off in (-e / 3, e / 3)] if e > 0 else []
+        self.arm_mm = self.pose.arm_mm
+        markers_cam = self.pose.markers_cam_mm
+        pixels = project(markers_cam, self.intrinsics)
+        in_view = (np.isfinite(pixels).all(axis=-1) & (pixels[..., 0] >= 0) & (pixels[..., 1] >= 0)
+                   & (pixels[..., 0] <= cam.width - 1) & (pixels[..., 1] <= cam.height - 1))
+        self.truth = ClipTruth(self.timestamp_us, self.pose.theta_rad, self.pose.euler_rad, self.pose.T_w0_mm,
+                               markers_cam, pixels, in_view, np.zeros((n, N_MARKERS), bool), np.zeros(n, np.int32))
+        self._hidden = self._dropout_schedule(rng)
+        self._rendered = np.zeros(n, bool)
+        light = LIGHT_DIR_CAM + np.array([*jitter.uniform(-0.25, 0.25, 2), 0.0])   # the lamp moves per seed
+        # each paper marker a slightly different blue (cut from different sheets, handled, faded)
+        self.marker_albedo = np.clip(MARKER_ALBEDO + jitter.uniform(-0.03, 0.03, (N_MARKERS, 3)), 0.0, 1.0)
+        self.renderer = Renderer(self.intrinsics, light)
+        self.sensor = SensorModel(self.intrinsics, np.random.default_rng([config.seed, 3]),
+                                  baseline_mm=cam.projector_baseline_mm, depth_noise=config.depth_noise,
+                                  colour_noise=config.color_noise)
+        self._static_clutter, self._moving_clutter = self._clutter_layout(rng)
+        self._setup_table(rng)
+        self._occluder = self._occluder_layout() if config.occluder else None
+
+    # -- layout --------------------------------------------------------------------------------
+    def _poses(self, t_s: np.ndarray) -> "_Poses":
+        """The hand at clip times ``t_s (N,)``: motion, arm translation (+ the leave-view drift), state."""
+        c, cam = self.config, self.camera
+        motion = sample_motion(c.motion, t_s, speed=c.speed, handedness=c.handedness)
+        arm = motion.arm_mm * self.hand.scale          # a bigger subject reaches further
+        if self._grasp_lift_mm:
+            # raise the hand in proportion to the reach so the grasp closes around the object on the table
+            reach = max(float(MOTIONS[c.motion].arm.values[:, 0].max()) * self.hand.scale, 1e-9)
+            arm[:, 2] += self._grasp_lift_mm * np.clip(arm[:, 0] / reach, 0.0, 1.0)
+        if c.leave_view:
+            right = self.g_w0c.R.T @ np.array([1.0, 0.0, 0.0])
+            right[2] = 0.0
+            right = _unit(right)
+            half_w = cam.height_mm * math.tan(cam.hfov_rad / 2.0)
+            T_total = max((c.n_frames - 1) / c.fps, 1.0 / c.fps)
+            tau = np.clip((t_s - 0.25 * T_total) / (0.5 * T_total), 0.0, 1.0)
+            arm = arm + (np.sin(np.pi * tau) ** 2)[:, None] * (half_w * right)[None, :]
+        T = wrist_translation_mm(motion.euler_rad, arm, self.hand.wrist_centre_w0_mm)
+        geometry = self.hand.geometry
+        frames_R, frames_p = chain_frames(geometry, motion.theta_rad)             # W0, g = identity
+        markers = markers_in_camera(geometry, self.g_w0c, motion.theta_rad, T, motion.euler_rad)
+        return _Poses(np.asarray(t_s, float), motion.theta_rad, motion.euler_rad, T, arm, frames_R, frames_p,
+                      markers)
+
+    def _fit_view(self, cam: CameraConfig, target: np.ndarray, pts0: np.ndarray) -> RigidTransform:
+        """``g_w0c`` aiming at ``target``, moved back towards the hand (10 mm steps) until every
+        frame-0 marker projects at least ``VIEW_MARGIN_PX`` inside the image."""
+        K = self.intrinsics
+        centroid = pts0[:, :2].mean(axis=0)
+        for _ in range(40):
+            g = camera_pose(cam, self.hand, target)
+            px = project(g.apply(pts0), K)
+            inside = (np.all(np.isfinite(px)) and px[:, 0].min() >= VIEW_MARGIN_PX
+                      and px[:, 1].min() >= VIEW_MARGIN_PX and px[:, 0].max() <= K.width - 1 - VIEW_MARGIN_PX
+                      and px[:, 1].max() <= K.height - 1 - VIEW_MARGIN_PX)
+            if inside:
+                return g
+            step = centroid - target
+            target = target + 10.0 * step / max(np.linalg.norm(step), 1e-9) if np.linalg.norm(step) > 10 else centroid
+        return g
+
+    def frame0_problems(self) -> list[str]:
+        """Why frame 0 could not be calibrated from (markers out of view or hidden); [] if all 21 show."""
+        res = self.render_clean(0)
+        self._record_visibility(0, res)
+        out = []
+        hidden = [MARKER_NAMES[i] for i in np.flatnonzero(~self.truth.visible[0])]
+        if hidden:
+            out.append(f"frame 0 does not show {', '.join(hidden)} (hand too large or too close for the view?); "
+                       f"calibrating on frame 0 will need those markers")
+        return out
+
+    def _dropout_schedule(self, rng: np.random.Generator) -> np.ndarray:
+        """(N, 21) bool hidden: a two-state Markov chain per marker with stationary P(hidden) = dropout
+        and mean hidden episode ``dropout_episode_frames``; all visible during the first 0.3 s."""
+        c = self.config
+        n = c.n_frames
+        hidden = np.zeros((n, N_MARKERS), bool)
+        if c.dropout <= 0:
+            return hidden
+        L = max(c.dropout_episode_frames, 1.0)
+        p_off = min(1.0, c.dropout / (L * (1.0 - c.dropout)))
+        p_on = 1.0 / L
+        u = rng.random((n, N_MARKERS))
+        state = np.zeros(N_MARKERS, bool)
+        first = max(1, int(round(0.3 * c.fps)))
+        for k in range(first, n):           # a loop over frames of a 21-wide state
+            state = np.where(state, u[k] >= p_on, u[k] < p_off)
+            hidden[k] = state
+        return hidden
+
+    def _table_region_w0(self) -> tuple[np.ndarray, np.ndarray]:
+        """W0 (x, y) bounds of the table area seen by the camera (from the four image corners)."""
+        K = self.intrinsics
+        corners = np.array([[0, 0], [K.width - 1, 0], [0, K.height - 1], [K.width - 1, K.height - 1]], float)
+        d = np.column_stack([(corners[:, 0] - K.cx) / K.fx, (corners[:, 1] - K.cy) / K.fy, np.ones(4)])
+        n_c = self.g_w0c.R @ np.array([0.0, 0.0, 1.0])
+        q_c = self.g_w0c.apply(np.array([0.0, 0.0, self.hand.table_z_mm]))
+        t = (q_c @ n_c) / (d @ n_c)
+        P = self.g_w0c.inverse().apply(d * t[:, None])
+        return P[:, :2].min(axis=0), P[:, :2].max(axis=0)
+
+    def _clutter_layout(self, rng: np.random.Generator):
+        c = self.config
+        n_moving = c.n_clutter // 3
+        n_static = c.n_clutter - n_moving
+        lo, hi = self._table_region_w0()
+        lo, hi = lo + 20.0, hi - 20.0
+        static = dict(centre=rng.uniform(lo, hi, (n_static, 2)),
+                      axes=np.column_stack([rng.uniform(3.0, 7.0, n_static), rng.uniform(2.5, 5.5, n_static)]),
+                      angle=rng.uniform(0, np.pi, n_static),
+                      albedo=np.clip(MARKER_ALBEDO + rng.uniform(-0.05, 0.06, (n_static, 3)), 0, 1))
+        moving = dict(base=rng.uniform(lo + 60.0, hi - 60.0, (n_moving, 2)),
+                      amp=rng.uniform(40.0, 140.0, (n_moving, 2)),
+                      omega=2 * np.pi / rng.uniform(2.5, 7.0, (n_moving, 2)),
+                      phase=rng.uniform(0, 2 * np.pi, (n_moving, 2)),
+                      radius=rng.uniform(4.0, 6.0, n_moving),
+                      albedo=np.clip(MARKER_ALBEDO + rng.uniform(-0.05, 0.06, (n_moving, 3)), 0, 1))
+        return static, moving
+
+    def _setup_table(self, rng: np.random.Generator) -> None:
+        """A grained table top (light or dark wood, grey laminate, white board; never blue) with the
+        static clutter painted on."""
+        H, W = self.intrinsics.height, self.intrinsics.width
+        g_inv = self.g_w0c.inverse()
+
+        def noise(cells: int) -> np.ndarray:
+            low = rng.standard_normal((H // cells + 2, W // cells + 2)).astype(np.float32)
+            return cv2_resize(low, W, H)
+
+        base = TABLE_ALBEDOS[int(rng.integers(len(TABLE_ALBEDOS)))] * rng.uniform(0.92, 1.05)
+        static = self._static_clutter
+        table_z = self.hand.table_z_mm
+        clutter_id = np.full((H, W), -1, np.int32)
+
+        def albedo_fn(P: np.ndarray) -> np.ndarray:
+            q = g_inv.apply(P.reshape(-1, 3)).reshape(H, W, 3)
+            warp = 4.0 * noise(40) + 1.0 * noise(8)
+            grain = np.sin(2 * np.pi * (q[..., 1] + warp * 3.0) / 9.0)
+            shade_map = 1.0 + 0.07 * noise(60) + 0.05 * grain + 0.025 * noise(2)
+            alb = base[None, None, :] * shade_map[..., None]
+            for i in range(len(static["centre"])):       # a handful of blobs, each a full-image mask
+                rel = q[..., :2] - static["centre"][i]
+                ca, sa = math.cos(static["angle"][i]), math.sin(static["angle"][i])
+                x = (ca * rel[..., 0] + sa * rel[..., 1]) / static["axes"][i, 0]
+                y = (-sa * rel[..., 0] + ca * rel[..., 1]) / static["axes"][i, 1]
+                inside = x * x + y * y <= 1.0
+                alb[inside] = static["albedo"][i]
+                clutter_id[inside] = i
+            return np.clip(alb, 0.0, 1.0)
+
+        point = self.g_w0c.apply(np.array([0.0, 0.0, table_z]))
+        normal = self.g_w0c.R @ np.array([0.0, 0.0, 1.0])
+        self.renderer.set_table(point, normal, albedo_fn)
+        self._static_clutter_id = clutter_id
+
+    def _grasp_layout(self) -> dict:
+        """The grasped dowel (axis along W0 y, on two posts) and how much to raise the hand for it.
+
+        At the grasp, a circle fitted to the long fingers' markers in the W0 x–z plane
+        (centre c, radius ρ) gives the dowel: radius ρ − 2r − lift (the finger pads touch
+        it), axis at c. The hand is raised (``self._grasp_lift_mm``) so that no skin dips
+        below the table; two posts hold the dowel up from the table.
+        """
+        hand, s = self.hand, self.hand.scale
+        spec = MOTIONS[self.config.motion]
+        t_grasp = HOLD_S + (spec.grasp_s - HOLD_S) / self.config.speed
+        at = self._poses(np.array([t_grasp]))
+        idx = [CHAIN_MARKERS[f][k] for f in CHAIN_NAMES[1:] for k in range(4)]
+        P = self.g_w0c.inverse().apply(at.markers_cam_mm[0])
+        x, z = P[idx, 0], P[idx, 2]
+        A = np.column_stack([x, z, np.ones_like(x)])
+        sol = np.linalg.lstsq(A, x * x + z * z, rcond=None)[0]
+        xc, zc = sol[0] / 2.0, sol[1] / 2.0
+        rho = math.sqrt(max(sol[2] + xc * xc + zc * zc, 0.0))
+        skin = 2.0 * float(hand.radii_mm[1:, 1].mean()) + MARKER_LIFT_MM
+        radius = float(np.clip(rho - skin - 1.0, 12.0 * s, 45.0 * s))
+        lift_obj = hand.table_z_mm + radius - zc                       # dowel not below the table
+        lift_skin = hand.table_z_mm + 2.0 - (P[1:, 2].min() - skin)    # all skin above the table
+        self._grasp_lift_mm = max(lift_obj, lift_skin, 0.0)
+        y0, y1 = P[idx, 1].min() - 25.0 * s, P[idx, 1].max() + 25.0 * s
+        zc = zc + self._grasp_lift_mm
+        return dict(kind="object", a=np.array([xc, y0, zc]), b=np.array([xc, y1, zc]), radius=radius,
+                    albedo=OBJECT_ALBEDO, post_radius=POST_RADIUS_MM * s, table_z=hand.table_z_mm)
+
+    def _occluder_layout(self) -> dict:
+        """The grasped dowel (grasp) or a bar sweeping over the fingers mid-clip (other motions), W0."""
+        hand = self.hand
+        s = hand.scale
+        if self._grasped is not None:
+            return self._grasped
+        P0 = hand.calibration_points_w0()
+        pip = P0[[CHAIN_MARKERS[f][1] for f in CHAIN_NAMES[1:]]]
+        lo, hi = self._table_region_w0()
+        return dict(kind="bar", x=float(pip[:, 0].mean()), z=float(P0[:, 2].max() + 45.0 * s),
+                    y_from=float(hi[1] + 80.0), y_to=float(lo[1] - 80.0), length=170.0 * s,
+                    radius=12.0 * s, albedo=BAR_ALBEDO)
+
+    # -- per-frame primitives --------------------------------------------------------------------
+    def _primitives(self, k: int, pose: _Poses) -> tuple[Capsules, list[Slab], Discs]:
+        hand, g = self.hand, self.g_w0c
+        Rk = euler_zyx_to_matrix(pose.euler_rad[k])
+        M = g.R @ Rk                                       # hand (W0 at g = identity) → camera
+        t = g.R @ pose.T_w0_mm[k] + g.T_mm
+        Rf, pf = pose.frames_R[k], pose.frames_p[k]        # (5, 6, 3, 3), (5, 6, 3) in W0
+        c_idx = np.arange(5)[:, None]
+        start, end = pf[c_idx, _SEG[..., 0]], pf[c_idx, _SEG[..., 1]]          # (5, 3, 3)
+        axis = Rf[c_idx, _SEG[..., 2]][..., :, 2]                               # z axes (5, 3, 3)
+        direction = _unit(end - start)
+        palmar = _unit(np.cross(axis, direction))
+        # skin: each segment a capsule between points (r + lift) below its two markers' discs
+        n_marker = self._marker_normals(palmar, hand.palm_normal_w0)                # (21, 3) W0
+        chain_m = np.array([CHAIN_MARKERS[c] for c in CHAIN_NAMES])                  # (5, 4)
+        r = hand.radii_mm
+        A = start - (r + MARKER_LIFT_MM)[..., None] * n_marker[chain_m[:, :3]]
+        B = end - (r + MARKER_LIFT_MM)[..., None] * n_marker[chain_m[:, 1:]]
+        B[:, 2] += hand.fingertip_overhang_mm * direction[:, 2]
+        # knuckle bar across the long-finger MCPs (palm-rigid)
+        mcp = pf[1:, 0]
+        n_palm = hand.palm_normal_w0
+        kr = hand.knuckle_radius_mm
+        kA = mcp[:-1] - (kr + MARKER_LIFT_MM) * n_palm
+        kB = mcp[1:] - (kr + MARKER_LIFT_MM) * n_palm
+        # thenar eminence: TM → towards the palm centre (palm-rigid), under the TM marker
+        tm, imcp = pf[0, 0], pf[1, 0]
+        centre = (imcp + pf[2, 0]) / 2.0 * 0.55
+        r_th = THENAR_RADIUS_MM * hand.scale
+        tA = (tm - (r_th + MARKER_LIFT_MM) * n_palm)[None]
+        tB = (centre - (r_th + 10.0 * hand.scale) * n_palm)[None]
+        hand_A = np.vstack([A.reshape(-1, 3), kA, tA]) @ M.T + t
+        hand_B = np.vstack([B.reshape(-1, 3), kB, tB]) @ M.T + t
+        hand_r = np.concatenate([r.reshape(-1), np.full(len(kA), kr), [r_th]])
+        # forearm: an elliptic tapered tube (3 capsules); translates with the arm, turns with P/S only
+        c = hand.wrist_centre_w0_mm
+        el = math.radians(FOREARM_ELEVATION_DEG)
+        e = np.array([-math.cos(el), 0.0, math.sin(el)])
+        Rps = rot_x(pose.euler_rad[k, 2])
+        fr, sc = hand.forearm_radius_mm, hand.scale
+        drop = np.array([0.0, 0.0, -4.0 * sc])          # axis a little below the joint centre
+        stations = np.array([-6.0, 70.0, 160.0, 330.0]) * sc
+        radii = np.array([1.0, 1.08, 1.2]) * (fr + 4.0 * sc)
+        P = drop + stations[:, None] * e[None, :]
+        P = P @ Rps.T + c + pose.arm_mm[k]
+        fa, fb = g.apply(P[:-1]), g.apply(P[1:])
+        frr = list(radii)
+        lateral = g.R @ (Rps @ np.array([0.0, 1.0, 0.0]))
+        fsq = 1.0 / FOREARM_ASPECT
+        nh = len(hand_r) + len(frr)
+        sq = np.concatenate([np.ones(len(hand_r)), np.full(len(frr), fsq)])
+        sq_dir = np.vstack([np.tile([1.0, 0.0, 0.0], (len(hand_r), 1)), np.tile(lateral, (len(frr), 1))])
+        parts = [Capsules(np.vstack([hand_A, fa]), np.vstack([hand_B, fb]), np.concatenate([hand_r, frr]),
+                          np.tile(self.skin_albedo, (nh, 1)), np.full(nh, 0.10), sq_dir, sq)]
+        mv = self._moving_clutter
+        if len(mv["radius"]):
+            tk = pose.t_s[k]
+            xy = mv["base"] + mv["amp"] * np.sin(mv["omega"] * tk + mv["phase"])
+            centre = np.column_stack([xy, hand.table_z_mm + mv["radius"]])
+            cc = g.apply(centre)
+            parts.append(Capsules(cc, cc, mv["radius"], mv["albedo"], np.full(len(cc), 0.15)))
+        occ = self._occluder_caps(pose.t_s[k])
+        if occ is not None:
+            parts.append(occ)
+        caps = Capsules.concat(parts)
+        slab = Slab(hand.palm_polygon_w0_mm @ M.T + t, M @ n_palm, hand.palm_half_thickness_mm,
+                    self.skin_albedo, 0.10)
+        discs = Discs(pose.markers_cam_mm[k], n_marker @ M.T,
+                      MARKER_DIAMETER_MM / 2.0, self.marker_albedo, ~self._hidden[k])
+        return caps, [slab], discs
+
+    def _occluder_caps(self, t_s: float) -> Capsules | None:
+        occ = self._occluder
+        if occ is None:
+            return None
+        g = self.g_w0c
+        if occ["kind"] == "object":
+            a, b, pr = occ["a"], occ["b"], occ["post_radius"]
+            foot = np.array([0.0, 0.0, occ["table_z"] - occ["a"][2]])
+            A = g.apply(np.array([a, a, b]))
+            B = g.apply(np.array([b, a + foot, b + foot]))
+            return Capsules(A, B, np.array([occ["radius"], pr, pr]),
+                            np.array([occ["albedo"], POST_ALBEDO, POST_ALBEDO]), np.array([0.25, 0.1, 0.1]))
+        else:
+            T_total = max(self.t_s[-1], 1e-6)
+            tau = np.clip((t_s - 0.3 * T_total) / (0.4 * T_total), 0.0, 1.0)
+            y = occ["y_from"] + (occ["y_to"] - occ["y_from"]) * tau
+            a = np.array([occ["x"] - occ["length"] / 2, y, occ["z"]])
+            b = np.array([occ["x"] + occ["length"] / 2, y, occ["z"]])
+        return Capsules(g.apply(a)[None], g.apply(b)[None], np.array([occ["radius"]]),
+                        occ["albedo"][None], np.array([0.25]))
+
+    @staticmethod
+    def _marker_normals(palmar: np.ndarray, n_palm: np.ndarray) -> np.ndarray:
+        """Dorsal normals (21, 3) in W0 (g = identity): WRIST the palm normal; a chain base 2:1 between
+        the palm and its first segment; joints the bisector of their two segments; tips their last segment."""
+        dorsal = -palmar                                                    # (5, 3 segments, 3)
+        out = np.zeros((N_MARKERS, 3))
+        out[MARKER_INDEX["WRIST"]] = n_palm
+        for c, name in enumerate(CHAIN_NAMES):
+            m = CHAIN_MARKERS[name]
+            out[m[0]] = dorsal[c, 0] + 2.0 * n_palm
+            out[m[1]] = dorsal[c, 0] + dorsal[c, 1]
+            out[m[2]] = dorsal[c, 1] + dorsal[c, 2]
+            out[m[3]] = dorsal[c, 2]
+        return _unit(out)
+
+    # -- rendering -------------------------------------------------------------------------------
+    def render_clean(self, k: int):
+        """Noise-free render of frame k at its timestamp (:class:`~handtrack.synth.renderer.RenderResult`)."""
+        return self.renderer.render(*self._primitives(k, self.pose))
+
+    def frame(self, k: int) -> Frame:
+        """Render frame k with the sensor models and record its visibility truth.
+
+        With ``exposure_ms`` > 0 the colour is the mean of renders at the middles of the
+        exposure's three thirds (motion blur); depth and truth are those at the frame time."""
+        res = self.render_clean(k)
+        self._record_visibility(k, res)
+        colour = res.colour
+        if self._blur_poses:
+            colour = (colour + sum(self.renderer.render(*self._primitives(k, p)).colour
+                                   for p in self._blur_poses)) / (1 + len(self._blur_poses))
+        rng = np.random.default_rng([self.config.seed, 7, k])
+        rgb = self.sensor.rgb(colour, rng)
+        depth = self.sensor.depth(res.z_mm, rng)
+        return Frame(k, int(self.timestamp_us[k]), rgb, depth)
+
+    @property
+    def all_rendered(self) -> bool:
+        """Whether every frame's visibility truth has been recorded (by :meth:`frame`)."""
+        return bool(self._rendered.all())
+
+    def _record_visibility(self, k: int, res) -> None:
+        self._rendered[k] = True
+        vis = (self.truth.in_view[k] & ~self._hidden[k] & (res.disc_drawn_px >= MIN_VISIBLE_PX)
+               & (2 * res.disc_drawn_px >= res.disc_front_px))
+        self.truth.visible[k] = vis
+        # clutter blobs with >= MIN_VISIBLE_PX pixels on screen
+        n_static = len(self._static_clutter["centre"])
+        seen = self._static_clutter_id[(res.label == TABLE_LABEL) & (self._static_clutter_id >= 0)]
+        n_vis = int(np.sum(np.bincount(seen, minlength=n_static) >= MIN_VISIBLE_PX)) if n_static else 0
+        n_moving = len(self._moving_clutter["radius"])
+        if n_moving:
+            first = N_SKIN_CAPSULES
+            lab = res.label[(res.label >= first) & (res.label < first + n_moving)] - first
+            n_vis += int(np.sum(np.bincount(lab, minlength=n_moving) >= MIN_VISIBLE_PX))
+        self.truth.n_clutter_visible[k] = n_vis
+
+    def __iter__(self) -> Iterator[Frame]:
+        for k in range(self.truth.n_frames):
+            yield self.frame(k)
+
+
+def cv2_resize(img: np.ndarray, W: int, H: int) -> np.ndarray:
+    """Bicubic upsampling of a coarse noise grid to (H, W), unit standard deviation."""
+    import cv2
+    out = cv2.resize(img, (W, H), interpolation=cv2.INTER_CUBIC)
+    return out / max(float(out.std()), 1e-6)

@@ -1,0 +1,218 @@
+"""Rehabilitation movements as smooth functions of time: joint angles, wrist Euler angles, arm translation.
+
+Each motion is a cycle that starts and ends in the calibration posture (fingers
+extended, thumb adducted, wrist neutral), held still for ``HOLD_S`` first so
+frame 0 can calibrate. Between keyframes values follow the minimum-jerk profile
+``s(τ) = 10τ³ − 15τ⁴ + 6τ⁵`` (zero velocity and acceleration at every
+keyframe); fingers lag one another by a few tens of ms and MCP lags PIP, as in
+a natural fist. A clip longer than the cycle repeats it; ``speed`` scales time
+(except the first hold).
+
+Signs are the model's (§3, right hand); a left hand mirrors the abduction
+joints and the wrist's aa and ps.
+
+The wrist rotates about an anatomical joint centre ``c`` (W0, palm-side and
+proximal of the WRIST skin marker) while the forearm translates by ``a(t)``,
+so every hand point moves as ``p ↦ a + c + R (p − c)``; in the tracker's
+state convention ``g(t) = {R, T}`` that is ``T = a + c − R c``
+(:func:`wrist_translation_mm`): a pure wrist rotation moves the WRIST marker.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from handtrack.conventions import JOINT_INDEX, N_JOINTS
+from handtrack.kinematics import NAMED_POSES_DEG, mirror_angles
+from handtrack.rotations import euler_zyx_to_matrix
+from handtrack.synth.scene import CALIBRATION_POSE_DEG, MOTION_NAMES
+
+HOLD_S = 0.5
+
+
+def min_jerk(tau: np.ndarray) -> np.ndarray:
+    """``10τ³ − 15τ⁴ + 6τ⁵`` with τ clipped to [0, 1]."""
+    tau = np.clip(tau, 0.0, 1.0)
+    return tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
+
+
+@dataclass(frozen=True, eq=False)
+class Keyframes:
+    """Values ``(n, d)`` at increasing ``times_s (n,)``; minimum-jerk in between, held outside."""
+
+    times_s: np.ndarray
+    values: np.ndarray
+
+    def at(self, t_s: np.ndarray) -> np.ndarray:
+        """``t_s (N,)`` or ``(N, d)`` (per-column times, for lags) → ``(N, d)``."""
+        kt = np.asarray(self.times_s, float)
+        kv = np.asarray(self.values, float)
+        d = kv.shape[1]
+        t = np.asarray(t_s, float)
+        t = np.broadcast_to(t[:, None], (t.shape[0], d)) if t.ndim == 1 else t
+        i = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, len(kt) - 2)
+        t0, t1 = kt[i], kt[i + 1]
+        s = min_jerk((t - t0) / (t1 - t0))
+        cols = np.arange(d)[None, :]
+        return kv[i, cols] + s * (kv[i + 1, cols] - kv[i, cols])
+
+
+@dataclass(frozen=True, eq=False)
+class MotionSpec:
+    """One movement cycle: keyframed joint angles (deg), wrist Euler angles (deg) and arm translation (mm, W0).
+
+    ``lift`` adds smooth bumps ``sin²`` of height ``(3,)`` mm over ``[t0, t1]`` to the arm
+    translation (the hand rising during a reach). ``grasp_s``: when the hand holds the object.
+    """
+
+    name: str
+    period_s: float
+    theta: Keyframes
+    euler: Keyframes
+    arm: Keyframes
+    lift: tuple[tuple[float, float, tuple[float, float, float]], ...] = ()
+    grasp_s: float | None = None
+    description: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class MotionSample:
+    """A motion sampled at the frame times: ``t_s (N,)``, ``theta_rad (N, 17)``,
+    ``euler_rad (N, 3)`` (aa, fe, ps), ``arm_mm (N, 3)`` (forearm translation, W0)."""
+
+    t_s: np.ndarray
+    theta_rad: np.ndarray
+    euler_rad: np.ndarray
+    arm_mm: np.ndarray
+
+
+# Per-joint lag (s): index first, little last, thumb after the fingers (it closes over them); MCP lags PIP.
+_FINGER_LAG_S = {"thumb": 0.12, "index": 0.0, "middle": 0.03, "ring": 0.06, "little": 0.09}
+JOINT_LAG_S = np.array([_FINGER_LAG_S[n.split("_")[0]] + (0.05 if n.endswith("mcp_flex") else 0.0)
+                        for n in sorted(JOINT_INDEX, key=JOINT_INDEX.get)])
+
+
+def _pose(thumb: tuple[float, ...], fingers: dict[str, tuple[float, float, float]]) -> np.ndarray:
+    """A pose (deg) from the thumb's 5 angles and (abd, mcp, pip) per long finger."""
+    p = np.zeros(N_JOINTS)
+    p[0:5] = thumb
+    for f, (abd, mcp, pip) in fingers.items():
+        p[JOINT_INDEX[f"{f}_mcp_abd"]] = abd
+        p[JOINT_INDEX[f"{f}_mcp_flex"]] = mcp
+        p[JOINT_INDEX[f"{f}_pip_flex"]] = pip
+    return p
+
+
+CAL = CALIBRATION_POSE_DEG
+FIST = np.array(NAMED_POSES_DEG["fist"], dtype=float)
+OPEN = _pose((-5.0, -5.0, 0.0, 0.0, -5.0), {"index": (-4, -15, 0), "middle": (0, -15, 0),
+                                             "ring": (3, -15, 0), "little": (7, -15, 0)})
+SPREAD = _pose((30.0, 5.0, 0.0, 0.0, 0.0), {"index": (15, 0, 0), "middle": (3, 0, 0),
+                                             "ring": (-10, 0, 0), "little": (-20, 0, 0)})
+ADDUCT = _pose((-25.0, 0.0, 0.0, 5.0, 5.0), {"index": (-8, 3, 3), "middle": (0, 3, 3),
+                                              "ring": (6, 3, 3), "little": (12, 3, 3)})
+GRASP_OPEN = _pose((25.0, 25.0, 0.0, 0.0, 0.0), {"index": (8, -5, 0), "middle": (2, -5, 0),
+                                                  "ring": (-5, -5, 0), "little": (-10, -5, 0)})
+# cylindrical power grasp (a bottle) with thumb opposition
+GRASP = _pose((10.0, 45.0, 5.0, 25.0, 20.0), {"index": (-3, 35, 45), "middle": (0, 35, 45),
+                                               "ring": (2, 35, 45), "little": (5, 35, 45)})
+
+
+def _kf(times: list[float], values: list) -> Keyframes:
+    return Keyframes(np.array(times, float), np.array(values, float))
+
+
+def _still(period: float, value) -> Keyframes:
+    return _kf([0.0, period], [value, value])
+
+
+def _build() -> dict[str, MotionSpec]:
+    z3 = [0.0, 0.0, 0.0]
+    h = HOLD_S
+    specs = {}
+    t = [0.0, h, h + 1.2, h + 1.8, h + 2.8, h + 3.1, h + 3.8]
+    specs["flex_ext"] = MotionSpec(
+        "flex_ext", t[-1], _kf(t, [CAL, CAL, FIST, FIST, OPEN, OPEN, CAL]),
+        _still(t[-1], z3), _still(t[-1], z3),
+        description="finger flexion into a fist (thumb over the fingers), then extension past neutral")
+    t = [0.0, h, h + 1.0, h + 1.5, h + 2.5, h + 2.9, h + 3.7, h + 4.0]
+    specs["abd_add"] = MotionSpec(
+        "abd_add", t[-1], _kf(t, [CAL, CAL, SPREAD, SPREAD, ADDUCT, ADDUCT, CAL, CAL]),
+        _still(t[-1], z3), _still(t[-1], z3),
+        description="finger and thumb abduction (spread), then adduction (together)")
+    # wrist: flexion/extension, radial/ulnar deviation, pronation/supination (aa, fe, ps) deg
+    t = [0.0, h, h + 1.0, h + 2.0, h + 2.8, h + 3.5, h + 4.3, h + 5.0, h + 5.9, h + 6.9, h + 7.8, h + 8.3]
+    e = [z3, z3, [0, 45, 0], [0, -40, 0], z3, [15, 0, 0], [-25, 0, 0], z3, [0, 0, 50], [0, 0, -50], z3, z3]
+    specs["wrist"] = MotionSpec(
+        "wrist", t[-1], _still(t[-1], CAL), _kf(t, e), _still(t[-1], z3),
+        description="wrist flexion/extension, radial/ulnar deviation, pronation/supination")
+    # reach and grasp: reach forward while opening the hand, close around the object, hold, release, return
+    tt = [0.0, h, h + 0.8, h + 1.6, h + 2.3, h + 3.3, h + 3.9, h + 5.1, h + 5.6]
+    th = [CAL, CAL, GRASP_OPEN, GRASP_OPEN, GRASP, GRASP, GRASP_OPEN, CAL, CAL]
+    ta = [0.0, h, h + 1.6, h + 3.9, h + 5.4, h + 5.6]
+    arm = [z3, z3, [130.0, 0.0, 12.0], [130.0, 0.0, 12.0], z3, z3]
+    te = [0.0, h, h + 0.8, h + 1.6, h + 2.3, h + 3.9, h + 5.1, h + 5.6]
+    e = [z3, z3, [0, -12, 0], [0, -5, 0], z3, z3, [0, -8, 0], z3]
+    specs["grasp"] = MotionSpec(
+        "grasp", tt[-1], _kf(tt, th), _kf(te, e), _kf(ta, arm),
+        lift=((h, h + 1.6, (0.0, 0.0, 25.0)), (h + 3.9, h + 5.4, (0.0, 0.0, 25.0))),
+        grasp_s=h + 2.8,
+        description="reach forward opening the hand, cylindrical grasp with thumb opposition, release, return")
+    assert tuple(specs) == MOTION_NAMES
+    return specs
+
+
+MOTIONS: dict[str, MotionSpec] = _build()
+
+
+def default_seconds(name: str) -> float:
+    """One cycle of the motion, rounded up to 0.5 s."""
+    return float(np.ceil(MOTIONS[name].period_s * 2.0) / 2.0)
+
+
+def sample_motion(name: str, t_s: np.ndarray, *, speed: float = 1.0, handedness: str = "right",
+                  calibration_deg: np.ndarray | None = None) -> MotionSample:
+    """Evaluate motion ``name`` at clip times ``t_s (N,)``.
+
+    Motion time is ``t`` during the first ``HOLD_S`` (the calibration hold lasts
+    HOLD_S at any speed), then ``HOLD_S + speed (t − HOLD_S)``, modulo the period.
+
+    ``calibration_deg`` (17,) replaces :data:`CALIBRATION_POSE_DEG` in every
+    keyframe by adding the difference (right-hand signs; default: none).
+    """
+    if name not in MOTIONS:
+        raise KeyError(f"unknown motion {name!r}; known: {', '.join(MOTIONS)}")
+    spec = MOTIONS[name]
+    t = np.asarray(t_s, float)
+    # motion clock: the first HOLD_S of the clip is real time (calibration hold), then speed × time
+    clock = np.where(t < HOLD_S, t, HOLD_S + (t - HOLD_S) * speed)
+    tm = np.mod(clock, spec.period_s)
+    # lags shift each joint's clock back (before the wrap, so cycles join smoothly); the hold absorbs them
+    lag = JOINT_LAG_S[None, :] * min(1.0, speed)
+    tj = np.mod(np.clip(clock[:, None] - lag, 0.0, None), spec.period_s)
+    theta_deg = spec.theta.at(tj)
+    if calibration_deg is not None:
+        theta_deg = theta_deg + (np.asarray(calibration_deg, float) - CALIBRATION_POSE_DEG)
+    euler_deg = spec.euler.at(tm)
+    arm = spec.arm.at(tm)
+    for t0, t1, height in spec.lift:
+        tau = np.clip((tm - t0) / (t1 - t0), 0.0, 1.0)
+        arm = arm + np.sin(np.pi * tau)[:, None] ** 2 * np.asarray(height)[None, :]
+    if handedness == "left":
+        theta_deg = mirror_angles(theta_deg)
+        euler_deg = euler_deg * np.array([-1.0, 1.0, -1.0])
+        arm = arm * np.array([1.0, -1.0, 1.0])
+    return MotionSample(t, np.deg2rad(theta_deg), np.deg2rad(euler_deg), arm)
+
+
+def wrist_translation_mm(euler_rad: np.ndarray, arm_mm: np.ndarray, centre_w0_mm: np.ndarray) -> np.ndarray:
+    """Tracker-state translation ``T = a + c − R(euler) c`` (W0, mm): ``(N, 3), (N, 3), (3,)`` → ``(N, 3)``.
+
+    Hand points move as ``p ↦ R p + T`` = rotation about the joint centre ``c``
+    followed by the arm translation ``a``; T is the WRIST marker's displacement.
+    """
+    R = euler_zyx_to_matrix(np.asarray(euler_rad, float))
+    c = np.asarray(centre_w0_mm, float)
+    return np.asarray(arm_mm, float) + c - R @ c

@@ -1,0 +1,236 @@
+"""Scene and camera configuration of a synthetic recording, and the hand body built from the model.
+
+Frames (conventions §2): camera x right, y down, z forward, mm; W0 is the wrist
+frame of the calibration posture (origin WRIST, X distal along the middle
+metacarpal, Z dorsal = towards the camera, Y = Z × X). The scene is laid out in
+W0: the table is the plane ``z = table_z_mm`` (parallel to the palm plane, the
+hand resting on it), the camera looks down at it from ``camera.height_mm``.
+
+The hand's skin hangs BELOW its markers: the model's points are the markers
+themselves (§3), blue paper discs lying on the dorsal skin, so every phalanx is
+a capsule whose axis runs ``radius + MARKER_LIFT_MM`` palm-side of the line
+through its two markers. The wrist joint centre sits ``WRIST_CENTRE_W0_MM``
+(palm-side and proximal) from the WRIST skin marker; the hand rotates about it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivers.base import DEVICE_DEFAULT_FOV_RAD, Intrinsics
+from handtrack.conventions import JOINT_NAMES, N_JOINTS
+from handtrack.geometry import HandGeometry, RigidTransform
+from handtrack.kinematics import markers_in_w0, mirror_angles, synthetic_calibration_points
+
+MOTION_NAMES: tuple[str, ...] = ("flex_ext", "abd_add", "wrist", "grasp")
+
+# Blue paper disc markers: 9 mm diameter, lying 0.6 mm above the skin they are glued to.
+MARKER_DIAMETER_MM = 9.0
+MARKER_LIFT_MM = 0.6
+# Wrist joint centre relative to the WRIST skin marker, in W0 (mm, x proximal<0, z palm-side<0), hand scale 1.
+WRIST_CENTRE_W0_MM = np.array([-10.0, 0.0, -18.0])
+# Capsule radii (mm, hand scale 1) per chain and segment [proximal, middle, distal]; chain order of §3.
+FINGER_RADII_MM = np.array([
+    [10.5, 9.0, 8.5],   # thumb (metacarpal TM→MCP, proximal, distal phalanx)
+    [8.5, 8.0, 7.5],    # index
+    [8.7, 8.2, 7.6],    # middle
+    [8.2, 7.7, 7.2],    # ring
+    [7.4, 7.0, 6.6],    # little
+])
+FINGERTIP_OVERHANG_MM = 6.0     # the distal capsule reaches this far beyond the TIP (nail) marker
+PALM_HALF_THICKNESS_MM = 12.0   # rounded palm slab: half thickness = radius of its rim
+KNUCKLE_RADIUS_MM = 8.5
+FOREARM_RADIUS_MM = 17.0        # vertical semi-axis at the wrist (the forearm is elliptic, wider than thick)
+FOREARM_ELEVATION_DEG = 6.0     # the forearm rises towards the elbow
+
+# Calibration posture of the synthetic subject (deg, §3 order, right hand): fingers extended and
+# slightly flexed so they rest on the table, thumb adducted alongside the index (tm_abd < 0).
+CALIBRATION_POSE_DEG = np.array([
+    -15.0, 0.0, 0.0, 5.0, 5.0,      # thumb tm_abd, tm_flex, mcp_abd, mcp_flex, ip_flex
+    -4.0, 5.0, 5.0,                 # index abd, mcp, pip
+    0.0, 5.0, 5.0,                  # middle
+    3.0, 5.0, 5.0,                  # ring
+    7.0, 5.0, 5.0,                  # little
+])
+assert CALIBRATION_POSE_DEG.shape == (N_JOINTS,) == (len(JOINT_NAMES),)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """An Xtion-like sensor above the table.
+
+    ``hfov_rad``/``vfov_rad`` as OpenNI2 reports them for the colour stream;
+    ``height_mm`` camera centre above the table; ``tilt_deg`` the optical axis'
+    angle from the vertical (the camera leans back towards the patient);
+    ``projector_baseline_mm`` the IR projector's offset along camera +x (depth
+    shadow bands fall on the −x side of objects).
+    """
+
+    width: int = 640
+    height: int = 480
+    hfov_rad: float = DEVICE_DEFAULT_FOV_RAD["xtion_pro_live"][0]
+    vfov_rad: float = DEVICE_DEFAULT_FOV_RAD["xtion_pro_live"][1]
+    height_mm: float = 650.0
+    tilt_deg: float = 8.0
+    yaw_deg: float = 0.0
+    projector_baseline_mm: float = 75.0
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return Intrinsics.from_fov(self.width, self.height, self.hfov_rad, self.vfov_rad, source="recording")
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Everything that defines one synthetic clip (the CLI options, see ``handtrack synth --help``).
+
+    ``dropout``: long-run fraction of frames in which each marker is hidden (in
+    episodes of ~``dropout_episode_frames``); ``n_clutter``: blue blobs, two thirds
+    static paper bits on the table, one third moving balls; ``occluder``: a
+    cylinder (the grasped object for ``grasp``, a bar held above the fingers
+    otherwise); ``leave_view``: the hand drifts sideways until about half of it
+    is out of the image, and back; ``speed``: motion time-scale factor; ``exposure_ms``: colour
+    exposure time for motion blur (0 = none).
+    """
+
+    motion: str = "grasp"
+    seconds: float = 6.0
+    fps: float = 30.0
+    seed: int = 0
+    hand_scale: float = 1.0
+    handedness: str = "right"
+    speed: float = 1.0
+    n_clutter: int = 0
+    dropout: float = 0.0
+    dropout_episode_frames: float = 8.0
+    occluder: bool = False
+    leave_view: bool = False
+    exposure_ms: float = 0.0
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    depth_noise: bool = True
+    color_noise: bool = True
+
+    def __post_init__(self) -> None:
+        if self.motion not in MOTION_NAMES:
+            raise ValueError(f"motion: expected one of {', '.join(MOTION_NAMES)}, got {self.motion!r}")
+        if self.handedness not in ("right", "left"):
+            raise ValueError(f"handedness: expected 'right' or 'left', got {self.handedness!r}")
+        checks = [("seconds", self.seconds > 0), ("fps", self.fps > 0), ("speed", self.speed > 0),
+                  ("hand_scale", 0.5 <= self.hand_scale <= 1.6), ("dropout", 0.0 <= self.dropout < 1.0),
+                  ("n_clutter", self.n_clutter >= 0), ("exposure_ms", 0.0 <= self.exposure_ms <= 1000.0 / self.fps)]
+        for name, ok in checks:
+            if not ok:
+                raise ValueError(f"{name}: out of range ({getattr(self, name)!r})")
+
+    @property
+    def n_frames(self) -> int:
+        return max(1, int(round(self.seconds * self.fps)))
+
+
+@dataclass(frozen=True, eq=False)
+class HandBody:
+    """The synthetic subject: model geometry plus the skin dimensions the renderer needs (mm, W0).
+
+    ``calibration_deg (17,)`` the pose of frame 0; ``radii_mm (5, 3)`` capsule
+    radii; ``wrist_centre_w0_mm (3,)`` the wrist joint centre; ``palm_polygon_w0_mm
+    (m, 3)`` the inner polygon of the rounded palm slab (its mid-plane), with
+    ``palm_normal_w0 (3,)`` (dorsal) and ``palm_half_thickness_mm``;
+    ``table_z_mm`` the table plane in W0.
+    """
+
+    geometry: HandGeometry
+    calibration_deg: np.ndarray
+    scale: float
+    radii_mm: np.ndarray
+    wrist_centre_w0_mm: np.ndarray
+    palm_polygon_w0_mm: np.ndarray
+    palm_normal_w0: np.ndarray
+    palm_half_thickness_mm: float
+    knuckle_radius_mm: float
+    fingertip_overhang_mm: float
+    forearm_radius_mm: float
+    table_z_mm: float
+
+    @property
+    def handedness(self) -> str:
+        return self.geometry.handedness
+
+    def calibration_points_w0(self) -> np.ndarray:
+        """(21, 3) mm: the markers in W0 at frame 0."""
+        return markers_in_w0(self.geometry, np.deg2rad(self.calibration_deg)[None])[0]
+
+
+def make_hand(scale: float = 1.0, handedness: str = "right") -> HandBody:
+    """The synthetic subject of ``scale`` (1 = an average adult hand) and ``handedness``.
+
+    Palm markers and link lengths are :func:`handtrack.kinematics.synthetic_calibration_points`'
+    design; the frame-0 pose is :data:`CALIBRATION_POSE_DEG` (mirrored abduction for a left hand).
+    """
+    from handtrack.conventions import MARKER_INDEX
+
+    geometry = HandGeometry.from_points_w0(synthetic_calibration_points(scale, handedness), handedness)
+    calib = CALIBRATION_POSE_DEG.copy()
+    if handedness == "left":
+        calib = mirror_angles(calib)
+    side = 1.0 if handedness == "right" else -1.0
+    pts = markers_in_w0(geometry, np.deg2rad(calib)[None])[0]
+    palm_idx = [MARKER_INDEX[n] for n in ("WRIST", "INDEX_MCP", "MIDDLE_MCP", "RING_MCP", "LITTLE_MCP")]
+    palm = pts[palm_idx]
+    # dorsal palm surface: least-squares plane z = a + b x + c y through WRIST and the MCPs
+    A = np.column_stack([np.ones(len(palm)), palm[:, 0], palm[:, 1]])
+    a, b, c = np.linalg.lstsq(A, palm[:, 2], rcond=None)[0]
+    normal = np.array([-b, -c, 1.0]) / math.sqrt(b * b + c * c + 1.0)
+    half = PALM_HALF_THICKNESS_MM * scale
+    # inner polygon (mid-plane of the slab): wrist corners and points just proximal of the MCPs,
+    # kept away from THUMB_TM so the thenar capsule, not the palm, carries the TM marker.
+    xy = np.array([
+        [-4.0, 6.0 * side], [-4.0, -20.0 * side],
+    ]) * scale
+    mcps = palm[1:, :2] + np.array([-7.0, 0.0]) * scale
+    mcps[0, 1] -= 9.0 * scale * side        # index: inset towards the middle
+    mcps[-1, 1] += 6.0 * scale * side       # little: inset
+    poly2 = np.vstack([xy, mcps])
+    centre2 = poly2.mean(axis=0)
+    order = np.argsort(np.arctan2(poly2[:, 1] - centre2[1], poly2[:, 0] - centre2[0]))
+    poly2 = poly2[order]                     # counter-clockwise about +z
+    top_z = a + b * poly2[:, 0] + c * poly2[:, 1] - MARKER_LIFT_MM / normal[2]
+    poly3 = np.column_stack([poly2, top_z]) - half * normal
+    radii = FINGER_RADII_MM * scale
+    # the table touches the lowest skin point of the calibration posture
+    seg_bottom = pts[1:, 2] - 2.0 * np.repeat(radii.max(axis=1), 4) - MARKER_LIFT_MM
+    table_z = float(min(seg_bottom.min(), poly3[:, 2].min() - half)) - 0.5
+    return HandBody(
+        geometry=geometry, calibration_deg=calib, scale=float(scale), radii_mm=radii,
+        wrist_centre_w0_mm=WRIST_CENTRE_W0_MM * scale, palm_polygon_w0_mm=poly3,
+        palm_normal_w0=normal, palm_half_thickness_mm=half,
+        knuckle_radius_mm=KNUCKLE_RADIUS_MM * scale, fingertip_overhang_mm=FINGERTIP_OVERHANG_MM * scale,
+        forearm_radius_mm=FOREARM_RADIUS_MM * scale,
+        table_z_mm=table_z,
+    )
+
+
+def camera_pose(camera: CameraConfig, hand: HandBody, target_w0_mm: np.ndarray) -> RigidTransform:
+    """``g_w0c`` of a camera ``camera.height_mm`` above the table whose optical axis meets the
+    table at ``target_w0_mm`` (x, y; its z is ignored).
+
+    Untilted, the camera looks straight down (camera z = −Z of W0), the fingers
+    point up the image (camera y = −X) — the patient sits at the bottom edge.
+    ``tilt_deg`` rotates about camera x, ``yaw_deg`` about the table normal.
+    """
+    t, y = math.radians(camera.tilt_deg), math.radians(camera.yaw_deg)
+    # columns: camera axes expressed in W0
+    M = np.column_stack([-np.array([0.0, 1.0, 0.0]), -np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, -1.0])])
+    ct, st = math.cos(t), math.sin(t)
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, ct, -st], [0.0, st, ct]])
+    cy, sy = math.cos(y), math.sin(y)
+    Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    M = Rz @ M @ Rx
+    axis = M[:, 2]
+    target = np.array([target_w0_mm[0], target_w0_mm[1], hand.table_z_mm])
+    s = camera.height_mm / -axis[2]
+    centre = target - s * axis
+    R_w0c = M.T
+    return RigidTransform(R_w0c, -R_w0c @ centre)

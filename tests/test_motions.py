@@ -1,0 +1,101 @@
+"""Motions: start in the calibration posture, stay within the model's joint limits, move smoothly,
+and turn the wrist about its anatomical centre (so the WRIST marker moves)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from handtrack.conventions import JOINT_INDEX
+from handtrack.kinematics import joint_limits_deg
+from handtrack.rotations import euler_zyx_to_matrix, so3_log
+from handtrack.synth.motions import (
+    HOLD_S, MOTIONS, default_seconds, min_jerk, sample_motion, wrist_translation_mm,
+)
+from handtrack.synth.scene import CALIBRATION_POSE_DEG, WRIST_CENTRE_W0_MM, make_hand
+
+FPS = 30.0
+
+
+@pytest.mark.parametrize("name", list(MOTIONS))
+@pytest.mark.parametrize("handedness", ["right", "left"])
+def test_motion_within_joint_limits_and_starting_still_in_calibration_pose(name, handedness):
+    t = np.arange(0.0, 2 * default_seconds(name), 1 / FPS)
+    m = sample_motion(name, t, handedness=handedness)
+    deg = np.rad2deg(m.theta_rad)
+    lim = joint_limits_deg(handedness)
+    assert np.all(deg >= lim[:, 0] - 1e-9) and np.all(deg <= lim[:, 1] + 1e-9)
+    calib = CALIBRATION_POSE_DEG if handedness == "right" else make_hand(1.0, "left").calibration_deg
+    hold = t < HOLD_S
+    np.testing.assert_allclose(deg[hold], np.broadcast_to(calib, deg[hold].shape), atol=1e-9)
+    np.testing.assert_allclose(m.euler_rad[hold], 0.0, atol=1e-12)
+    np.testing.assert_allclose(m.arm_mm[hold], 0.0, atol=1e-12)
+    # the calibration posture: thumb adducted (tm_abd < 0 for a right hand), fingers extended
+    assert (calib[JOINT_INDEX["thumb_tm_abd"]] < 0) == (handedness == "right")
+    assert np.all(np.abs(calib[[6, 7, 9, 10, 12, 13, 15, 16]]) <= 10.0)
+    # something happens
+    assert np.ptp(deg, axis=0).max() > 20.0 or np.rad2deg(np.ptp(m.euler_rad, axis=0)).max() > 20.0
+
+
+@pytest.mark.parametrize("name", list(MOTIONS))
+def test_motion_is_smooth_and_cycles_back_to_the_start(name):
+    spec = MOTIONS[name]
+    t = np.arange(0.0, 3 * spec.period_s, 1 / 120.0)
+    m = sample_motion(name, t)
+    vel = np.diff(np.rad2deg(m.theta_rad), axis=0) * 120.0            # deg/s
+    acc = np.diff(vel, axis=0) * 120.0
+    assert np.abs(vel).max() < 400.0                                   # joints, deg/s
+    assert np.abs(acc).max() < 5000.0                                  # no jumps, even at the cycle wrap
+    arm_v = np.linalg.norm(np.diff(m.arm_mm, axis=0), axis=1) * 120.0
+    assert arm_v.max() < 600.0                                         # mm/s
+    # every joint (the lagging ones too) is back in the calibration pose early in the next cycle's hold
+    again = sample_motion(name, np.array([spec.period_s + 0.2, 2 * spec.period_s + 0.3]))
+    np.testing.assert_allclose(again.theta_rad, np.broadcast_to(m.theta_rad[0], (2, 17)), atol=1e-9)
+    np.testing.assert_allclose(again.euler_rad, 0.0, atol=1e-9)
+
+
+def test_flexion_couples_mcp_and_pip_and_the_grasp_opposes_the_thumb():
+    t = np.arange(0.0, default_seconds("flex_ext"), 1 / FPS)
+    deg = np.rad2deg(sample_motion("flex_ext", t).theta_rad)
+    for f in ("index", "middle", "ring", "little"):
+        mcp, pip = deg[:, JOINT_INDEX[f"{f}_mcp_flex"]], deg[:, JOINT_INDEX[f"{f}_pip_flex"]]
+        assert np.corrcoef(mcp, pip)[0, 1] > 0.9
+        assert mcp.max() > 70 and pip.max() > 80
+    g = np.rad2deg(sample_motion("grasp", np.arange(0.0, default_seconds("grasp"), 1 / FPS)).theta_rad)
+    assert g[:, JOINT_INDEX["thumb_tm_flex"]].max() >= 40.0          # opposition: out of the palm plane
+    assert g[:, JOINT_INDEX["thumb_tm_abd"]].max() >= 20.0
+
+
+def test_speed_scales_time_after_the_calibration_hold():
+    t = np.linspace(0, 2, 61)
+    fast = sample_motion("abd_add", t, speed=2.0)
+    slow = sample_motion("abd_add", np.where(t < HOLD_S, t, HOLD_S + 2 * (t - HOLD_S)), speed=1.0)
+    # same poses on the doubled clock, apart from the per-joint lags (not scaled down below speed 1)
+    np.testing.assert_allclose(fast.theta_rad, slow.theta_rad, atol=np.deg2rad(6.0))
+    np.testing.assert_allclose(fast.theta_rad[t < HOLD_S], fast.theta_rad[0:1].repeat((t < HOLD_S).sum(), 0))
+
+
+@settings(max_examples=40, deadline=None)
+@given(aa=st.floats(-40, 40), fe=st.floats(-60, 60), ps=st.floats(-80, 80),
+       arm=st.lists(st.floats(-200, 200), min_size=3, max_size=3))
+def test_wrist_rotates_about_its_joint_centre_not_the_marker(aa, fe, ps, arm):
+    e = np.deg2rad([[aa, fe, ps]])
+    a = np.array([arm])
+    T = wrist_translation_mm(e, a, WRIST_CENTRE_W0_MM)
+    R = euler_zyx_to_matrix(e)[0]
+    # the joint centre only follows the arm; the WRIST marker (W0 origin) moves to T
+    np.testing.assert_allclose(R @ WRIST_CENTRE_W0_MM + T[0], WRIST_CENTRE_W0_MM + a[0], atol=1e-9)
+    omega = so3_log(R)
+    angle = np.linalg.norm(omega)
+    axis = omega / angle if angle > 1e-12 else np.zeros(3)
+    c_perp = WRIST_CENTRE_W0_MM - (WRIST_CENTRE_W0_MM @ axis) * axis
+    expected = 2 * np.linalg.norm(c_perp) * np.sin(angle / 2)      # chord of the marker's arc about c
+    assert np.linalg.norm(T[0] - a[0]) == pytest.approx(expected, abs=1e-6)
+
+
+def test_min_jerk_profile():
+    tau = np.linspace(-0.5, 1.5, 201)
+    s = min_jerk(tau)
+    assert s[0] == 0 and s[-1] == 1 and np.all(np.diff(s) >= 0)
+    assert min_jerk(np.array([0.5]))[0] == pytest.approx(0.5)
