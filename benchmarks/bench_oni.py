@@ -1,14 +1,18 @@
 """The .oni format in pure Python: codec speed, reader throughput vs OpenNI2's player, file sizes.
 
-Usage: ``.venv/bin/python benchmarks/bench_oni.py [--frames N] [--repeat R] [--no-openni2]``
+Usage: ``.venv/bin/python benchmarks/bench_oni.py [--frames N] [--repeat R] [--no-openni2] [--codecs-only]``
 
 Tables printed:
 
-1. encode / decode milliseconds per 640x480 frame for each codec, on a smooth
-   scene (a hand-sized blob over a tilted wall with sensor-like noise) and on
-   uniform random data (the codecs' worst case); best of ``R``.
+1. encode / decode milliseconds per 640x480 frame for each codec (median of
+   ``R`` runs, wall clock; the machine may be shared, so compare medians), on
+   depth that is *smooth* (a tilted wall and a nearer blob, no noise),
+   *realistic* (the same with Gaussian sensor noise of 2.5 mm, a shadow band at
+   the blob's edge and 2 % dropout holes of zeros) and uniform *random* (the
+   codecs' worst case); colour smooth and random.
 2. file size per second of 30 fps 640x480 recording for each codec pair
-   (written by OniWriter from the smooth scene, moving).
+   (written by OniWriter from the moving scene below, and "noisy": 16zT depth
+   of the realistic scene above).
 3. replay throughput (colour + depth pairs into numpy, frames/s) of
    OniFileReader and of OpenNI2's player (``drivers.oni_replay.OniReplay``)
    on the same files.
@@ -50,22 +54,38 @@ def scene(k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     return rgb, np.clip(depth, 0, 9999).astype(np.uint16)
 
 
-def best_ms(fn, repeat: int) -> float:
-    best = float("inf")
+def depth_scene(kind: str, rng: np.random.Generator) -> np.ndarray:
+    """640x480 depth (mm): ``smooth``, ``realistic`` (noise 2.5 mm, edge shadow, holes) or ``random``."""
+    if kind == "random":
+        return rng.integers(0, 10001, (H, W), dtype=np.uint16)
+    y, x = np.mgrid[0:H, 0:W]
+    depth = 1300 + 0.6 * x - 0.2 * y
+    blob = (x - 300) ** 2 / 1.5 + (y - 260) ** 2 < 110 ** 2
+    depth = np.where(blob, 650 + 0.004 * ((x - 300) ** 2 + (y - 260) ** 2), depth)
+    if kind == "realistic":
+        depth = depth + rng.normal(0, 2.5, depth.shape)
+        depth[np.roll(blob, 10, axis=1) & ~blob] = 0      # shadow beside the near object
+        depth[rng.random(depth.shape) < 0.02] = 0         # dropouts
+        depth[:, :8] = 0
+    return np.clip(np.round(depth), 0, 10000).astype(np.uint16)
+
+
+def median_ms(fn, repeat: int) -> float:
+    times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best * 1e3
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) * 1e3
 
 
 def codec_table(repeat: int) -> None:
     rng = np.random.default_rng(0)
-    rgb_s, depth_s = scene(0, rng)
+    rgb_s, _ = scene(0, rng)
     rgb_r = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
-    depth_r = rng.integers(0, 10001, (H, W), dtype=np.uint16)
-    print(f"\nCodecs, {W}x{H} frame, best of {repeat} (ms)")
-    print(f"{'codec':<10}{'content':<9}{'encode ms':>11}{'decode ms':>11}{'bytes':>10}{'ratio':>8}")
+    depth = {kind: depth_scene(kind, rng) for kind in ("smooth", "realistic", "random")}
+    print(f"\nCodecs, {W}x{H} frame, median of {repeat} (ms)")
+    print(f"{'codec':<11}{'content':<11}{'encode ms':>11}{'decode ms':>11}{'bytes':>10}{'ratio':>8}")
     rows = [
         ("none", "depth", R.CODEC_NONE, lambda d: C.encode_depth(d, "none"), 1),
         ("16z", "depth", R.CODEC_16Z, lambda d: C.encode_depth(d, "16z"), 1),
@@ -74,11 +94,15 @@ def codec_table(repeat: int) -> None:
         ("jpeg q90", "colour", R.CODEC_JPEG, lambda c: C.encode_color(c, "jpeg", 90), 3),
     ]
     for name, what, cid, enc, ch in rows:
-        for label, img in (("smooth", depth_s if ch == 1 else rgb_s), ("random", depth_r if ch == 1 else rgb_r)):
+        images = list(depth.items()) if ch == 1 else [("smooth", rgb_s), ("random", rgb_r)]
+        for label, img in images:
             payload = enc(img)
-            e = best_ms(lambda: enc(img), repeat)
-            d = best_ms(lambda: C.decode_payload(payload, cid, W, H, ch), repeat)
-            print(f"{name + ' ' + what[:1]:<10}{label:<9}{e:>11.2f}{d:>11.2f}{len(payload):>10}"
+            decoded = C.decode_payload(payload, cid, W, H, ch)
+            if ch == 1 and not np.array_equal(decoded, img):
+                raise AssertionError(f"{name} does not round-trip {label} depth")
+            e = median_ms(lambda: enc(img), repeat)
+            d = median_ms(lambda: C.decode_payload(payload, cid, W, H, ch), repeat)
+            print(f"{name + ' ' + what[:1]:<11}{label:<11}{e:>11.2f}{d:>11.2f}{len(payload):>10}"
                   f"{img.nbytes / len(payload):>8.2f}")
 
 
@@ -93,6 +117,12 @@ def write_files(folder: Path, frames: int) -> dict[str, Path]:
             for k, (rgb, depth) in enumerate(data):
                 w.write(rgb, depth, 33333 * k)
         out[f"{dc}+{cc}"] = path
+    path = folder / "16zT_none_noisy.oni"                 # realistic sensor noise and holes
+    with OniWriter(path, width=W, height=H, hfov_rad=1.0145, vfov_rad=0.7898,
+                   depth_codec="16zT", color_codec="none") as w:
+        for k, (rgb, _) in enumerate(data):
+            w.write(rgb, depth_scene("realistic", rng), 33333 * k)
+    out["16zT+none noisy"] = path
     return out
 
 
@@ -113,15 +143,15 @@ def _read_all(source) -> int:
 
 
 def throughput_table(files: dict[str, Path], repeat: int, openni2: bool) -> None:
-    print(f"\nReplay throughput, {W}x{H} colour+depth pairs into numpy (frames/s, best of {repeat})")
-    print(f"{'codecs':<16}{'OniFileReader':>15}{'OpenNI2 player':>16}")
+    print(f"\nReplay throughput, {W}x{H} colour+depth pairs into numpy (frames/s, median of {repeat})")
+    print(f"{'codecs':<18}{'OniFileReader':>15}{'OpenNI2 player':>16}")
     for name, path in files.items():
         res = []
         for kind in ("python", "openni2"):
             if kind == "openni2" and not openni2:
                 res.append("skipped")
                 continue
-            best = float("inf")
+            times = []
             n = 0
             for _ in range(repeat):
                 with warnings.catch_warnings():
@@ -136,18 +166,22 @@ def throughput_table(files: dict[str, Path], repeat: int, openni2: bool) -> None
                         n = _read_all(src)
                     finally:
                         src.close()
-                    best = min(best, time.perf_counter() - t0)
-            res.append(f"{n / best:.1f}")
-        print(f"{name:<16}{res[0]:>15}{res[1]:>16}")
+                    times.append(time.perf_counter() - t0)
+            res.append(f"{n / float(np.median(times)):.1f}")
+        print(f"{name:<18}{res[0]:>15}{res[1]:>16}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=30)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=9)
     ap.add_argument("--no-openni2", action="store_true", help="skip OpenNI2's player")
+    ap.add_argument("--codecs-only", action="store_true", help="only the codec table")
     args = ap.parse_args()
     codec_table(args.repeat)
+    if args.codecs_only:
+        sys.stdout.flush()
+        os._exit(0)
     with tempfile.TemporaryDirectory() as tmp:
         files = write_files(Path(tmp), args.frames)
         size_table(files, args.frames)

@@ -1,22 +1,24 @@
-"""Payload codecs of ``.oni`` recordings, vectorised with numpy.
+"""Payload codecs of ``.oni`` recordings, vectorised with numpy (no per-pixel Python loops).
 
 16z (``16zP``) codes a row-major uint16 image as a difference stream. The
 first value is a little-endian u16; each next value ``v`` with ``d = prev - v``:
 
 * ``|d| <= 6``: a nibble ``d + 6``; two nibbles make a byte (high first).
   A byte ``0x66`` (two zero differences) is run-length coded: ``0xE0 + k``
-  stands for ``k`` such bytes (``k <= 15``).
+  stands for ``k`` such bytes (``k <= 15``; the player also accepts up to 30).
 * otherwise an escape: low nibble ``0xF`` of a half-filled byte, or a whole
   ``0xFF`` byte, then ``d + 192`` (one byte with the top bit set) when
   ``|d| <= 63``, else the value itself as big-endian u16 (top bit clear).
 * a half-filled last byte gets the low nibble ``0xD`` (nothing).
+
+The player keeps the running value in a u16, so every sum is modulo 2**16.
 
 16z with embedded tables (``16zT``, what OpenNI2's Recorder writes for depth):
 u16 ``N``, ``N`` u16 distinct values in increasing order, then the 16z stream
 of the indices into that table. JPEG colour is a baseline JFIF image (OpenCV).
 
 Decoders raise :class:`CodecError` for anything that is not a well-formed
-stream of exactly the expected number of values; they never loop per pixel.
+stream of exactly the expected number of values.
 """
 
 from __future__ import annotations
@@ -31,130 +33,216 @@ class CodecError(ValueError):
     """A payload does not decode to a frame of the expected size."""
 
 
+# --------------------------------------------------------------------------- 16z tables
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+def _compose(f: int, g: int) -> int:
+    """Code of ``f o g`` for maps {0,1,2} -> {0,1,2} coded as ``f(0) + 3 f(1) + 9 f(2)``."""
+    fx = [(f // 3 ** x) % 3 for x in range(3)]
+    gx = [(g // 3 ** x) % 3 for x in range(3)]
+    return sum(fx[gx[x]] * 3 ** x for x in range(3))
+
+
+# Token-start search. The state of byte position p is 0 (a token starts at p), 1 (p is the
+# last payload byte of an escape) or 2 (p is the first of two payload bytes). With c the
+# class of byte p (0 not an escape marker, 1 marker followed by a 1-byte payload, 2 marker
+# followed by a 2-byte payload): state(p+1) = T_c(state(p)), T_c = (c, 0, 1). Class 3 is a
+# virtual byte before the stream whose map is the constant 0 (the stream starts with a token).
+_TRANS = (9, 10, 11, 0)                                   # codes of T_0, T_1, T_2, constant 0
+_COMP = _frozen(np.array([[_compose(f, g) for g in range(27)] for f in range(27)], dtype=np.uint8))
+_NONCONST = np.ones(27, dtype=bool)
+_NONCONST[[0, 13, 26]] = False                            # the constant maps 0, 1, 2
+_NONCONST = _frozen(_NONCONST)
+_NONCONST_LUT = np.zeros(256, dtype=np.uint8)
+_NONCONST_LUT[:27] = _NONCONST
+_NONCONST_LUT = _frozen(_NONCONST_LUT)
+#: map over the last 4 bytes, indexed by ``64 c[p-1] + 16 c[p-2] + 4 c[p-3] + c[p-4]``
+_WINDOW4 = _frozen(np.array(
+    [_compose(_compose(_TRANS[a], _TRANS[b]), _compose(_TRANS[c], _TRANS[d]))
+     for a in range(4) for b in range(4) for c in range(4) for d in range(4)], dtype=np.uint8))
+
+# Per token byte: the values it makes in its two output slots (slot 0: the high nibble, a 0xFF
+# escape or a whole zero run; slot 1: the low nibble or a nibble byte's escape) and the nibble
+# differences, each table packing slot 0 in the low byte and slot 1 in the high byte of a u16;
+# escape values come from the payload.
+_BYTE = np.arange(256)
+_HI, _LO, _NIB = _BYTE >> 4, _BYTE & 0x0F, _BYTE < 0xE0
+_COUNTS = _frozen((np.where(_NIB | (_BYTE == 0xFF), 1, 2 * (_BYTE - 0xE0))
+                   | ((_NIB & (_LO != 0x0D)) << 8)).astype(np.uint16))
+_DELTAS = _frozen(((np.where(_NIB, 6 - _HI, 0) & 0xFF)
+                   | ((np.where(_NIB & (_LO != 0x0F) & (_LO != 0x0D), 6 - _LO, 0) & 0xFF) << 8)
+                   ).astype(np.uint16))
+
+
+def _lut(values: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """``table[values]`` for uint8 ``values`` and a 256-entry 8-bit table (OpenCV, no index copy)."""
+    return cv2.LUT(values, table).reshape(values.shape)
+
+
+def _token_starts(b: np.ndarray, b_next: np.ndarray) -> np.ndarray:
+    """Token-start mask of a 16z body (``b_next``: ``b`` shifted by one, zero-padded), or :class:`CodecError`.
+
+    The state maps T are composed over windows that double (4, 8, 16, ...) until each
+    position's map is constant (pointer doubling); only positions still undecided are
+    visited, so ordinary streams take a few passes and any stream at most log2(n).
+    """
+    n = b.size
+    mark = (b & 0x0F) == 0x0F                             # 0x?F below 0xE0, and 0xFF
+    mark &= b != 0xEF
+    cls = np.empty(n + 4, dtype=np.uint8)
+    cls[:4] = 3
+    np.add(mark.view(np.uint8), (mark & (b_next < 0x80)).view(np.uint8), out=cls[4:])
+    idx = cls[3:] << 6                                     # positions 0..n (n: end of stream)
+    idx |= cls[2:-1] << 4
+    idx |= cls[1:-2] << 2
+    idx |= cls[:-3]
+    g = _lut(idx, _WINDOW4)
+    todo = np.flatnonzero(_lut(g, _NONCONST_LUT).view(bool))
+    width = 4
+    while todo.size:                                      # at most log2(n) rounds
+        g[todo] = _COMP[g[todo], g[todo - width]]
+        width *= 2
+        todo = todo[_NONCONST[g[todo]]]
+    if g[n] != 0:
+        raise CodecError("16z stream ends inside an escape (truncated or corrupt)")
+    return g[:n] == 0
+
+
 # --------------------------------------------------------------------------- 16z
 
 
 def encode_16z(values: np.ndarray) -> bytes:
     """16z stream of a 1-D array of uint16 values (each < 32768)."""
-    v = np.ascontiguousarray(values, dtype=np.uint16).ravel().astype(np.int32)
+    v = np.ascontiguousarray(values, dtype=np.uint16).ravel()
     if v.size == 0:
         return b""
     if int(v.max()) >= 0x8000:
         raise CodecError(f"16z stores values below 32768 only (got {int(v.max())})")
     head = int(v[0]).to_bytes(2, "little")
-    d = v[:-1] - v[1:]                                  # prev - curr, per element 1..n-1
-    m = d.size
-    if m == 0:
+    if v.size == 1:
         return head
-    small = np.abs(d) <= 6
-    esc = ~small
-    large = np.abs(d) > 63
-    idx = np.arange(m)
-    last_esc = np.maximum.accumulate(np.where(esc, idx, -1))
-    prev_esc = np.concatenate(([-1], last_esc[:-1]))
-    even = ((idx - prev_esc - 1) & 1) == 0              # position parity within the nibble run
-    nbytes = np.where(small, even, even.astype(np.int64) + 1 + large)
-    start = 2 + np.concatenate(([0], np.cumsum(nbytes)[:-1]))
-    raw = np.zeros(2 + int(nbytes.sum()), dtype=np.uint8)
-    raw[:2] = np.frombuffer(head, np.uint8)
-    hi = small & even
-    raw[start[hi]] = ((d[hi] + 6) << 4).astype(np.uint8)
-    low = ~even                                         # fills the low nibble of element i-1's byte
-    low_small = low & small
-    raw[start[low_small] - 1] |= (d[low_small] + 6).astype(np.uint8)
-    low_esc = low & esc
-    raw[start[low_esc] - 1] |= np.uint8(0x0F)
-    if hi[-1]:
-        raw[start[-1]] |= np.uint8(0x0D)
-    full_esc = esc & even
-    raw[start[full_esc]] = 0xFF
-    pay = np.where(even, start + 1, start)              # first payload byte of an escape
-    med = esc & ~large
-    raw[pay[med]] = (d[med] + 192).astype(np.uint8)
-    cur = v[1:]
-    raw[pay[large]] = (cur[large] >> 8).astype(np.uint8)
-    raw[pay[large] + 1] = (cur[large] & 0xFF).astype(np.uint8)
-    # run-length code the complete 0x66 bytes (pairs of zero differences)
-    pair = np.zeros(m, dtype=bool)
-    pair[:-1] = hi[:-1] & low_small[1:] & (d[:-1] == 0) & (d[1:] == 0)
-    zpos = start[pair]
-    if zpos.size == 0:
-        return raw.tobytes()
-    t = np.arange(zpos.size)
-    new_run = np.concatenate(([True], zpos[1:] != zpos[:-1] + 1))
-    run_first = np.maximum.accumulate(np.where(new_run, t, 0))
-    run_id = np.cumsum(new_run) - 1
-    run_len = np.bincount(run_id)[run_id]
-    j = t - run_first
-    full, rest = run_len // 15, run_len % 15
-    keep_z = (j < full) | ((j == full) & (rest > 0))
-    raw[zpos] = np.where(j < full, 0xEF, 0xE0 + rest).astype(np.uint8)
-    keep = np.ones(raw.size, dtype=bool)
-    keep[zpos[~keep_z]] = False
-    return raw[keep].tobytes()
+    vi = v.view(np.int16)
+    d = vi[:-1] - vi[1:]                                  # prev - cur, exact for values < 2**15
+    u = (d + 6).view(np.uint16)
+    small = u <= 12
+    esc = np.flatnonzero(~small)
+    nib = u.astype(np.uint8)
+    nib |= (~small).view(np.uint8) * np.uint8(0x0F)       # an escape's marker nibble is 0xF
+    nib &= 0x0F
+    if esc.size:
+        # an escape after an even number of nibbles since the previous escape (an odd gap
+        # between their indices, the first counted from -1) is a whole 0xFF: two 0xF nibbles
+        odd = (esc & 1).astype(bool)
+        even = odd.copy()
+        even[1:] ^= odd[:-1]
+        even[0] = not odd[0]
+        esc_nibble = esc + np.cumsum(even)                 # index of its last 0xF nibble
+        repeat = np.ones(nib.size, dtype=np.uint8)
+        repeat[esc[even]] = 2
+        nib = np.repeat(nib, repeat)
+    if nib.size & 1:
+        nib = np.append(nib, np.uint8(0x0D))
+    body = nib[0::2] << 4
+    body |= nib[1::2]
+    nb = body.size
+    keep = None
+    is66 = body == 0x66                                   # two zero differences
+    if is66.any():
+        edge = np.diff(is66.view(np.int8), prepend=np.int8(0), append=np.int8(0))
+        first = np.flatnonzero(edge == 1)
+        stop = np.flatnonzero(edge == -1)
+        length = stop - first
+        n_codes = (length + 14) // 15                     # 0xEF per 15 bytes, 0xE0 + rest
+        body[is66] = 0xEF
+        rest = length % 15
+        body[first + n_codes - 1] = np.where(rest > 0, 0xE0 + rest, 0xEF)
+        cut = np.zeros(nb + 1, dtype=np.int32)             # +1 .. -1 over the bytes to drop
+        cut[first + n_codes] += 1
+        cut[stop] -= 1
+        keep = np.cumsum(cut[:nb], dtype=np.int32) == 0
+    if not esc.size:
+        return head + (body if keep is None else body[keep]).tobytes()
+    at = esc_nibble // 2                                  # the byte holding each escape marker
+    cur = v[1:][esc]
+    de = d[esc]
+    large = (de > 63) | (de < -63)
+    out = np.zeros((nb, 3), dtype=np.uint8)               # byte, then up to 2 payload bytes
+    take = np.zeros((nb, 3), dtype=bool)
+    out[:, 0] = body
+    take[:, 0] = True if keep is None else keep
+    out_flat, take_flat = out.reshape(-1), take.reshape(-1)
+    payload = 3 * at + 1
+    out_flat[payload] = np.where(large, cur >> 8, (de + 192).view(np.uint16)).astype(np.uint8)
+    take_flat[payload] = True
+    payload = payload[large] + 1
+    out_flat[payload] = (cur[large] & 0xFF).astype(np.uint8)
+    take_flat[payload] = True
+    return head + out[take].tobytes()
 
 
 def decode_16z(data: bytes | memoryview, n_values: int) -> np.ndarray:
-    """Exactly ``n_values`` uint16 values from a 16z stream, or :class:`CodecError`."""
+    """Exactly ``n_values`` uint16 values from a 16z stream, or :class:`CodecError`.
+
+    Token starts come from :func:`_token_starts`; each token gives two output slots
+    (value count and difference from lookup tables, escapes from their payload); one
+    cumulative sum over the slots, re-anchored at absolute escapes, gives the values and
+    ``np.repeat`` expands the slots (zero runs, empty slots) to the output.
+    """
     buf = np.frombuffer(data, dtype=np.uint8)
     if buf.size < 2:
         raise CodecError(f"16z stream of {buf.size} bytes is too short")
     first = int(buf[0]) | (int(buf[1]) << 8)
-    b = buf[2:]
-    n = b.size
+    n = buf.size - 2
     if n == 0:
         if n_values != 1:
             raise CodecError(f"16z stream holds 1 value, expected {n_values}")
         return np.array([first], dtype=np.uint16)
-    padded = np.concatenate((b, np.zeros(2, np.uint8)))
-    lo = b & 0x0F
-    marker = ((b < 0xE0) & (lo == 0x0F)) | (b == 0xFF)
-    length = np.where(marker, np.where(padded[1:n + 1] & 0x80, 2, 3), 1)
-    nxt = np.arange(n) + length
-    # positions that cannot be inside an escape are certain token starts
-    certain = np.ones(n, dtype=bool)
-    certain[1:] &= ~marker[:-1]
-    certain[2:] &= ~(marker[:-2] & (b[1:-1] < 0x80))
-    certain[0] = True
-    # follow the token chain from each certain start until it meets the next certain start
-    starts = certain.copy()
-    inside = nxt < n
-    heads = nxt[certain & inside & ~certain[np.where(inside, nxt, 0)]]
-    while heads.size:
-        starts[heads] = True
-        heads = nxt[heads]
-        heads = heads[heads < n]
-        heads = heads[~starts[heads]]
-    s = np.flatnonzero(starts)
-    if not (np.array_equal(nxt[s[:-1]], s[1:]) and nxt[s[-1]] == n):
-        raise CodecError("16z stream is not a valid token sequence (corrupt or truncated)")
-    c = b[s].astype(np.int32)
-    lo_s, hi_s = c & 0x0F, c >> 4
-    nib = c < 0xE0
-    ff = c == 0xFF
-    count = np.where(nib, np.where(lo_s == 0x0D, 1, 2), np.where(ff, 1, 2 * (c - 0xE0)))
-    total = 1 + int(count.sum())
+    padded = np.zeros(n + 2, dtype=np.uint8)              # two zero bytes after the end
+    padded[:n] = buf[2:]
+    b, b_next = padded[:n], padded[1:n + 1]
+    token = np.flatnonzero(_token_starts(b, b_next))
+    byte = np.take(b, token)
+    after = np.take(b_next, token)                        # first payload byte of an escape
+    n_slots = 2 * token.size + 2                          # slots 0, 1: the head value
+    count = np.empty(n_slots, dtype=np.uint8)
+    count[:2] = (1, 0)
+    count[2:] = _lut(byte, _COUNTS).view(np.uint8)
+    total = int(count.sum(dtype=np.int64))
     if total != n_values:
         raise CodecError(f"16z stream holds {total} values, expected {n_values}")
-    off = 1 + np.concatenate(([0], np.cumsum(count)[:-1]))
-    delta = np.zeros(total, dtype=np.int32)
-    delta[off[nib]] = 6 - hi_s[nib]
-    two = nib & (lo_s != 0x0F) & (lo_s != 0x0D)
-    delta[off[two] + 1] = 6 - lo_s[two]
-    is_esc = (nib & (lo_s == 0x0F)) | ff
-    ep = np.where(nib, off + 1, off)[is_esc]
-    b1 = padded[s[is_esc] + 1].astype(np.int32)
-    b2 = padded[s[is_esc] + 2].astype(np.int32)
-    med = (b1 & 0x80) != 0
-    delta[ep[med]] = 192 - b1[med]
-    is_abs = np.zeros(total, dtype=bool)
-    absval = np.zeros(total, dtype=np.int32)
-    is_abs[0], absval[0] = True, first
-    is_abs[ep[~med]] = True
-    absval[ep[~med]] = (b1[~med] << 8) | b2[~med]
-    cum = np.cumsum(delta, dtype=np.int32)                 # |sum| <= 192 * 1600 * 1200 < 2**31
-    anchor = np.maximum.accumulate(np.where(is_abs, np.arange(total, dtype=np.int32), 0))
-    return ((absval[anchor] + cum - cum[anchor]) & 0xFFFF).astype(np.uint16)
+    packed = _lut(byte, _DELTAS)                          # int8 deltas of slots 0 and 1
+    escape = (byte & 0x0F) == 0x0F
+    escape &= byte != 0xEF
+    one_byte = after >= 0x80                              # payload d + 192, else big-endian value
+    med = escape & one_byte
+    is_ff = byte == 0xFF
+    med_ff = med & is_ff
+    med ^= med_ff
+    med_delta = np.subtract(np.uint8(192), after, dtype=np.uint8).astype(np.uint16)
+    packed += med_delta * med_ff                          # 0xFF escape: slot 0
+    med_delta <<= 8
+    packed += med_delta * med                             # 0x?F escape: slot 1
+    wide = n >= 1 << 23                                   # |running sum| < 2**31 below this
+    flat = np.empty(n_slots, dtype=np.int64 if wide else np.int32)
+    flat[:2] = (first, 0)
+    flat[2:] = packed.view(np.int8)
+    escape &= ~one_byte
+    absolute = np.flatnonzero(escape)
+    if absolute.size:                                     # re-anchor: slot delta = value - sum so far
+        slot = 2 * absolute + 2
+        slot += ~is_ff[absolute]
+        value = np.take(after, absolute).astype(np.int32) << 8
+        value |= np.take(padded, np.take(token, absolute) + 2)
+        anchor = value - np.cumsum(flat, dtype=flat.dtype)[slot]
+        anchor[1:] -= anchor[:-1].copy()
+        flat[slot] = anchor
+    values = np.cumsum(flat, dtype=flat.dtype).astype(np.uint16)   # modulo 2**16, as the player
+    return np.repeat(values, count)
 
 
 def encode_16zt(values: np.ndarray, max_value: int) -> bytes:
@@ -167,10 +255,11 @@ def encode_16zt(values: np.ndarray, max_value: int) -> bytes:
     table = np.flatnonzero(present)
     rank = (np.cumsum(present) - 1).astype(np.uint16)
     head = np.array([table.size], dtype="<u2").tobytes() + table.astype("<u2").tobytes()
-    return head + encode_16z(rank[v])
+    return head + encode_16z(np.take(rank, v))
 
 
 def decode_16zt(data: bytes | memoryview, n_values: int) -> np.ndarray:
+    """Exactly ``n_values`` uint16 values from a 16zT stream, or :class:`CodecError`."""
     buf = np.frombuffer(data, dtype=np.uint8)
     if buf.size < 2:
         raise CodecError(f"16zT stream of {buf.size} bytes is too short")
@@ -182,7 +271,7 @@ def decode_16zt(data: bytes | memoryview, n_values: int) -> np.ndarray:
     index = decode_16z(buf[end:], n_values)
     if n_values and int(index.max()) >= n_table:
         raise CodecError(f"16zT index {int(index.max())} outside its {n_table}-entry table")
-    return table[index].astype(np.uint16)
+    return np.take(table, index).astype(np.uint16)
 
 
 # --------------------------------------------------------------------------- JPEG
