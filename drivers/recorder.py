@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 from drivers.errors import DriverError, RecordingError
+from drivers.fileio import publish
 from drivers.openni2_device import OpenNI2Device, STOP_SETTLE_S
 
 
@@ -101,14 +102,6 @@ def _stop_on_signals() -> Iterator[threading.Event]:
             signal.signal(sig, handler)
 
 
-def _chmod_default(path: Path) -> None:
-    """Give ``path`` the permissions a newly created file gets under the current umask."""
-    umask = os.umask(0)
-    os.umask(umask)
-    with contextlib.suppress(OSError):
-        os.chmod(path, 0o666 & ~umask)
-
-
 def _load_repair() -> Callable[[Path], list[str]] | None:
     try:
         from drivers.oni.repair import ensure_playable
@@ -153,11 +146,10 @@ def record_oni(path: str | os.PathLike[str], *, uri: str | None = None, duration
                 notes.append("drivers.oni.repair is not available: the file was not checked for repairs")
             else:
                 repairs = list(ensure_playable(tmp))
-        _chmod_default(tmp)  # rewriting through a private temp file can leave mode 0600
         counts = file_frame_counts(tmp)
         if verify:
             verify_playback(tmp, name=path)
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()

@@ -32,6 +32,7 @@ import numpy as np
 from handtrack.clinical import CLINICAL_NAMES, clinical_signs
 from handtrack.conventions import DIP_NAMES, EULER_NAMES, MARKER_NAMES
 from handtrack.errors import HandtrackError, OutputExistsError
+from drivers.fileio import publish
 from handtrack.trackio import TrackData, read_track
 
 FORMATS = ("csv", "c3d", "trc")
@@ -57,10 +58,7 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False) -> Iterat
     tmp = Path(tmp_name)
     try:
         yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600
-        os.replace(tmp, path)
+        publish(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
 

@@ -108,6 +108,7 @@ def ensure_playable(path: str | os.PathLike[str]) -> list[str]:
                         left -= len(chunk)
             out.flush()
             os.fsync(out.fileno())
+        os.chmod(tmp, os.stat(p).st_mode & 0o7777)  # keep the recording's own permissions
         os.replace(tmp, p)
     except OSError as exc:
         raise RecordingError(f"{p}: cannot rewrite the recording: {exc.strerror or exc}") from exc

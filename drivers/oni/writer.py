@@ -32,6 +32,7 @@ from typing import BinaryIO
 import numpy as np
 
 from drivers.errors import RecordingError
+from drivers.fileio import publish
 from drivers.oni import records as R
 from drivers.oni.codecs import COLOR_CODECS, DEPTH_CODECS, encode_color, encode_depth
 
@@ -194,7 +195,7 @@ class OniWriter:
             self._f.flush()
             os.fsync(self._f.fileno())
             self._f.close()
-            os.replace(self._tmp, self.path)
+            publish(self._tmp, self.path)
         except OSError as exc:
             self.abort()
             raise RecordingError(f"{self.path}: finishing the recording failed ({exc.strerror or exc}); "
