@@ -1,0 +1,608 @@
+"""Calibration: 21 labelled pixels of the first frame → the hand's geometry (conventions §2, §3, §5).
+
+Steps (:func:`calibrate_from_pixels`):
+
+1. robust depth per marker: median of the valid (non-zero) depth readings in a
+   ``(2w+1)²`` window around the labelled pixel (w = 2 px by default), refined
+   by the mean of the readings within 6 mm of that median;
+2. 3D points by the §2 pinhole model: ``X = (u − cx) Z / fx``, ``Y = (v − cy) Z / fy``;
+3. W0, g_w0c, chain base frames and link lengths (:meth:`HandGeometry.from_points`);
+4. the calibration frame's joint angles by least-squares IK with g(0) = identity;
+5. the detector's colour model learnt from the pixels around the markers;
+6. sanity checks → ``warnings`` (link lengths outside human ranges, markers out
+   of order along a chain or across the hand, thumb on the wrong side for the
+   handedness, a palm that is not roughly planar, a poor IK fit).
+
+The result is a :class:`Calibration`, saved as the versioned ``calibration.json``
+of §5 (:func:`save_calibration`, atomic) and loaded with full validation
+(:func:`load_calibration`, :class:`CalibrationError` naming the field).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from drivers.base import Frame, Intrinsics
+from handtrack import __version__
+from handtrack.conventions import (CHAIN_MARKERS, CHAIN_NAMES, LONG_FINGERS, MARKER_INDEX,
+                                   MARKER_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS)
+from handtrack.detector import ColorModel, default_area_limits_px, detect_markers
+from handtrack.errors import CalibrationError, InputFileError
+from handtrack.geometry import HandGeometry, RigidTransform
+
+FORMAT_NAME = "handtrack-calibration"
+FORMAT_VERSION = 1
+DEFAULT_DEPTH_WINDOW_PX = 2
+DEPTH_INLIER_MM = 6.0
+MOVING_SPREAD_MM = 4.0
+MARKER_DIAMETER_MM = 9.0       # blue paper markers (method.md)
+
+# Human ranges of marker-to-marker link lengths (mm), children to large adults:
+# [L_P, L_M, L_D] for the thumb (metacarpal, proximal, distal) and the long fingers.
+HUMAN_LINK_RANGE_MM: dict[str, tuple[tuple[float, float], ...]] = {
+    "thumb": ((20.0, 75.0), (15.0, 50.0), (10.0, 40.0)),
+    "long": ((15.0, 70.0), (10.0, 45.0), (8.0, 40.0)),
+}
+# Below / above these a link is not a hand at all: an error, not a warning.
+HARD_LINK_RANGE_MM = (3.0, 150.0)
+PALM_PLANE_TOLERANCE_MM = 15.0
+IK_RMS_WARN_MM = 6.0
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """Everything ``calibration.json`` holds (§5), as arrays.
+
+    ``pixels`` (21, 2) px (u, v); ``points_mm`` (21, 3) camera frame;
+    ``initial_angles_deg`` (17,) §3 order; ``detector`` the detector settings
+    (``color_model``: :meth:`ColorModel.to_dict`, ``min_area_px``,
+    ``max_area_px``); ``warnings`` the sanity-check messages.
+    """
+
+    image_size: tuple[int, int]
+    intrinsics: Intrinsics
+    source: str
+    frame_index: int
+    handedness: str
+    pixels: np.ndarray
+    points_mm: np.ndarray
+    g_w0c: RigidTransform
+    geometry: HandGeometry
+    initial_angles_deg: np.ndarray
+    detector: Mapping[str, Any]
+    warnings: tuple[str, ...] = ()
+    ik_rms_mm: float = float("nan")
+    depth_window_px: int = DEFAULT_DEPTH_WINDOW_PX
+    depth_frames: int = 1
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def color_model(self) -> ColorModel:
+        return ColorModel.from_dict(self.detector["color_model"], field_name="detector.color_model")
+
+    @property
+    def min_area_px(self) -> float:
+        return float(self.detector["min_area_px"])
+
+    @property
+    def max_area_px(self) -> float:
+        return float(self.detector["max_area_px"])
+
+    def to_dict(self) -> dict[str, Any]:
+        """The §5 JSON document (plain lists and numbers)."""
+        out = {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "handtrack_version": __version__,
+            "image_size": [int(self.image_size[0]), int(self.image_size[1])],
+            "intrinsics": {**self.intrinsics.to_dict(), "source": self.intrinsics.source},
+            "source": {"recording": self.source, "frame_index": int(self.frame_index)},
+            "handedness": self.handedness,
+            "markers": {"names": list(MARKER_NAMES), "pixels": np.asarray(self.pixels).tolist(),
+                        "points_mm": np.asarray(self.points_mm).tolist(),
+                        "depth_window_px": int(self.depth_window_px),
+                        "depth_frames": int(self.depth_frames)},
+            "g_w0c": self.g_w0c.to_dict(),
+            "chains": self.geometry.to_dict(),
+            "initial_angles_deg": np.asarray(self.initial_angles_deg).tolist(),
+            "ik_rms_mm": float(self.ik_rms_mm),
+            "detector": dict(self.detector),
+            "warnings": list(self.warnings),
+        }
+        out.update(self.extra)
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1) + "\n"
+
+
+# ---------------------------------------------------------------------------
+# Depth and 3D points
+
+
+def marker_depths_mm(depth_mm: np.ndarray, pixels_uv: np.ndarray, *,
+                     window_px: int = DEFAULT_DEPTH_WINDOW_PX, inlier_mm: float = DEPTH_INLIER_MM) -> np.ndarray:
+    """Robust depth at each pixel → (n,) mm, NaN where the window has no valid reading.
+
+    In the ``(2w+1)²`` window (clipped at the border) of ``depth_mm`` (H, W)
+    uint16, 0 = no reading: the median ``m`` of the valid readings, then the
+    mean of the readings within ``inlier_mm`` of ``m``. The median rejects a
+    background or neighbouring surface at a finger's edge; the trimmed mean
+    averages the sensor's quantisation steps to sub-millimetre depth.
+    """
+    depth = np.asarray(depth_mm)
+    h, w = depth.shape
+    pix = np.rint(np.asarray(pixels_uv, dtype=float)).astype(int).reshape(-1, 2)
+    off = np.arange(-window_px, window_px + 1)
+    du, dv = np.meshgrid(off, off)
+    u = pix[:, 0:1] + du.ravel()[None, :]
+    v = pix[:, 1:2] + dv.ravel()[None, :]
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    vals = depth[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)].astype(float)
+    vals[~inside | (vals <= 0)] = np.nan
+    out = np.full(len(pix), np.nan)
+    has = np.any(np.isfinite(vals), axis=1)
+    if np.any(has):
+        vh = vals[has]
+        med = np.nanmedian(vh, axis=1, keepdims=True)
+        near = np.abs(vh - med) <= inlier_mm
+        out[has] = np.sum(np.where(near, vh, 0.0), axis=1) / np.sum(near, axis=1)
+    return out
+
+
+def marker_depths_multi_mm(depths_mm: Sequence[np.ndarray], pixels_uv: np.ndarray, *,
+                           window_px: int = DEFAULT_DEPTH_WINDOW_PX,
+                           inlier_mm: float = DEPTH_INLIER_MM) -> tuple[np.ndarray, np.ndarray]:
+    """Robust depth over several depth images of a still hand → ((n,) mm, (n,) spread mm).
+
+    Per image :func:`marker_depths_mm`; then, per marker, the median over the
+    images that have a reading and the mean of those within ``inlier_mm`` of it
+    (averaging the sensor noise over time). ``spread`` is the standard
+    deviation of the per-image values (large when the hand moved); NaN where no
+    image has a reading.
+    """
+    per = np.stack([marker_depths_mm(d, pixels_uv, window_px=window_px, inlier_mm=inlier_mm)
+                    for d in depths_mm])                                      # (F, n)
+    out = np.full(per.shape[1], np.nan)
+    spread = np.full(per.shape[1], np.nan)
+    has = np.any(np.isfinite(per), axis=0)
+    if np.any(has):
+        ph = per[:, has]
+        med = np.nanmedian(ph, axis=0)
+        near = np.abs(ph - med) <= inlier_mm
+        out[has] = np.sum(np.where(near, ph, 0.0), axis=0) / np.sum(near, axis=0)
+        spread[has] = np.nanstd(ph, axis=0)
+    return out, spread
+
+
+def backproject(pixels_uv: np.ndarray, z_mm: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Camera-frame points (n, 3) mm: ``X = (u − cx) Z / fx``, ``Y = (v − cy) Z / fy``, ``Z = z``."""
+    pix = np.asarray(pixels_uv, dtype=float).reshape(-1, 2)
+    z = np.asarray(z_mm, dtype=float).reshape(-1)
+    x = (pix[:, 0] - intrinsics.cx) * z / intrinsics.fx
+    y = (pix[:, 1] - intrinsics.cy) * z / intrinsics.fy
+    return np.stack([x, y, z], axis=1)
+
+
+def infer_handedness(points_mm: np.ndarray) -> str:
+    """"right" when THUMB_TM lies on +Y of W0 (Y = Z × X, Z towards the camera), else "left".
+
+    In the palm-down calibration posture +Y of W0 points to the thumb's side of a
+    right hand (conventions §3: abduction towards +y0 is radial for a right hand).
+    """
+    from handtrack.geometry import w0_from_points
+    p = np.asarray(points_mm, dtype=float)
+    g = w0_from_points(p)
+    return "right" if g.inverse().apply(p[MARKER_INDEX["THUMB_TM"]])[1] > 0 else "left"
+
+
+def infer_handedness_from_pixels(frame: Frame, pixels: np.ndarray, intrinsics: Intrinsics) -> str:
+    """:func:`infer_handedness` on the labelled pixels' 3D points ("right" when depth is missing)."""
+    z = marker_depths_mm(frame.depth, pixels)
+    if not np.all(np.isfinite(z)):
+        return "right"
+    try:
+        return infer_handedness(backproject(pixels, z, intrinsics))
+    except CalibrationError:
+        return "right"
+
+
+# ---------------------------------------------------------------------------
+# Sanity checks
+
+
+def check_pixels(pixels_uv: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    """Validate (21, 2) labelled pixels (finite, inside the image, distinct); returns them as float."""
+    pix = np.asarray(pixels_uv, dtype=float)
+    if pix.shape != (N_MARKERS, 2):
+        raise CalibrationError(f"marker pixels: expected 21 (u, v) pairs, got shape {pix.shape}")
+    w, h = image_size
+    for i, (u, v) in enumerate(pix):
+        if not (math.isfinite(u) and math.isfinite(v)):
+            raise CalibrationError(f"marker {MARKER_NAMES[i]}: pixel is not a number")
+        if not (-0.5 <= u <= w - 0.5 and -0.5 <= v <= h - 0.5):
+            raise CalibrationError(f"marker {MARKER_NAMES[i]}: pixel ({u:.1f}, {v:.1f}) is outside "
+                                   f"the {w}x{h} image")
+    dist = np.linalg.norm(pix[:, None] - pix[None], axis=2) + np.eye(N_MARKERS) * 1e9
+    i, j = np.unravel_index(np.argmin(dist), dist.shape)
+    if dist[i, j] < 1.0:
+        raise CalibrationError(f"markers {MARKER_NAMES[min(i, j)]} and {MARKER_NAMES[max(i, j)]} "
+                               f"are labelled at the same place ({pix[i, 0]:.1f}, {pix[i, 1]:.1f})")
+    return pix
+
+
+def sanity_warnings(points_mm: np.ndarray, geometry: HandGeometry, g_w0c: RigidTransform,
+                    handedness: str) -> list[str]:
+    """Plain-language warnings about a calibration that does not look like a hand in the start posture."""
+    warn: list[str] = []
+    p_w0 = g_w0c.inverse().apply(points_mm)
+    # link lengths
+    for c, chain in enumerate(CHAIN_NAMES):
+        ranges = HUMAN_LINK_RANGE_MM["thumb" if chain == "thumb" else "long"]
+        idx = CHAIN_MARKERS[chain]
+        for k, (lo, hi) in enumerate(ranges):
+            L = geometry.link_lengths_mm[c, k]
+            if not lo <= L <= hi:
+                warn.append(f"{MARKER_NAMES[idx[k]]}–{MARKER_NAMES[idx[k + 1]]} is {L:.1f} mm, outside "
+                            f"the human range {lo:.0f}–{hi:.0f} mm: check these two markers")
+    # order along each chain: markers move away from the wrist in the start posture
+    for chain, idx in CHAIN_MARKERS.items():
+        r = np.linalg.norm(p_w0[list(idx)], axis=1)
+        for k in range(3):
+            if r[k + 1] <= r[k]:
+                warn.append(f"{MARKER_NAMES[idx[k + 1]]} is not farther from WRIST than "
+                            f"{MARKER_NAMES[idx[k]]}: markers out of order, or the finger is not extended")
+    # across the hand: +Y of W0 is radial (thumb side) for a right hand, ulnar for a left
+    sign = 1.0 if handedness == "right" else -1.0
+    mcp_y = sign * p_w0[[CHAIN_MARKERS[f][0] for f in LONG_FINGERS], 1]
+    if not np.all(np.diff(mcp_y) < 0):
+        warn.append("the MCP markers are not in the order INDEX, MIDDLE, RING, LITTLE across the hand "
+                    f"(for a {handedness} hand): check their labels")
+    if sign * p_w0[MARKER_INDEX["THUMB_TM"], 1] <= 0:
+        other = "left" if handedness == "right" else "right"
+        warn.append(f"THUMB_TM is on the little-finger side for a {handedness} hand: is this a {other} hand?")
+    # palm planarity
+    palm = p_w0[list(PALM_MARKERS)]
+    centred = palm - palm.mean(axis=0)
+    normal = np.linalg.svd(centred)[2][2]
+    dev = np.abs(centred @ normal)
+    if dev.max() > PALM_PLANE_TOLERANCE_MM:
+        worst = MARKER_NAMES[PALM_MARKERS[int(np.argmax(dev))]]
+        warn.append(f"the palm is not flat: {worst} is {dev.max():.0f} mm off the palm plane "
+                    f"(tolerance {PALM_PLANE_TOLERANCE_MM:.0f} mm); check its label and depth")
+    return warn
+
+
+def _check_hard_lengths(geometry: HandGeometry) -> None:
+    lo, hi = HARD_LINK_RANGE_MM
+    for c, chain in enumerate(CHAIN_NAMES):
+        idx = CHAIN_MARKERS[chain]
+        for k in range(3):
+            L = geometry.link_lengths_mm[c, k]
+            if not lo <= L <= hi:
+                raise CalibrationError(f"{MARKER_NAMES[idx[k]]}–{MARKER_NAMES[idx[k + 1]]} is {L:.1f} mm apart, "
+                                       f"which no hand has ({lo:.0f}–{hi:.0f} mm): check the labels and depth")
+
+
+# ---------------------------------------------------------------------------
+# Calibration
+
+
+def _markers_found(rgb: np.ndarray, pixels_uv: np.ndarray, model: ColorModel | None, lo: float, hi: float
+                   ) -> tuple[int, int, np.ndarray]:
+    """(labelled markers a model detects — a blob within 1.5 px —, other blobs, the markers' blob areas)."""
+    det = detect_markers(rgb, color_model=model, min_area_px=lo, max_area_px=hi)
+    if len(det) == 0:
+        return 0, 0, np.zeros(0)
+    d = np.linalg.norm(np.asarray(pixels_uv)[:, None] - det.centroids_px[None], axis=2)
+    near = d.min(axis=1) <= 1.5
+    return int(near.sum()), int(np.sum(d.min(axis=0) > 1.5)), det.areas_px[np.argmin(d, axis=1)[near]]
+
+
+def detector_settings(rgb: np.ndarray, pixels_uv: np.ndarray, marker_radius_px: float) -> dict[str, Any]:
+    """Colour model learnt at the markers, and blob-area limits from the markers' own areas.
+
+    The model is learnt from the pixels within 0.85 × the markers' apparent
+    radius (``marker_radius_px``, from their depth), which includes some
+    partly covered edge pixels so that shaded and blurred markers still match.
+    It is accepted when it finds at least 19 of the 21 labelled markers on the
+    calibration frame itself and at most 3 more other blobs than the built-in
+    blue prior does; otherwise smaller sampling radii are tried, and finally
+    the prior is kept (``color_model.source`` says which).
+    """
+    lo, hi = default_area_limits_px(rgb.shape[1])
+    prior = ColorModel()
+    _, prior_other, prior_areas = _markers_found(rgb, pixels_uv, prior, lo, hi)
+    chosen, areas, radius = prior, prior_areas, None
+    for r in (0.85 * marker_radius_px, 0.6 * marker_radius_px, 2.0):
+        try:
+            model = ColorModel.learn(rgb, pixels_uv, radius_px=max(1.5, r))
+        except CalibrationError:
+            continue
+        found, other, model_areas = _markers_found(rgb, pixels_uv, model, lo, hi)
+        if found >= N_MARKERS - 2 and other <= prior_other + 3:
+            chosen, areas, radius = model, model_areas, max(1.5, r)
+            break
+    marker_area = float(np.median(areas)) if len(areas) >= 10 else float("nan")
+    if math.isfinite(marker_area):
+        lo = max(2.0, min(lo, 0.2 * marker_area))
+        hi = max(hi, 5.0 * marker_area)
+    return {"color_model": chosen.to_dict(), "min_area_px": lo, "max_area_px": hi,
+            "marker_area_px": marker_area if math.isfinite(marker_area) else None,
+            "learn_radius_px": radius}
+
+
+def _marker_radius_px(z_mm: np.ndarray, intrinsics: Intrinsics) -> float:
+    """Apparent radius (px) of a MARKER_DIAMETER_MM disc at the markers' median depth."""
+    return float(intrinsics.fx * MARKER_DIAMETER_MM / 2.0 / np.median(z_mm))
+
+
+def calibrate_from_pixels(frame: Frame, pixels: np.ndarray, intrinsics: Intrinsics, *,
+                          handedness: str, source: str,
+                          depth_window_px: int = DEFAULT_DEPTH_WINDOW_PX,
+                          extra_depths: Sequence[np.ndarray] = ()) -> Calibration:
+    """Calibration from 21 labelled pixels (§1 order) of ``frame``.
+
+    ``extra_depths``: depth images of the frames that follow ``frame`` while
+    the hand holds still; marker depths are averaged over all of them
+    (:func:`marker_depths_multi_mm`), which reduces the sensor noise.
+
+    Raises :class:`CalibrationError` naming the marker(s) without depth, pixels
+    outside the image or coinciding, and links no hand has; softer problems
+    become ``Calibration.warnings``.
+    """
+    from handtrack.ik import solve_ik
+
+    if handedness not in ("right", "left"):
+        raise CalibrationError(f"handedness: expected 'right' or 'left', got {handedness!r}")
+    h, w = frame.depth.shape
+    pix = check_pixels(pixels, (w, h))
+    depths = [frame.depth, *extra_depths]
+    z, spread = marker_depths_multi_mm(depths, pix, window_px=depth_window_px)
+    missing = np.flatnonzero(~np.isfinite(z))
+    if len(missing):
+        where = ", ".join(f"{MARKER_NAMES[i]} at ({pix[i, 0]:.0f}, {pix[i, 1]:.0f})" for i in missing)
+        raise CalibrationError(f"no depth reading within {depth_window_px} px of marker "
+                               f"{where}: choose a frame where the depth camera sees every marker")
+    points = backproject(pix, z, intrinsics)
+    geometry, g_w0c = HandGeometry.from_points(points, handedness)
+    _check_hard_lengths(geometry)
+    warn = sanity_warnings(points, geometry, g_w0c, handedness)
+    moving = np.flatnonzero(spread > MOVING_SPREAD_MM)
+    if len(moving):
+        warn.append(f"the depth of {', '.join(MARKER_NAMES[i] for i in moving)} changed over the "
+                    f"{len(depths)} frames used for depth: was the hand still? (fewer depth frames help)")
+    ik = solve_ik(geometry, g_w0c, points, solve_wrist=False)
+    if ik.rms_mm > IK_RMS_WARN_MM:
+        warn.append(f"the hand model fits the calibration frame poorly (RMS {ik.rms_mm:.1f} mm): "
+                    "check the labels, or that the fingers are extended")
+    return Calibration(image_size=(int(w), int(h)), intrinsics=intrinsics, source=str(source),
+                       frame_index=int(frame.index), handedness=handedness, pixels=pix, points_mm=points,
+                       g_w0c=g_w0c, geometry=geometry,
+                       initial_angles_deg=np.degrees(np.asarray(ik.theta_rad, dtype=float)),
+                       detector=detector_settings(frame.rgb, pix, marker_radius_px=_marker_radius_px(z, intrinsics)),
+                       warnings=tuple(warn),
+                       ik_rms_mm=float(ik.rms_mm), depth_window_px=depth_window_px, depth_frames=len(depths))
+
+
+# ---------------------------------------------------------------------------
+# Files
+
+
+def _atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.chmod(tmp, 0o644)          # mkstemp makes it private; a calibration is an ordinary file
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def save_calibration(cal: Calibration, path: str | os.PathLike) -> None:
+    """Write ``calibration.json`` atomically (temp file, then rename)."""
+    _atomic_write_text(path, cal.to_json())
+
+
+def _number(value: Any, field: str, *, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise CalibrationError(f"{field}: expected a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise CalibrationError(f"{field}: must be positive, got {value!r}")
+    return float(value)
+
+
+def _array(value: Any, shape: tuple[int, ...], field: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{field}: expected numbers of shape {shape}") from None
+    if arr.shape != shape:
+        raise CalibrationError(f"{field}: expected shape {shape}, got {arr.shape}")
+    bad = np.argwhere(~np.isfinite(arr))
+    if len(bad):
+        raise CalibrationError(f"{field}{list(bad[0])}: not a finite number")
+    return arr
+
+
+def _get(data: Mapping[str, Any], key: str, parent: str = "") -> Any:
+    name = f"{parent}.{key}" if parent else key
+    if not isinstance(data, Mapping):
+        raise CalibrationError(f"{parent or 'document'}: expected an object")
+    if key not in data:
+        raise CalibrationError(f"{name}: missing")
+    return data[key]
+
+
+def calibration_from_dict(data: Any) -> Calibration:
+    """Validate a parsed §5 document; :class:`CalibrationError` names the first bad field."""
+    if not isinstance(data, Mapping):
+        raise CalibrationError("document: expected a JSON object")
+    if data.get("format") != FORMAT_NAME:
+        raise CalibrationError(f"format: expected {FORMAT_NAME!r}, got {data.get('format')!r} "
+                               "(not a handtrack calibration file)")
+    version = _get(data, "version")
+    if version != FORMAT_VERSION:
+        raise CalibrationError(f"version: {version!r} is not supported (this handtrack reads version "
+                               f"{FORMAT_VERSION})")
+    size = _get(data, "image_size")
+    if (not isinstance(size, list) or len(size) != 2
+            or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size)):
+        raise CalibrationError(f"image_size: expected [width, height] positive integers, got {size!r}")
+    intr = _get(data, "intrinsics")
+    fx, fy, cx, cy = (_number(_get(intr, k, "intrinsics"), f"intrinsics.{k}", positive=True)
+                      for k in ("fx", "fy", "cx", "cy"))
+    intrinsics = Intrinsics(width=size[0], height=size[1], fx=fx, fy=fy, cx=cx, cy=cy,
+                            source=str(intr.get("source", "calibration")))
+    src = _get(data, "source")
+    recording = _get(src, "recording", "source")
+    if not isinstance(recording, str):
+        raise CalibrationError(f"source.recording: expected a string, got {recording!r}")
+    frame_index = _get(src, "frame_index", "source")
+    if isinstance(frame_index, bool) or not isinstance(frame_index, int) or frame_index < 0:
+        raise CalibrationError(f"source.frame_index: expected a non-negative integer, got {frame_index!r}")
+    handedness = _get(data, "handedness")
+    if handedness not in ("right", "left"):
+        raise CalibrationError(f"handedness: expected 'right' or 'left', got {handedness!r}")
+    markers = _get(data, "markers")
+    names = _get(markers, "names", "markers")
+    if names != list(MARKER_NAMES):
+        raise CalibrationError("markers.names: expected the 21 marker names of conventions §1 in order")
+    pixels = _array(_get(markers, "pixels", "markers"), (N_MARKERS, 2), "markers.pixels")
+    points = _array(_get(markers, "points_mm", "markers"), (N_MARKERS, 3), "markers.points_mm")
+    if np.any(points[:, 2] <= 0):
+        i = int(np.argmax(points[:, 2] <= 0))
+        raise CalibrationError(f"markers.points_mm[{i}]: {MARKER_NAMES[i]} is not in front of the camera (z ≤ 0)")
+    g_w0c = RigidTransform.from_dict(_get(data, "g_w0c"), "g_w0c")
+    if not np.allclose(g_w0c.T_mm, points[0], atol=1e-3):
+        raise CalibrationError("g_w0c.T_mm: does not equal the WRIST point of markers.points_mm")
+    geometry = HandGeometry.from_dict(_get(data, "chains"), handedness)
+    angles = _array(_get(data, "initial_angles_deg"), (N_JOINTS,), "initial_angles_deg")
+    det = _get(data, "detector")
+    if not isinstance(det, Mapping):
+        raise CalibrationError("detector: expected an object")
+    ColorModel.from_dict(_get(det, "color_model", "detector"), field_name="detector.color_model")
+    lo = _number(_get(det, "min_area_px", "detector"), "detector.min_area_px", positive=True)
+    hi = _number(_get(det, "max_area_px", "detector"), "detector.max_area_px", positive=True)
+    if hi < lo:
+        raise CalibrationError("detector.max_area_px: smaller than detector.min_area_px")
+    warnings = data.get("warnings", [])
+    if not isinstance(warnings, list) or not all(isinstance(s, str) for s in warnings):
+        raise CalibrationError("warnings: expected a list of strings")
+    rms = data.get("ik_rms_mm", float("nan"))
+    if isinstance(rms, bool) or not isinstance(rms, (int, float)):
+        raise CalibrationError(f"ik_rms_mm: expected a number, got {rms!r}")
+    window = markers.get("depth_window_px", DEFAULT_DEPTH_WINDOW_PX)
+    if isinstance(window, bool) or not isinstance(window, int) or window < 0:
+        raise CalibrationError(f"markers.depth_window_px: expected a non-negative integer, got {window!r}")
+    n_depth = markers.get("depth_frames", 1)
+    if isinstance(n_depth, bool) or not isinstance(n_depth, int) or n_depth < 1:
+        raise CalibrationError(f"markers.depth_frames: expected a positive integer, got {n_depth!r}")
+    known = {"format", "version", "handtrack_version", "image_size", "intrinsics", "source", "handedness",
+             "markers", "g_w0c", "chains", "initial_angles_deg", "ik_rms_mm", "detector", "warnings"}
+    return Calibration(image_size=(size[0], size[1]), intrinsics=intrinsics, source=recording,
+                       frame_index=frame_index, handedness=handedness, pixels=pixels, points_mm=points,
+                       g_w0c=g_w0c, geometry=geometry, initial_angles_deg=angles, detector=dict(det),
+                       warnings=tuple(warnings), ik_rms_mm=float(rms), depth_window_px=window,
+                       depth_frames=n_depth,
+                       extra={k: v for k, v in data.items() if k not in known})
+
+
+def load_calibration(path: str | os.PathLike) -> Calibration:
+    """Read and validate ``calibration.json``; errors name the file and the offending field."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputFileError(f"{path}: calibration file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(f"{path}: cannot read the calibration file ({exc})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise CalibrationError(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    try:
+        return calibration_from_dict(data)
+    except CalibrationError as exc:
+        raise CalibrationError(f"{path}: {exc}") from None
+
+
+# ---------------------------------------------------------------------------
+# Points CSV (§5): header "marker,u,v", one row per marker, all 21.
+
+
+def parse_points_csv(text: str, *, name: str = "points file") -> np.ndarray:
+    """Parse the §5 points CSV text → (21, 2) px in §1 order; errors name the line/marker."""
+    rows = list(csv.reader(io.StringIO(text.lstrip("\ufeff"))))
+    rows = [(n, r) for n, r in enumerate(rows, start=1) if any(cell.strip() for cell in r)]
+    if not rows:
+        raise InputFileError(f"{name}: empty (expected the header 'marker,u,v' and 21 rows)")
+    line, header = rows[0]
+    if [c.strip().lower() for c in header] != ["marker", "u", "v"]:
+        raise InputFileError(f"{name}: line {line}: header must be 'marker,u,v', got {','.join(header)!r}")
+    out = np.full((N_MARKERS, 2), np.nan)
+    seen: dict[str, int] = {}
+    for line, row in rows[1:]:
+        if len(row) != 3:
+            raise InputFileError(f"{name}: line {line}: expected 3 columns marker,u,v, got {len(row)}")
+        marker = row[0].strip()
+        if marker not in MARKER_INDEX:
+            raise InputFileError(f"{name}: line {line}: unknown marker {marker!r} "
+                                 f"(names are {', '.join(MARKER_NAMES[:3])}, ... as in the docs)")
+        if marker in seen:
+            raise InputFileError(f"{name}: line {line}: marker {marker} given twice (first on line {seen[marker]})")
+        seen[marker] = line
+        try:
+            u, v = float(row[1]), float(row[2])
+        except ValueError:
+            raise InputFileError(f"{name}: line {line}: {marker}: u and v must be numbers, "
+                                 f"got {row[1].strip()!r}, {row[2].strip()!r}") from None
+        if not (math.isfinite(u) and math.isfinite(v)):
+            raise InputFileError(f"{name}: line {line}: {marker}: u and v must be finite numbers")
+        out[MARKER_INDEX[marker]] = (u, v)
+    missing = [MARKER_NAMES[i] for i in range(N_MARKERS) if MARKER_NAMES[i] not in seen]
+    if missing:
+        raise InputFileError(f"{name}: missing marker(s) {', '.join(missing)} (all 21 are needed)")
+    return out
+
+
+def read_points_csv(path: str | os.PathLike) -> np.ndarray:
+    """Read the §5 points CSV → (21, 2) px in §1 order."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputFileError(f"{path}: points file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(f"{path}: cannot read the points file ({exc})") from None
+    return parse_points_csv(text, name=str(path))
+
+
+def points_csv_text(pixels: np.ndarray) -> str:
+    pix = np.asarray(pixels, dtype=float)
+    if pix.shape != (N_MARKERS, 2):
+        raise ValueError(f"pixels must be (21, 2), got {pix.shape}")
+    # repr: the shortest text that reads back as the same float (clicks round-trip exactly)
+    lines = ["marker,u,v"] + [f"{n},{float(u)!r},{float(v)!r}" for n, (u, v) in zip(MARKER_NAMES, pix)]
+    return "\n".join(lines) + "\n"
+
+
+def write_points_csv(path: str | os.PathLike, pixels: np.ndarray) -> None:
+    """Write (21, 2) px as the §5 points CSV (atomically)."""
+    _atomic_write_text(path, points_csv_text(pixels))

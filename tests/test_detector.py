@@ -1,0 +1,185 @@
+"""Detector on synthetic frames drawn here: blue discs at known sub-pixel centres
+on a textured, noisy table-and-skin background (anti-aliased by 8×8 supersampling).
+
+``paint_scene`` is also used by the calibration tests to draw marker frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from handtrack.detector import ColorModel, Detections, default_area_limits_px, detect_markers
+from handtrack.errors import CalibrationError
+
+MARKER_RGB = (35.0, 70.0, 185.0)
+
+
+def textured_background(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
+    """A wood-like table with a skin-coloured band and low-frequency texture, float (H, W, 3)."""
+    import cv2
+    base = np.empty((h, w, 3))
+    base[:] = (150.0, 120.0, 90.0)
+    base[h // 4: 3 * h // 4, w // 5: 4 * w // 5] = (205.0, 160.0, 135.0)  # skin
+    low = cv2.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 6) * 120.0
+    return base + low[..., None] * np.array([1.0, 0.8, 0.6])
+
+
+def paint_discs(img: np.ndarray, centres_px: np.ndarray, radii_px: np.ndarray | float,
+                colour=MARKER_RGB, *, supersample: int = 8) -> np.ndarray:
+    """Blend discs of ``colour`` into float image ``img`` by exact-ish pixel coverage.
+
+    Pixel (u, v) covers [u-½, u+½]×[v-½, v+½] (pixel centres at integers, §2).
+    """
+    out = img.copy()
+    centres = np.asarray(centres_px, dtype=float).reshape(-1, 2)
+    radii = np.broadcast_to(np.asarray(radii_px, dtype=float), (len(centres),))
+    offs = (np.arange(supersample) + 0.5) / supersample - 0.5
+    h, w = out.shape[:2]
+    for (cu, cv), r in zip(centres, radii):
+        u0, u1 = int(np.floor(cu - r - 1)), int(np.ceil(cu + r + 1))
+        v0, v1 = int(np.floor(cv - r - 1)), int(np.ceil(cv + r + 1))
+        u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, w - 1), min(v1, h - 1)
+        if u1 < u0 or v1 < v0:
+            continue
+        uu = np.arange(u0, u1 + 1)[None, :, None, None] + offs[None, None, None, :]
+        vv = np.arange(v0, v1 + 1)[:, None, None, None] + offs[None, None, :, None]
+        cover = (((uu - cu) ** 2 + (vv - cv) ** 2) <= r * r).mean(axis=(2, 3))
+        patch = out[v0:v1 + 1, u0:u1 + 1]
+        out[v0:v1 + 1, u0:u1 + 1] = patch * (1 - cover[..., None]) + np.asarray(colour) * cover[..., None]
+    return out
+
+
+def finish(img: np.ndarray, rng: np.random.Generator, noise: float = 3.0) -> np.ndarray:
+    return np.clip(np.rint(img + rng.normal(0, noise, img.shape)), 0, 255).astype(np.uint8)
+
+
+def paint_scene(centres_px, radii_px=5.0, *, h=480, w=640, seed=0, clutter_px=None) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = paint_discs(textured_background(h, w, rng), centres_px, radii_px)
+    if clutter_px is not None:
+        img = paint_discs(img, clutter_px, 5.5, colour=(40.0, 60.0, 170.0))
+    return finish(img, rng)
+
+
+def random_centres(n: int, rng: np.random.Generator, h=480, w=640, min_sep=30.0) -> np.ndarray:
+    pts = []
+    while len(pts) < n:
+        p = rng.uniform([20, 20], [w - 20, h - 20])
+        if all(np.hypot(*(p - q)) > min_sep for q in pts):
+            pts.append(p)
+    return np.array(pts)
+
+
+def match(found: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Distance from each true centre to the nearest detection (px)."""
+    if len(found) == 0:
+        return np.full(len(truth), np.inf)
+    return np.linalg.norm(truth[:, None, :] - found[None, :, :], axis=2).min(axis=1)
+
+
+def test_discs_found_within_half_pixel():
+    rng = np.random.default_rng(1)
+    centres = random_centres(21, rng)
+    radii = rng.uniform(4.0, 7.0, len(centres))
+    det = detect_markers(paint_scene(centres, radii, seed=2))
+    assert len(det) == 21
+    err = match(det.centroids_px, centres)
+    assert err.max() < 0.5, err
+    # areas close to the discs' (π r²)
+    order = np.argmin(np.linalg.norm(centres[:, None] - det.centroids_px[None], axis=2), axis=1)
+    np.testing.assert_allclose(det.areas_px[order], np.pi * radii ** 2, rtol=0.35)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.floats(30, 600), st.floats(30, 450), st.floats(3.8, 7.0), st.integers(0, 10_000))
+def test_single_disc_subpixel(cu, cv, r, seed):
+    det = detect_markers(paint_scene([[cu, cv]], r, seed=seed))
+    assert len(det) == 1
+    assert np.hypot(*(det.centroids_px[0] - (cu, cv))) < 0.5
+
+
+def test_clutter_is_reported_not_dropped():
+    rng = np.random.default_rng(5)
+    allc = random_centres(26, rng)
+    markers, clutter = allc[:21], allc[21:]
+    det = detect_markers(paint_scene(markers, 5.0, clutter_px=clutter, seed=3))
+    assert len(det) == 26
+    assert match(det.centroids_px, clutter).max() < 0.6
+
+
+def test_empty_and_blank_images_give_fixed_shape_result():
+    for img in (np.zeros((480, 640, 3), np.uint8), paint_scene(np.zeros((0, 2)), seed=4)):
+        det = detect_markers(img)
+        assert isinstance(det, Detections)
+        assert det.centroids_px.shape == (0, 2) and det.areas_px.shape == (0,) and len(det) == 0
+
+
+def test_area_and_shape_limits():
+    rng = np.random.default_rng(7)
+    img = textured_background(480, 640, rng)
+    img = paint_discs(img, [[100.5, 100.25]], 5.0)       # marker
+    img = paint_discs(img, [[300, 200]], 40.0)            # big blue thing (a shirt)
+    img = paint_discs(img, [[500, 400]], 1.0)             # speck
+    img[300:303, 50:150] = MARKER_RGB                      # thin blue line (cable)
+    det = detect_markers(finish(img, rng))
+    assert len(det) == 1 and np.hypot(*(det.centroids_px[0] - (100.5, 100.25))) < 0.5
+    lo, hi = default_area_limits_px(320)
+    assert lo < default_area_limits_px(640)[0] and hi == pytest.approx(default_area_limits_px(640)[1] / 4)
+
+
+def test_learnt_model_adapts_to_dim_cyan_light():
+    """Under a dim, greenish light the blue prior misses markers; the model
+    learnt from the labelled markers finds them all again."""
+    rng = np.random.default_rng(11)
+    centres = random_centres(21, rng)
+    dim = (25.0, 75.0, 70.0)  # blue paper under a dim greenish lamp
+    img = finish(paint_discs(textured_background(480, 640, rng) * 0.45, centres, 5.5, colour=dim), rng)
+    assert len(detect_markers(img)) < 21
+    model = ColorModel.learn(img, centres)
+    det = detect_markers(img, color_model=model)
+    assert len(det) == 21 and match(det.centroids_px, centres).max() < 0.5
+    again = ColorModel.from_dict(model.to_dict())
+    assert again == model
+    np.testing.assert_array_equal(again.score(img), model.score(img))
+
+
+def test_color_model_validation_names_field():
+    d = ColorModel().to_dict()
+    d["d_max"] = "x"
+    with pytest.raises(CalibrationError, match="color_model.d_max"):
+        ColorModel.from_dict(d)
+    with pytest.raises(CalibrationError, match="mean_rg"):
+        ColorModel.from_dict({**ColorModel().to_dict(), "mean_rg": [1]})
+
+
+def test_bad_image_rejected():
+    with pytest.raises(ValueError):
+        detect_markers(np.zeros((10, 10), np.uint8))
+
+
+def test_rendered_frames_unoccluded_markers_within_half_pixel():
+    """Frames of H4's renderer (handtrack.synth): every marker whose disc is fully drawn
+    (not partly hidden) and not touching another blob is found within 0.5 px; the
+    visible clutter blobs are reported as extra blobs."""
+    from handtrack.synth.clip import SyntheticClip
+    from handtrack.synth.scene import SceneConfig
+
+    checked = 0
+    for motion, seed, frames in (("flex_ext", 1, (0, 30)), ("grasp", 2, (0, 45)), ("abd_add", 3, (40,))):
+        clip = SyntheticClip(SceneConfig(motion=motion, seconds=2.0, seed=seed, n_clutter=6))
+        for k in frames:
+            res = clip.render_clean(k)
+            frame = clip.frame(k)
+            truth = clip.truth.pixels[k]
+            det = detect_markers(frame.rgb)
+            full = clip.truth.visible[k] & (res.disc_drawn_px >= 0.97 * res.disc_front_px)
+            others = np.linalg.norm(truth[:, None] - truth[None], axis=2) + np.eye(21) * 1e9
+            isolated = others[:, clip.truth.visible[k]].min(axis=1) > 16.0
+            sel = full & isolated
+            err = match(det.centroids_px, truth[sel])
+            assert err.max() < 0.5, (motion, k, err)
+            checked += int(sel.sum())
+            assert len(det) >= int(full.sum()) + int(clip.truth.n_clutter_visible[k]) - 2
+    assert checked >= 60
