@@ -1,0 +1,220 @@
+"""Tracker accuracy against ground truth on synthetic recordings (prints tables).
+
+For every motion, clean and hard (clutter 8, dropout 15 %, occluder, faster
+motion; more variants with --full: leaving the view, small and large hands),
+the clip is rendered by ``handtrack.synth`` (colour + depth with sensor noise),
+the detector runs once, the calibration comes from the true pixels of frame 0
+(as ``calibrate --points points.csv``), and these trackers run side by side:
+
+    joint      joint (Hungarian) association, 2D + depth, filter  [the default]
+    map        the paper's per-measurement MAP rule, 2D + depth
+    nn         nearest-neighbour association, 2D + depth
+    2d         joint association, 2D only (the paper's measurement model)
+    smooth     the default followed by the unscented RTS smoother
+    ik         per-frame least-squares IK on the blobs with the TRUE association
+               (3D from the depth image): the floor the measurements allow
+
+Joint errors are split by observability: a joint is observable in a frame when
+the marker at the distal end of the link it moves is visible (truth). Columns:
+mean / worst per-joint RMSE (observable, deg), mean RMSE unobservable (deg)
+and, for reference, holding the last observable true value through the
+unobservable frames; wrist position RMSE (mm), wrist Euler RMSE (deg) over
+frames where at least three palm markers are visible; ROM
+error over observable frames (deg), association precision / recall, share of
+frames tracked (status ok).
+
+    .venv/bin/python benchmarks/bench_tracker_accuracy.py [--seconds 4] [--full] [--motions flex_ext,wrist]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from drivers.base import Frame  # noqa: E402
+from handtrack.association import AssociationConfig  # noqa: E402
+from handtrack.calibration import backproject, calibrate_from_pixels  # noqa: E402
+from handtrack.conventions import SLICE_EULER, SLICE_THETA, SLICE_T  # noqa: E402
+from handtrack.detector import detect_markers  # noqa: E402
+from handtrack.hand_filter import HandFilterConfig, sample_depth  # noqa: E402
+from handtrack.ik import solve_ik  # noqa: E402
+from handtrack.synth.clip import SyntheticClip  # noqa: E402
+from handtrack.synth.scene import MOTION_NAMES, SceneConfig  # noqa: E402
+from handtrack.tracker import STATUS_OK, Tracker, TrackerConfig  # noqa: E402
+
+# Marker at the distal end of the link each joint moves (conventions §3).
+DISTAL_MARKER = np.array([2, 2, 3, 3, 4, 6, 6, 7, 10, 10, 11, 14, 14, 15, 18, 18, 19])
+MATCH_PX = 3.0
+
+
+@dataclass
+class Clip:
+    name: str
+    frames: list
+    truth: object
+    cal: object
+    dets: list
+    true_labels: list       # per frame (M,) 0 clutter / j+1 by nearest true pixel of a visible marker
+
+
+def render(motion: str, variant: str, seconds: float, seed: int) -> Clip:
+    kw = dict(motion=motion, seconds=seconds, seed=seed)
+    if variant == "hard":
+        kw.update(n_clutter=8, dropout=0.15, occluder=True, speed=1.5)
+    elif variant == "leave":
+        kw.update(leave_view=True)
+    elif variant == "small":
+        kw.update(hand_scale=0.8)
+    elif variant == "large":
+        kw.update(hand_scale=1.25)
+    elif variant == "fast":
+        kw.update(speed=2.0)
+    clip = SyntheticClip(SceneConfig(**kw))
+    frames = list(clip)
+    tr = clip.truth
+    f0 = frames[0]
+    cal = calibrate_from_pixels(Frame(0, f0.timestamp_us, f0.rgb, f0.depth), tr.pixels[0], clip.intrinsics,
+                                handedness="right", source=f"synth:{motion}:{variant}")
+    cm = cal.color_model
+    dets = [detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
+            for f in frames]
+    labels = []
+    for k, d in enumerate(dets):
+        lab = np.zeros(len(d), np.int64)
+        if len(d):
+            dist = np.linalg.norm(d.centroids_px[:, None] - tr.pixels[k][None], axis=2)
+            dist[:, ~tr.visible[k]] = np.inf
+            j = np.argmin(dist, axis=1)
+            ok = dist[np.arange(len(d)), j] <= MATCH_PX
+            lab[ok] = j[ok] + 1
+        labels.append(lab)
+    return Clip(f"{motion}/{variant}", frames, tr, cal, dets, labels)
+
+
+def run_tracker(clip: Clip, config: TrackerConfig, smooth: bool = False):
+    t = Tracker.from_calibration(clip.cal, config)
+    est = [t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, frame_index=k)
+           for k, (d, f) in enumerate(zip(clip.dets, clip.frames))]
+    xs = np.array([e.x for e in est])
+    if smooth:
+        xs, _ = t.smoothed_states()
+    labels = [e.labels for e in est]
+    ok = np.array([e.status == STATUS_OK for e in est])
+    return xs, labels, ok
+
+
+def run_ik(clip: Clip):
+    """Per-frame IK on the blobs with the true association (3D from the depth image)."""
+    cal = clip.cal
+    n = len(clip.frames)
+    xs = np.zeros((n, 26))
+    theta = np.deg2rad(cal.initial_angles_deg)
+    T, e = np.zeros(3), np.zeros(3)
+    for k, (d, lab, f) in enumerate(zip(clip.dets, clip.true_labels, clip.frames)):
+        pts = np.full((21, 3), np.nan)
+        idx = np.flatnonzero(lab > 0)
+        if len(idx):
+            uv = d.centroids_px[idx]
+            z = sample_depth(f.depth, uv)
+            pts[lab[idx] - 1] = backproject(uv, z, cal.intrinsics)
+        try:
+            r = solve_ik(cal.geometry, cal.g_w0c, pts, theta0_rad=theta, T0_mm=T, euler0_rad=e)
+            theta, T, e = r.theta_rad, r.T_mm, r.euler_rad
+        except Exception:  # too few points: hold the last solution
+            pass
+        xs[k, SLICE_THETA], xs[k, SLICE_T], xs[k, SLICE_EULER] = theta, T, e
+    return xs, clip.true_labels, np.ones(n, bool)
+
+
+def metrics(clip: Clip, xs: np.ndarray, labels, ok) -> dict[str, float]:
+    tr = clip.truth
+    est = np.rad2deg(xs[:, SLICE_THETA])
+    truth = np.rad2deg(tr.theta_rad)
+    obs = tr.visible[:, DISTAL_MARKER]                      # (N, 17)
+    err2 = (est - truth) ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rmse_obs = np.sqrt(np.where(obs, err2, 0).sum(0) / obs.sum(0))
+        rmse_un = np.sqrt(np.where(~obs, err2, 0).sum(0) / (~obs).sum(0))
+        # hold the last observable true value through unobservable frames
+        hold = truth.copy()
+        for k in range(1, len(truth)):
+            hold[k] = np.where(obs[k], truth[k], hold[k - 1])
+        rmse_hold = np.sqrt(np.where(~obs, (hold - truth) ** 2, 0).sum(0) / (~obs).sum(0))
+        rom_err = []
+        for j in range(17):
+            if obs[:, j].sum() >= 2:
+                a, b = est[obs[:, j], j], truth[obs[:, j], j]
+                rom_err.append(abs((a.max() - a.min()) - (b.max() - b.min())))
+    g = clip.cal.g_w0c
+    palm_seen = tr.visible[:, [0, 1, 5, 9, 13, 17]].sum(axis=1) >= 3   # wrist pose observable
+    pos = xs[:, SLICE_T] @ g.R.T + g.T_mm
+    pos_err = np.sqrt(((pos - tr.markers_cam_mm[:, 0]) ** 2).sum(1)[palm_seen].mean())
+    eul = np.rad2deg(xs[:, SLICE_EULER] - tr.euler_rad)
+    eul = ((eul + 180) % 360 - 180)[palm_seen]
+    tp = fp = n_true = 0
+    for lab, tl in zip(labels, clip.true_labels):
+        tp += np.sum((lab > 0) & (lab == tl))
+        fp += np.sum((lab > 0) & (lab != tl))
+        n_true += np.sum(tl > 0)
+    return dict(mean=np.nanmean(rmse_obs), worst=np.nanmax(rmse_obs), unobs=np.nanmean(rmse_un),
+                hold=np.nanmean(rmse_hold), wrist_mm=pos_err, euler=np.sqrt((eul ** 2).mean()),
+                rom=float(np.mean(rom_err)) if rom_err else np.nan, prec=tp / max(tp + fp, 1),
+                rec=tp / max(n_true, 1), tracked=float(np.mean(ok)), unobs_share=float((~obs).mean()))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=4.0)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--motions", default=",".join(MOTION_NAMES))
+    ap.add_argument("--variants", default="clean,hard")
+    ap.add_argument("--full", action="store_true", help="also: leave (hand leaves the view), small, large, fast")
+    args = ap.parse_args()
+    variants = args.variants.split(",") + (["leave", "small", "large", "fast"] if args.full else [])
+    base = TrackerConfig(keep_history=True)
+    trackers = {
+        "joint": lambda c: run_tracker(c, base),
+        "map": lambda c: run_tracker(c, TrackerConfig(association=AssociationConfig(method="map"))),
+        "nn": lambda c: run_tracker(c, TrackerConfig(association=AssociationConfig(method="nn"))),
+        "2d": lambda c: run_tracker(c, TrackerConfig(filter=HandFilterConfig(use_depth=False))),
+        "smooth": lambda c: run_tracker(c, base, smooth=True),
+        "ik": run_ik,
+    }
+    cols = ("mean", "worst", "unobs", "hold", "wrist_mm", "euler", "rom", "prec", "rec", "tracked")
+    rows = []
+    for motion in args.motions.split(","):
+        for variant in variants:
+            t0 = time.perf_counter()
+            clip = render(motion, variant, args.seconds, args.seed)
+            print(f"# {clip.name}: {len(clip.frames)} frames rendered in {time.perf_counter() - t0:.1f} s, "
+                  f"{np.mean([len(d) for d in clip.dets]):.1f} blobs/frame, "
+                  f"{clip.truth.visible.sum(1).mean():.1f} markers visible/frame", file=sys.stderr)
+            for name, fn in trackers.items():
+                m = metrics(clip, *fn(clip))
+                rows.append((clip.name, name, m))
+    head = f"{'clip':<16} {'tracker':<7} " + " ".join(f"{c:>8}" for c in cols)
+    print("Joint RMSE (deg) on observable joint-frames: mean / worst joint; unobs = mean RMSE where the")
+    print("joint is not observable, hold = holding the last observable true value there; wrist_mm = WRIST")
+    print("position RMSE, euler = wrist Euler RMSE (deg), both over frames with >= 3 palm markers visible; rom = ROM error over observable frames (deg);")
+    print("prec/rec = association precision/recall; tracked = share of frames with status ok.")
+    print(head)
+    print("-" * len(head))
+    for name, tracker, m in rows:
+        print(f"{name:<16} {tracker:<7} " + " ".join(f"{m[c]:8.3f}" if c in ("prec", "rec", "tracked")
+                                                    else f"{m[c]:8.2f}" for c in cols))
+    for tracker in trackers:
+        ms = [m for _, t, m in rows if t == tracker]
+        print(f"{'ALL':<16} {tracker:<7} " + " ".join(
+            f"{np.nanmean([m[c] for m in ms]):8.3f}" if c in ("prec", "rec", "tracked")
+            else f"{np.nanmean([m[c] for m in ms]):8.2f}" for c in cols))
+
+
+if __name__ == "__main__":
+    main()

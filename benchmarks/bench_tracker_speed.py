@@ -1,0 +1,166 @@
+"""Tracker speed (prints a table): one core, the same synthetic clip for every row.
+
+Rows:
+    tracker           association + augmented UKF per frame, blobs detected beforehand
+    detector+tracker  blob detection + association + UKF per frame
+    filterpy          the same hand model and associations run through filterpy's
+                      UnscentedKalmanFilter (per-sigma-point fx/hx calls, additive noise)
+    replay only       reading the .oni (colour JPEG + depth decoding), no processing
+    track --replay    the whole command end to end (subprocess, includes start-up)
+
+    .venv/bin/python benchmarks/bench_tracker_speed.py [--seconds 3] [--repeat 5]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")  # one core
+
+import argparse  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from drivers.base import Frame  # noqa: E402
+from handtrack.calibration import calibrate_from_pixels, save_calibration  # noqa: E402
+from handtrack.conventions import STATE_DIM  # noqa: E402
+from handtrack.detector import detect_markers  # noqa: E402
+from handtrack.hand_filter import state_mean, state_residual  # noqa: E402
+from handtrack.kinematics import project  # noqa: E402
+from handtrack.synth.clip import SyntheticClip  # noqa: E402
+from handtrack.synth.scene import SceneConfig  # noqa: E402
+from handtrack.tracker import Tracker, TrackerConfig  # noqa: E402
+
+
+def time_tracker(cal, dets, frames, repeat: int, with_detector: bool) -> tuple[float, list]:
+    cm = cal.color_model
+    best = np.inf
+    labels_out = []
+    for _ in range(repeat):
+        t = Tracker.from_calibration(cal, TrackerConfig())
+        labels_out = []
+        t0 = time.perf_counter()
+        for d, f in zip(dets, frames):
+            if with_detector:
+                d = detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
+            e = t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us)
+            labels_out.append((e.labels, d.centroids_px))
+        best = min(best, time.perf_counter() - t0)
+    return len(frames) / best, labels_out
+
+
+def time_filterpy(cal, labels, frames, repeat: int) -> float:
+    """The same state, process model and 2D measurement model with filterpy's UKF (fx/hx per sigma point)."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    t = Tracker.from_calibration(cal, TrackerConfig())
+    hf = t.filter
+    cfg = hf.config
+    dt = 1.0 / 30.0
+
+    def fx(x, dt):
+        return hf._fx(x[None, :], np.zeros((1, 3)), dt)[0]
+
+    def hx(x, idx):
+        P3 = hf.markers_camera_mm(x[None, :])[0, idx]
+        return project(P3, cal.intrinsics).reshape(-1)
+
+    def mean_fn(sigmas, Wm):
+        return state_mean(np.asarray(sigmas), np.asarray(Wm))
+
+    def resid(a, b):
+        return state_residual(np.asarray(a)[None, :], np.asarray(b))[0]
+
+    best = np.inf
+    for _ in range(repeat):
+        ukf = UnscentedKalmanFilter(STATE_DIM, 42, dt, hx=hx, fx=fx,
+                                    points=MerweScaledSigmaPoints(STATE_DIM, cfg.alpha, cfg.beta, cfg.kappa,
+                                                                  subtract=resid),
+                                    x_mean_fn=mean_fn, residual_x=resid)
+        ukf.x = hf.x.copy()
+        ukf.P = hf.initial_covariance()
+        q = np.zeros(STATE_DIM)
+        q[3:6] = (cfg.accel_mm_s2 * dt) ** 2
+        q[6:9] = (cfg.omega_rad_s * dt) ** 2
+        q[9:] = (cfg.theta_sigma_rad_s() * dt) ** 2
+        ukf.Q = np.diag(q)
+        t0 = time.perf_counter()
+        for lab, cents in labels:
+            ukf.predict()
+            sel = np.flatnonzero(lab > 0)
+            if len(sel) >= 3:
+                idx = lab[sel] - 1
+                ukf.update(cents[sel].reshape(-1), R=np.eye(2 * len(sel)) * cfg.sigma_px ** 2, idx=idx)
+        best = min(best, time.perf_counter() - t0)
+    return len(labels) / best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--motion", default="grasp")
+    args = ap.parse_args()
+    clip = SyntheticClip(SceneConfig(motion=args.motion, seconds=args.seconds, n_clutter=4, seed=2))
+    frames = list(clip)
+    f0 = frames[0]
+    cal = calibrate_from_pixels(Frame(0, f0.timestamp_us, f0.rgb, f0.depth), clip.truth.pixels[0], clip.intrinsics,
+                                handedness="right", source="bench")
+    cm = cal.color_model
+    dets = [detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
+            for f in frames]
+    n = len(frames)
+    rows = []
+    fps_tracker, labels = time_tracker(cal, dets, frames, args.repeat, with_detector=False)
+    rows.append(("tracker (association + UKF)", fps_tracker))
+    fps_det, _ = time_tracker(cal, dets, frames, args.repeat, with_detector=True)
+    rows.append(("detector + tracker", fps_det))
+    fps_fp = time_filterpy(cal, labels, frames, max(1, args.repeat // 3))
+    rows.append(("filterpy UKF, same model", fps_fp))
+
+    with tempfile.TemporaryDirectory() as tmp:
+        from drivers.oni.reader import OniFileReader
+        from drivers.oni.writer import OniWriter
+
+        oni = Path(tmp) / "bench.oni"
+        cam = clip.camera
+        reps = max(1, int(np.ceil(300 / n)))
+        with OniWriter(oni, width=cam.width, height=cam.height, fps=30.0, hfov_rad=cam.hfov_rad,
+                       vfov_rad=cam.vfov_rad) as w:
+            for r in range(reps):
+                for f in frames:
+                    w.write(f.rgb, f.depth, int(f.timestamp_us + r * n * 1e6 / 30.0))
+        n_oni = reps * n
+        t0 = time.perf_counter()
+        with OniFileReader(oni) as rd:
+            for _ in rd:
+                pass
+        fps_replay = n_oni / (time.perf_counter() - t0)
+        rows.append(("replay only (.oni read)", fps_replay))
+        calp = Path(tmp) / "cal.json"
+        save_calibration(cal, calp)
+        exe = Path(sys.executable).parent / "handtrack"
+        out = Path(tmp) / "out.h5"
+        t0 = time.perf_counter()
+        subprocess.run([str(exe), "track", "--replay", str(oni), "--calibration", str(calp), "-o", str(out),
+                        "--quiet"], check=True, capture_output=True)
+        fps_e2e = n_oni / (time.perf_counter() - t0)
+        rows.append((f"track --replay end to end ({n_oni} frames)", fps_e2e))
+
+    print(f"Synthetic clip: {args.motion}, {n} frames 640x480, 4 clutter blobs; one core (BLAS threads = 1)")
+    print(f"{'what':<44} {'frames/s':>10} {'x real time':>12}")
+    for name, fps in rows:
+        print(f"{name:<44} {fps:10.1f} {fps / 30.0:12.2f}")
+    print(f"{'ratio tracker / filterpy':<44} {fps_tracker / fps_fp:10.1f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,265 @@
+"""Measurement-to-marker association (method.md "Association").
+
+For the M blobs y_i of a frame and the 21 markers, with the predicted
+projection ŷ_j and innovation covariance S_j = P_yy,j + R of every marker (from
+the UKF's predicted sigma points, :func:`predict_markers`), the label
+a_i ∈ {0 (clutter), j+1 (marker j)} has the posterior::
+
+    p(a_i = j+1 | y_i) ∝ N(y_i; ŷ_j, S_j) · p(a = j+1)
+    p(a_i = 0   | y_i) ∝ (1 / image area) · p(a = 0)
+
+Three rules turn these into labels (:func:`associate`):
+
+- ``"joint"`` (default): one decision per frame. Hungarian assignment
+  (``scipy.optimize.linear_sum_assignment``) on the (M, 21 + M) matrix of
+  negative log posteriors: marker columns (set to +inf outside the χ² gate),
+  plus one private clutter column per measurement. Every measurement gets
+  exactly one label, every marker at most one measurement, and the total
+  log posterior of the frame is maximal.
+- ``"map"``: the paper's rule, the argmax of each measurement's posterior on
+  its own; when several measurements pick the same marker the one with the
+  highest posterior keeps it and the others become clutter.
+- ``"nn"``: nearest-neighbour baseline in pixels (greedy, closest pairs first,
+  within ``nn_gate_px``), ignoring the covariances and the clutter model.
+
+Label convention: 0 = clutter, j + 1 = marker j (conventions §1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from handtrack.conventions import N_MARKERS
+
+Method = Literal["joint", "map", "nn"]
+METHODS: tuple[str, ...] = ("joint", "map", "nn")
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+@dataclass(frozen=True)
+class MarkerPrediction:
+    """Predicted marker measurements of one frame.
+
+    ``y_px`` (21, 2) predicted projections ŷ_j; ``S_px2`` (21, 2, 2) innovation
+    covariances P_yy,j + R (px²); ``in_view`` (21,) bool: predicted inside the
+    image and in front of the camera (markers outside get no prior mass).
+    """
+
+    y_px: np.ndarray
+    S_px2: np.ndarray
+    in_view: np.ndarray
+    z_mm: np.ndarray | None = None
+    z_var_mm2: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class AssociationConfig:
+    """Options of :func:`associate`.
+
+    ``p_clutter`` prior probability that a blob is clutter; the rest is shared
+    among the in-view markers. ``gate_chi2`` Mahalanobis² gate of the joint rule
+    (13.8 = 99.9 % of χ²₂). ``nn_gate_px`` gate of the nearest-neighbour rule.
+    Depth-aware likelihoods (when blob depths and predicted marker depths are
+    given): clutter depth uniform over ``depth_range_mm``; a marker's reading is
+    N(ẑ_j, σ²) with probability 1 − ``depth_outlier_prob`` and uniform otherwise
+    (edges, wrong surface), so one bad reading cannot veto a marker.
+    """
+
+    method: Method = "joint"
+    p_clutter: float = 0.25
+    gate_chi2: float = 13.8
+    nn_gate_px: float = 25.0
+    depth_range_mm: float = 3500.0
+    depth_outlier_prob: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"association method must be one of {METHODS}, got {self.method!r}")
+        if not 0.0 < self.p_clutter < 1.0:
+            raise ValueError(f"p_clutter must be in (0, 1), got {self.p_clutter}")
+
+
+@dataclass(frozen=True)
+class Association:
+    """Result for one frame.
+
+    ``labels`` (M,) int: 0 clutter, j + 1 marker j. ``marker_to_measurement``
+    (21,) int: index of the measurement given to marker j, −1 if none.
+    ``posteriors`` (M, 22) per-measurement label posteriors (column 0 clutter),
+    ``mahalanobis2`` (M, 21) squared Mahalanobis distances (NaN for the NN rule).
+    """
+
+    labels: np.ndarray
+    marker_to_measurement: np.ndarray
+    posteriors: np.ndarray
+    mahalanobis2: np.ndarray
+
+    @property
+    def n_associated(self) -> int:
+        return int(np.count_nonzero(self.labels > 0))
+
+    @property
+    def n_clutter(self) -> int:
+        return int(np.count_nonzero(self.labels == 0))
+
+    @property
+    def associated_markers(self) -> np.ndarray:
+        """Indices j (ascending) of the markers that received a measurement."""
+        return np.flatnonzero(self.marker_to_measurement >= 0)
+
+
+def predict_markers(sigmas_h_px: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, R_px2: np.ndarray | float,
+                    *, width: int, height: int, sigmas_z_mm: np.ndarray | None = None) -> MarkerPrediction:
+    """ŷ_j = Σ_k Wm_k Y_kj and S_j = Σ_k Wc_k (Y_kj − ŷ_j)(Y_kj − ŷ_j)ᵀ + R for all markers at once.
+
+    ``sigmas_h_px`` (K, 21, 2) projections of the K predicted sigma points;
+    ``R_px2`` scalar variance or (2, 2); ``sigmas_z_mm`` (K, 21) optional camera
+    depths (markers behind the camera are not in view).
+    """
+    Y = np.asarray(sigmas_h_px, dtype=float)
+    y = np.einsum("k,kjd->jd", Wm, Y)
+    d = Y - y
+    S = np.einsum("k,kjd,kje->jde", Wc, d, d)
+    S = S + (np.eye(2) * R_px2 if np.ndim(R_px2) == 0 else np.asarray(R_px2))
+    in_view = (y[:, 0] >= -0.5) & (y[:, 0] <= width - 0.5) & (y[:, 1] >= -0.5) & (y[:, 1] <= height - 0.5)
+    in_view &= np.all(np.isfinite(y), axis=1)
+    if sigmas_z_mm is not None:
+        in_view &= (Wm @ np.asarray(sigmas_z_mm)) > 0
+    return MarkerPrediction(y_px=y, S_px2=S, in_view=in_view)
+
+
+def log_likelihoods(measurements_px: np.ndarray, prediction: MarkerPrediction) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 21) log N(y_i; ŷ_j, S_j) and the squared Mahalanobis distances, batched (2×2 inverses in closed form)."""
+    S = prediction.S_px2
+    a, b, c, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 0], S[:, 1, 1]
+    det = a * d - b * c
+    det = np.where(det > 0, det, np.nan)
+    diff = measurements_px[:, None, :] - prediction.y_px[None, :, :]
+    du, dv = diff[..., 0], diff[..., 1]
+    m2 = (d * du * du - (b + c) * du * dv + a * dv * dv) / det
+    loglik = -0.5 * m2 - LOG_2PI - 0.5 * np.log(det)
+    return loglik, m2
+
+
+def _depth_log_ratio(depth_mm: np.ndarray | None, prediction: MarkerPrediction, depth_range_mm: float,
+                     outlier_prob: float) -> np.ndarray | float:
+    """(M, 21) log[p(z_i | marker j) / p(z_i | clutter)] for blobs with a depth reading, 0 otherwise.
+
+    p(z | marker j) = (1 − ε) N(z; ẑ_j, σ_j²) + ε / range, p(z | clutter) = 1 / range.
+    """
+    if depth_mm is None or prediction.z_mm is None or prediction.z_var_mm2 is None:
+        return 0.0
+    z = np.asarray(depth_mm, dtype=float).reshape(-1, 1)
+    var = np.maximum(prediction.z_var_mm2, 1e-6)[None, :]
+    gauss = np.exp(-0.5 * (z - prediction.z_mm[None, :]) ** 2 / var) / np.sqrt(2.0 * np.pi * var)
+    ratio = np.log((1.0 - outlier_prob) * gauss * depth_range_mm + outlier_prob)
+    return np.where(np.isfinite(z), ratio, 0.0)
+
+
+def label_log_weights(measurements_px: np.ndarray, prediction: MarkerPrediction, *, image_area_px2: float,
+                      p_clutter: float, measurement_depth_mm: np.ndarray | None = None,
+                      depth_range_mm: float = 3500.0,
+                      depth_outlier_prob: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 22) unnormalised log posteriors (column 0 clutter) and (M, 21) Mahalanobis².
+
+    Marker priors: (1 − p_clutter) shared equally by the in-view markers; markers
+    predicted out of view get −inf. With ``measurement_depth_mm`` (M,) (NaN = no
+    reading) and predicted depths in ``prediction``, the depth likelihood ratio
+    of :func:`_depth_log_ratio` multiplies the marker terms.
+    """
+    M = len(measurements_px)
+    loglik, m2 = log_likelihoods(measurements_px, prediction)
+    loglik = loglik + _depth_log_ratio(measurement_depth_mm, prediction, depth_range_mm, depth_outlier_prob)
+    n_in = max(int(np.count_nonzero(prediction.in_view)), 1)
+    with np.errstate(divide="ignore"):
+        log_prior_marker = np.where(prediction.in_view, np.log((1.0 - p_clutter) / n_in), -np.inf)
+    logw = np.empty((M, N_MARKERS + 1))
+    logw[:, 0] = np.log(p_clutter) - np.log(image_area_px2)
+    logw[:, 1:] = np.where(np.isfinite(loglik), loglik + log_prior_marker[None, :], -np.inf)
+    return logw, m2
+
+
+def _normalise(logw: np.ndarray) -> np.ndarray:
+    if logw.shape[0] == 0:
+        return np.zeros_like(logw)
+    mx = np.max(logw, axis=1, keepdims=True)
+    w = np.exp(logw - mx)
+    return w / np.sum(w, axis=1, keepdims=True)
+
+
+def _labels_to_markers(labels: np.ndarray) -> np.ndarray:
+    out = np.full(N_MARKERS, -1, dtype=np.int64)
+    idx = np.flatnonzero(labels > 0)
+    out[labels[idx] - 1] = idx
+    return out
+
+
+def associate(measurements_px: np.ndarray, prediction: MarkerPrediction, *, image_area_px2: float,
+              config: AssociationConfig = AssociationConfig(),
+              gate_chi2: float | None = None, measurement_depth_mm: np.ndarray | None = None) -> Association:
+    """Label the (M, 2) blob centroids of one frame (see the module docstring for the rules).
+
+    ``gate_chi2`` overrides ``config.gate_chi2`` (the tracker widens it while re-acquiring).
+    ``measurement_depth_mm`` (M,) depth at each blob (NaN = none) makes the likelihoods
+    depth-aware when ``prediction`` carries predicted depths (joint and MAP rules).
+    """
+    Y = np.asarray(measurements_px, dtype=float).reshape(-1, 2)
+    M = len(Y)
+    gate = config.gate_chi2 if gate_chi2 is None else float(gate_chi2)
+    if M == 0:
+        return Association(np.zeros(0, np.int64), np.full(N_MARKERS, -1, np.int64),
+                           np.zeros((0, N_MARKERS + 1)), np.zeros((0, N_MARKERS)))
+    if config.method == "nn":
+        return _associate_nn(Y, prediction, config.nn_gate_px)
+    logw, m2 = label_log_weights(Y, prediction, image_area_px2=image_area_px2, p_clutter=config.p_clutter,
+                                 measurement_depth_mm=measurement_depth_mm,
+                                 depth_range_mm=config.depth_range_mm,
+                                 depth_outlier_prob=config.depth_outlier_prob)
+    post = _normalise(logw)
+    if config.method == "map":
+        labels = np.argmax(logw, axis=1).astype(np.int64)
+        # Degenerate case: several measurements on one marker -> the highest posterior keeps it.
+        order = np.argsort(-post[np.arange(M), labels], kind="stable")
+        lab_sorted = labels[order]
+        keep = np.zeros(M, dtype=bool)
+        first = np.unique(lab_sorted, return_index=True)[1]
+        keep[first] = True
+        lab_sorted = np.where(keep | (lab_sorted == 0), lab_sorted, 0)
+        labels = np.empty_like(labels)
+        labels[order] = lab_sorted
+    else:
+        cost = np.full((M, N_MARKERS + M), np.inf)
+        marker_cost = -logw[:, 1:]
+        marker_cost[~(m2 <= gate)] = np.inf
+        cost[:, :N_MARKERS] = marker_cost
+        cost[np.arange(M), N_MARKERS + np.arange(M)] = -logw[:, 0]
+        rows, cols = linear_sum_assignment(cost)
+        labels = np.zeros(M, dtype=np.int64)
+        is_marker = cols < N_MARKERS
+        labels[rows[is_marker]] = cols[is_marker] + 1
+    return Association(labels, _labels_to_markers(labels), post, m2)
+
+
+def _associate_nn(Y: np.ndarray, prediction: MarkerPrediction, gate_px: float) -> Association:
+    """Greedy nearest neighbour: closest (blob, in-view marker) pairs first, each used once."""
+    M = len(Y)
+    dist = np.linalg.norm(Y[:, None, :] - prediction.y_px[None, :, :], axis=2)
+    dist[:, ~prediction.in_view] = np.inf
+    dist[~np.isfinite(dist)] = np.inf
+    flat = np.argsort(dist, axis=None, kind="stable")
+    flat = flat[dist.reshape(-1)[flat] <= gate_px]
+    labels = np.zeros(M, dtype=np.int64)
+    used_m = np.zeros(M, dtype=bool)
+    used_j = np.zeros(N_MARKERS, dtype=bool)
+    for f in flat:  # at most M*21 candidates within the gate, usually ~M
+        i, j = divmod(int(f), N_MARKERS)
+        if not used_m[i] and not used_j[j]:
+            used_m[i] = used_j[j] = True
+            labels[i] = j + 1
+    post = np.zeros((M, N_MARKERS + 1))
+    post[np.arange(M), labels] = 1.0
+    return Association(labels, _labels_to_markers(labels), post, np.full((M, N_MARKERS), np.nan))

@@ -1,0 +1,393 @@
+"""The hand-specific augmented UKF: process model (conventions §4) and batched measurement model.
+
+State (26): ``x = [T (3, mm), v (3, mm/s), (aa, fe, ps) (3, rad), θ (17, rad)]``,
+T and v in W0 coordinates, R = Rz(aa) Ry(fe) Rx(ps) the wrist orientation
+relative to W0.
+
+Process model, dt in seconds::
+
+    T ← T + v dt
+    v ← v + η_v dt              η_v ~ N(0, σ_a² I)      (mm/s²)
+    R ← R exp(η_ω^ dt)          η_ω ~ N(0, σ_ω² I)      (rad/s), back to ZYX Euler
+    θ ← θ + η_θ dt              η_θ ~ N(0, diag σ_θ²)   (rad/s)
+
+η_ω enters non-additively and always augments the state (3 extra sigma-point
+dimensions). η_v and η_θ enter linearly; by default (``augment="rotation"``)
+they are added to the predicted covariance as Q = dt² diag(σ²), which gives
+the same result as augmenting them and keeps K = 2·29+1 = 59 sigma points
+instead of 2·49+1 = 99 (``augment="all"``, the paper's formulation).
+
+Euler angles: after R exp(η_ω^ dt) the matrix is converted back with
+``matrix_to_euler_zyx``; aa and ps are wrapped into (−π, π], means are circular
+and residuals wrapped. fe is kept in [−fe_max, fe_max] (default 85°, beyond
+the physiological wrist range) so the filter never reaches the gimbal lock at
+±90° where aa and ps stop being separable.
+
+Joint limits (``kinematics.joint_limits_deg(handedness)``, widened by
+``limit_margin_deg``) act as a hard constraint on the prior and posterior
+means and on the sigma points the measurement model sees (projection of the
+sigma points, Kandepu et al. 2008): the model is never evaluated outside the
+limits and the estimate never leaves them. The propagated points are not
+clamped before the unscented transform, so without measurements a wide
+distribution next to a limit does not drag the mean away from it.
+
+Measurement model: all sigma points through ``markers_in_camera`` and
+``project`` in one call each: ``(K, 21, 2)`` pixels and ``(K, 21)`` camera
+depths Z. 2D noise: σ_px on u and v. Depth (optional): the registered depth
+image sampled around the associated blob centroid, σ_z(Z) = σ_z0 + k_z Z²
+(the stereo-disparity error of structured-light sensors grows with Z²),
+rejected when the window has too few valid pixels, spans a depth edge, or
+lies further than ``depth_gate_sigma`` standard deviations from the predicted
+marker depth (off the hand, holes, background).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+
+from handtrack.association import MarkerPrediction, predict_markers
+from handtrack.conventions import N_JOINTS, N_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V, STATE_DIM
+from handtrack.geometry import HandGeometry, RigidTransform
+from handtrack.kinematics import ABDUCTION_JOINTS, joint_limits_deg, markers_in_camera, project
+from handtrack.rotations import euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp, wrap_angle
+from handtrack.ukf import AugmentedUKF, MerweScaledSigmaPoints
+
+Augment = Literal["rotation", "all"]
+_EULER_IDX = np.arange(6, 9)
+_WRAP_IDX = np.array([6, 8])    # aa, ps
+_FE_IDX = 7
+
+
+@dataclass(frozen=True)
+class HandFilterConfig:
+    """Noise levels and options of the hand filter (defaults: see docs/tracker.md).
+
+    ``sigma_px`` 2D measurement noise (px, per coordinate); ``accel_mm_s2`` σ of η_v;
+    ``omega_rad_s`` σ of η_ω; ``flex_rad_s`` / ``abd_rad_s`` σ of η_θ for flexion /
+    abduction joints; ``use_depth`` add depth measurements; ``depth_sigma0_mm`` and
+    ``depth_sigma_k_per_mm`` σ_z(Z) = σ_z0 + k Z²; ``depth_window_px`` half-size of
+    the sampling window; ``depth_edge_mm`` max depth spread inside the window;
+    ``depth_gate_sigma`` innovation gate of a depth reading; ``augment``
+    ("rotation" | "all"); ``alpha, beta, kappa`` sigma-point parameters;
+    ``init_sigma_*`` the initial standard deviations; ``max_sigma_*`` caps on the
+    standard deviations (a random walk without measurements would grow without
+    bound and push sigma points behind the camera).
+    """
+
+    sigma_px: float = 1.5
+    accel_mm_s2: float = 3000.0
+    omega_rad_s: float = 3.0
+    flex_rad_s: float = 3.0
+    abd_rad_s: float = 1.0
+    use_depth: bool = True
+    depth_sigma0_mm: float = 2.0
+    depth_sigma_k_per_mm: float = 2.85e-6
+    depth_window_px: int = 2
+    depth_edge_mm: float = 25.0
+    depth_gate_sigma: float = 4.0
+    augment: Augment = "rotation"
+    alpha: float = 0.5
+    beta: float = 2.0
+    kappa: float = 0.0
+    fe_max_deg: float = 85.0
+    limit_margin_deg: float = 5.0
+    init_sigma_T_mm: float = 3.0
+    init_sigma_v_mm_s: float = 20.0
+    init_sigma_euler_deg: float = 2.0
+    init_sigma_theta_deg: float = 4.0
+    max_sigma_T_mm: float = 60.0
+    max_sigma_v_mm_s: float = 300.0
+    max_sigma_euler_deg: float = 25.0
+    max_sigma_theta_deg: float = 30.0
+    rho_mcp_pip: float = 0.5
+    rho_fingers: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.augment not in ("rotation", "all"):
+            raise ValueError(f"augment must be 'rotation' or 'all', got {self.augment!r}")
+        for name in ("sigma_px", "accel_mm_s2", "omega_rad_s", "flex_rad_s", "abd_rad_s",
+                     "depth_sigma0_mm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+
+    def theta_noise_correlation(self) -> np.ndarray:
+        """(17, 17) correlation of η_θ: flexions of one finger (MCP–PIP, thumb MCP–IP) correlate by
+        ``rho_mcp_pip``, the same joint of neighbouring long fingers by ``rho_fingers`` (decaying
+        with distance); built as a Kronecker product, hence positive semi-definite."""
+        C = np.eye(N_JOINTS)
+        J = np.array([[1.0, self.rho_mcp_pip], [self.rho_mcp_pip, 1.0]])
+        d = np.abs(np.subtract.outer(np.arange(4), np.arange(4)))
+        F = np.where(d == 0, 1.0, self.rho_fingers ** d)
+        idx = np.array([[6, 7], [9, 10], [12, 13], [15, 16]]).reshape(-1)   # (finger, mcp/pip)
+        C[np.ix_(idx, idx)] = np.kron(F, J)
+        C[3, 4] = C[4, 3] = self.rho_mcp_pip                                # thumb mcp_flex – ip_flex
+        return C
+
+    def theta_sigma_rad_s(self) -> np.ndarray:
+        s = np.full(N_JOINTS, self.flex_rad_s)
+        s[list(ABDUCTION_JOINTS)] = self.abd_rad_s
+        return s
+
+
+def depth_sigma_mm(z_mm: np.ndarray, config: HandFilterConfig) -> np.ndarray:
+    """σ_z(Z) = σ_z0 + k Z² (mm)."""
+    z = np.asarray(z_mm, dtype=float)
+    return config.depth_sigma0_mm + config.depth_sigma_k_per_mm * z * z
+
+
+def sample_depth(depth_mm: np.ndarray, uv_px: np.ndarray, *, window_px: int = 2,
+                 edge_mm: float = 25.0, min_valid_share: float = 0.5) -> np.ndarray:
+    """Depth (mm) at blob centroids ``uv_px (m, 2)``: median of the valid (non-zero) pixels of a
+    (2w+1)² window; NaN where fewer than ``min_valid_share`` are valid (holes, outside the image)
+    or the valid readings span more than ``edge_mm`` (a depth edge: finger over background)."""
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    if len(uv) == 0:
+        return np.zeros(0)
+    H, W = depth_mm.shape
+    off = np.arange(-window_px, window_px + 1)
+    cu = np.rint(uv[:, 0]).astype(np.int64)
+    cv = np.rint(uv[:, 1]).astype(np.int64)
+    uu = cu[:, None, None] + off[None, None, :]
+    vv = cv[:, None, None] + off[None, :, None]
+    inside = (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
+    patch = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)].astype(float)
+    patch = np.where(inside & (patch > 0), patch, np.nan).reshape(len(uv), -1)
+    n_valid = np.count_nonzero(np.isfinite(patch), axis=1)
+    ok = n_valid >= min_valid_share * patch.shape[1]
+    out = np.full(len(uv), np.nan)
+    if np.any(ok):
+        p = np.sort(patch[ok], axis=1)               # NaN sort last
+        n = n_valid[ok]
+        rows = np.arange(len(p))
+        lo, hi = p[rows, (n - 1) // 2], p[rows, n // 2]
+        med = 0.5 * (lo + hi)
+        spread = p[rows, n - 1] - p[:, 0]
+        out[np.flatnonzero(ok)] = np.where(spread <= edge_mm, med, np.nan)
+    return out
+
+
+def _circular_mean(a: np.ndarray, w: np.ndarray) -> np.ndarray:
+    return np.arctan2(w @ np.sin(a), w @ np.cos(a))
+
+
+def state_mean(sigmas: np.ndarray, Wm: np.ndarray) -> np.ndarray:
+    """Weighted mean with circular means for aa and ps."""
+    x = Wm @ sigmas
+    x[_WRAP_IDX] = _circular_mean(sigmas[:, _WRAP_IDX], Wm)
+    return x
+
+
+def state_residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a − b with aa and ps wrapped into (−π, π]."""
+    d = a - b
+    d[..., _WRAP_IDX] = wrap_angle(d[..., _WRAP_IDX])
+    return d
+
+
+@dataclass(frozen=True)
+class PredictedMeasurements:
+    """All markers at all predicted sigma points, and their per-marker statistics.
+
+    ``uv_px`` (K, 21, 2), ``z_mm`` (K, 21) camera depth; ``markers`` the
+    :class:`MarkerPrediction` for association; ``z_pred_mm`` (21,) and
+    ``z_var_mm2`` (21,) predicted depth and its variance (without sensor noise).
+    """
+
+    uv_px: np.ndarray
+    z_mm: np.ndarray
+    markers: MarkerPrediction
+    z_pred_mm: np.ndarray
+    z_var_mm2: np.ndarray
+
+
+@dataclass(frozen=True)
+class UpdateInfo:
+    """Correction summary: ``n_2d`` markers, ``n_depth`` accepted depth readings,
+    ``nis`` normalised innovation squared, ``dof`` its degrees of freedom."""
+
+    n_2d: int
+    n_depth: int
+    nis: float
+    dof: int
+
+
+class HandFilter:
+    """Augmented UKF over the hand state (see module docstring).
+
+    ``geometry``/``g_w0c``/``intrinsics`` from the calibration; ``initial_angles_rad`` (17,)
+    the calibration pose (g(0) = identity, v = 0).
+    """
+
+    def __init__(self, geometry: HandGeometry, g_w0c: RigidTransform, intrinsics, *,
+                 initial_angles_rad: np.ndarray, config: HandFilterConfig = HandFilterConfig()) -> None:
+        self.geometry = geometry
+        self.g_w0c = g_w0c
+        self.intrinsics = intrinsics
+        self.config = config
+        lim = np.deg2rad(joint_limits_deg(geometry.handedness))
+        margin = np.deg2rad(config.limit_margin_deg)
+        self.theta_min_rad = lim[:, 0] - margin
+        self.theta_max_rad = lim[:, 1] + margin
+        self.fe_max_rad = np.deg2rad(config.fe_max_deg)
+        q = 3 if config.augment == "rotation" else 23
+        points = MerweScaledSigmaPoints(STATE_DIM + q, config.alpha, config.beta, config.kappa)
+        self.ukf = AugmentedUKF(STATE_DIM, q, self._fx, points=points, x_mean_fn=state_mean,
+                                residual_x=state_residual, state_constraint=self.constrain)
+        self._sig_theta = config.theta_sigma_rad_s()
+        self._Q_theta = config.theta_noise_correlation() * np.outer(self._sig_theta, self._sig_theta)
+        self._max_sd = self.max_sigma()
+        self.initial_angles_rad = np.asarray(initial_angles_rad, dtype=float).reshape(N_JOINTS).copy()
+        self.reset(theta_rad=self.initial_angles_rad)
+
+    # -- state ----------------------------------------------------------------------
+    @property
+    def x(self) -> np.ndarray:
+        return self.ukf.x
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.ukf.P
+
+    def initial_covariance(self, scale: float = 1.0, *, theta_sigma_deg: float | None = None,
+                           T_sigma_mm: float | None = None) -> np.ndarray:
+        c = self.config
+        sd = np.empty(STATE_DIM)
+        sd[SLICE_T] = c.init_sigma_T_mm if T_sigma_mm is None else T_sigma_mm
+        sd[SLICE_V] = c.init_sigma_v_mm_s
+        sd[SLICE_EULER] = np.deg2rad(c.init_sigma_euler_deg)
+        sd[SLICE_THETA] = np.deg2rad(c.init_sigma_theta_deg if theta_sigma_deg is None else theta_sigma_deg)
+        return np.diag((sd * scale) ** 2)
+
+    def reset(self, *, theta_rad: np.ndarray | None = None, T_mm: np.ndarray | None = None,
+              euler_rad: np.ndarray | None = None, P: np.ndarray | None = None) -> None:
+        """Set the mean (v = 0) and covariance (default: the initial covariance)."""
+        x = np.zeros(STATE_DIM)
+        x[SLICE_T] = np.zeros(3) if T_mm is None else T_mm
+        x[SLICE_EULER] = np.zeros(3) if euler_rad is None else euler_rad
+        x[SLICE_THETA] = self.initial_angles_rad if theta_rad is None else theta_rad
+        self.ukf.x = self.constrain(x[None])[0]
+        self.ukf.P = self.initial_covariance() if P is None else P
+
+    def constrain(self, sigmas: np.ndarray) -> np.ndarray:
+        """Clamp θ into the (widened) joint limits and fe into ±fe_max; wrap aa, ps."""
+        s = np.array(sigmas, dtype=float, copy=True)
+        s[:, SLICE_THETA] = np.clip(s[:, SLICE_THETA], self.theta_min_rad, self.theta_max_rad)
+        s[:, _FE_IDX] = np.clip(s[:, _FE_IDX], -self.fe_max_rad, self.fe_max_rad)
+        s[:, _WRAP_IDX] = wrap_angle(s[:, _WRAP_IDX])
+        return s
+
+    # -- process --------------------------------------------------------------------
+    def _fx(self, sx: np.ndarray, sw: np.ndarray, dt: float) -> np.ndarray:
+        """Process model on all (K, 26) sigma points with their (K, q) noise terms."""
+        out = sx.copy()
+        out[:, SLICE_T] = sx[:, SLICE_T] + sx[:, SLICE_V] * dt
+        R = euler_zyx_to_matrix(sx[:, SLICE_EULER]) @ so3_exp(sw[:, 0:3] * dt)
+        e = matrix_to_euler_zyx(R)
+        # keep aa, ps continuous with the sigma point they came from (wrapping happens in constrain)
+        e[:, [0, 2]] = sx[:, [6, 8]] + wrap_angle(e[:, [0, 2]] - sx[:, [6, 8]])
+        out[:, SLICE_EULER] = e
+        if sw.shape[1] > 3:  # augment == "all": v and θ noise as sigma-point dimensions
+            out[:, SLICE_V] += sw[:, 3:6] * dt
+            out[:, SLICE_THETA] += sw[:, 6:23] * dt
+        return out
+
+    def _set_noise(self, dt: float) -> None:
+        c = self.config
+        self.ukf.Qa = np.zeros((self.ukf.dim_w, self.ukf.dim_w))
+        self.ukf.Qa[0:3, 0:3] = np.eye(3) * c.omega_rad_s ** 2
+        q_v = np.full(3, c.accel_mm_s2 ** 2)
+        if self.ukf.dim_w > 3:
+            self.ukf.Qa[3:6, 3:6] = np.diag(q_v)
+            self.ukf.Qa[6:, 6:] = self._Q_theta
+            self.ukf.Q = np.zeros((STATE_DIM, STATE_DIM))
+        else:
+            Q = np.zeros((STATE_DIM, STATE_DIM))
+            Q[SLICE_V, SLICE_V] = np.diag(q_v) * dt * dt
+            Q[SLICE_THETA, SLICE_THETA] = self._Q_theta * dt * dt
+            self.ukf.Q = Q
+
+    def max_sigma(self) -> np.ndarray:
+        c = self.config
+        sd = np.empty(STATE_DIM)
+        sd[SLICE_T] = c.max_sigma_T_mm
+        sd[SLICE_V] = c.max_sigma_v_mm_s
+        sd[SLICE_EULER] = np.deg2rad(c.max_sigma_euler_deg)
+        sd[SLICE_THETA] = np.deg2rad(c.max_sigma_theta_deg)
+        return sd
+
+    def cap_covariance(self) -> None:
+        """Scale rows/columns of P so no standard deviation exceeds ``max_sigma_*`` (correlations kept)."""
+        P = self.ukf.P
+        sd = np.sqrt(np.maximum(np.diag(P), 1e-300))
+        scale = np.minimum(1.0, self._max_sd / sd)
+        if np.any(scale < 1.0):
+            self.ukf.P = P * scale[:, None] * scale[None, :]
+
+    def predict(self, dt_s: float, *, keep_record: bool = False) -> None:
+        """Process model over dt (s); the covariance is capped before the step (see :meth:`cap_covariance`)."""
+        self.cap_covariance()
+        self._set_noise(dt_s)
+        self.ukf.predict(dt_s, keep_record=keep_record)
+
+    # -- measurement ----------------------------------------------------------------
+    def markers_camera_mm(self, sigmas: np.ndarray) -> np.ndarray:
+        """(K, 26) states → (K, 21, 3) marker positions in the camera frame (mm)."""
+        return markers_in_camera(self.geometry, self.g_w0c, sigmas[:, SLICE_THETA], sigmas[:, SLICE_T],
+                                 sigmas[:, SLICE_EULER])
+
+    def predict_measurements(self) -> PredictedMeasurements:
+        """Push the predicted sigma points through FK + projection (one batched call each)."""
+        ukf = self.ukf
+        P3 = self.markers_camera_mm(ukf.sigmas_f)
+        uv = project(P3, self.intrinsics)   # (K, 21, 2)
+        z = P3[..., 2]
+        markers = predict_markers(uv, ukf.Wm, ukf.Wc, self.config.sigma_px ** 2,
+                                  width=self.intrinsics.width, height=self.intrinsics.height, sigmas_z_mm=z)
+        z_pred = ukf.Wm @ z
+        z_var = ukf.Wc @ (z - z_pred) ** 2
+        if self.config.use_depth:
+            markers = replace(markers, z_mm=z_pred,
+                              z_var_mm2=np.maximum(z_var, 0.0) + depth_sigma_mm(z_pred, self.config) ** 2)
+        return PredictedMeasurements(uv, z, markers, z_pred, z_var)
+
+    def update(self, pm: PredictedMeasurements, marker_idx: np.ndarray, uv_px: np.ndarray,
+               depth_mm: np.ndarray | None = None) -> UpdateInfo:
+        """Correct with the associated measurements.
+
+        ``marker_idx`` (m,) marker indices, ``uv_px`` (m, 2) their blob centroids,
+        ``depth_mm`` (m,) sampled depth (NaN = none); depth readings are gated
+        against the predicted marker depth before they are used.
+        """
+        idx = np.asarray(marker_idx, dtype=np.int64).reshape(-1)
+        uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+        m = len(idx)
+        if m == 0:
+            self.ukf.update(np.zeros(0))
+            return UpdateInfo(0, 0, 0.0, 0)
+        K = pm.uv_px.shape[0]
+        Zs = [pm.uv_px[:, idx, :].reshape(K, 2 * m)]
+        z = [uv.reshape(-1)]
+        r = [np.full(2 * m, self.config.sigma_px ** 2)]
+        n_depth = 0
+        if self.config.use_depth and depth_mm is not None:
+            d = np.asarray(depth_mm, dtype=float).reshape(-1)
+            sig = depth_sigma_mm(pm.z_pred_mm[idx], self.config)
+            with np.errstate(invalid="ignore"):
+                ok = np.isfinite(d) & (np.abs(d - pm.z_pred_mm[idx])
+                                       <= self.config.depth_gate_sigma * np.sqrt(pm.z_var_mm2[idx] + sig ** 2))
+            if np.any(ok):
+                n_depth = int(np.count_nonzero(ok))
+                Zs.append(pm.z_mm[:, idx[ok]])
+                z.append(d[ok])
+                r.append(sig[ok] ** 2)
+        sigmas_h = np.concatenate(Zs, axis=1)
+        zz = np.concatenate(z)
+        if not np.all(np.isfinite(sigmas_h)):  # a sigma point behind the camera: drop those columns
+            good = np.all(np.isfinite(sigmas_h), axis=0)
+            sigmas_h, zz = sigmas_h[:, good], zz[good]
+            r = [np.concatenate(r)[good]]
+        self.ukf.update(zz, sigmas_h, R=np.diag(np.concatenate(r)))
+        return UpdateInfo(m, n_depth, self.ukf.nis, int(zz.size))

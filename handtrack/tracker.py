@@ -1,0 +1,560 @@
+"""The per-frame tracking loop: predict → associate → correct, with divergence detection and recovery.
+
+:class:`Tracker` owns the state (a :class:`~handtrack.hand_filter.HandFilter`);
+each call of :meth:`Tracker.step` takes the blob centroids of one frame (and
+optionally its registered depth image) and returns a :class:`FrameEstimate`
+whose arrays are always finite. A frame the filter could not use is flagged in
+``status`` (written as ``quality/status``):
+
+====  ============  ===========================================================
+code  name          meaning
+====  ============  ===========================================================
+0     ok            corrected with ≥ ``min_associated`` markers
+1     predicted     too few associated markers: the estimate is the prediction
+2     reacquiring   the track was lost; wide gate, uncertain pose
+3     reset         divergence detected at this frame, the filter was reset
+4     numerical     the filter failed numerically; last good state restored
+====  ============  ===========================================================
+
+A correction whose NIS per degree of freedom exceeds ``reject_nis_ratio`` is
+undone (no consistent filter produces it, a wrong association does) and
+retried with the associated palm markers alone (WRIST, THUMB_TM, MCPs: rigid,
+the most reliable); after it the blobs are associated again and the fingers
+corrected chain by chain, each chain kept only if its own NIS is plausible.
+If the palm update fails too the frame keeps the prediction and counts as
+``predicted``.
+
+Divergence: the normalised innovation squared (NIS) of a correction follows
+χ² with ``dof`` degrees of freedom when the filter is consistent; ``nis/dof``
+above :meth:`Tracker.nis_threshold` (8 × the median of the recent good frames,
+clipped to [``nis_ratio_min``, ``nis_ratio_max``] = [2, 6]) for ``nis_frames``
+consecutive frames, or fewer than
+``min_associated`` markers for ``lost_frames`` consecutive frames, means the
+track is lost. Recovery (no new calibration): after a divergence the finger
+angles go back to the calibration pose (after a run of hidden markers they keep
+their last estimate), the velocity goes to zero, the covariance is inflated (fingers
+``reacquire_theta_sigma_deg``, wrist position ``reacquire_T_sigma_mm``, wrist
+angles ``reacquire_euler_sigma_deg``), and association runs with the wide gate
+``reacquire_gate_chi2`` and the clutter prior ``reacquire_p_clutter`` until
+``reacquire_ok_frames`` consecutive good frames. While too few markers are
+associated, the wrist velocity estimate decays (``predicted_velocity_decay``
+per frame): a hand that is not seen is assumed to come to rest.
+
+Wrist re-initialisation: while re-acquiring, or after ``reinit_after_frames``
+frames with too few associations, the palm (WRIST, THUMB_TM and the four MCP
+markers, rigid in W0) is searched among the blobs in 3D (depth) by
+:func:`fit_palm_pose`; when found, the wrist pose is reset to it with a small
+covariance and association proceeds from there. Candidates are ranked by palm
+inliers, then by the blobs the finger markers (at their current estimate)
+explain; wrist angles beyond ``reinit_max_euler_deg`` (aa, fe, ps) relative
+to W0 are not accepted.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from handtrack.association import AssociationConfig, associate
+from handtrack.conventions import CHAIN_MARKERS, N_MARKERS, PALM_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
+from handtrack.hand_filter import HandFilter, HandFilterConfig, sample_depth, state_residual
+from handtrack.kinematics import dip_from_pip, markers_in_w0
+from handtrack.rotations import matrix_to_euler_zyx
+from handtrack.smoother import rts_smooth
+from handtrack.ukf import FilterNumericalError, PredictRecord
+
+STATUS_OK = 0
+STATUS_PREDICTED = 1
+STATUS_REACQUIRING = 2
+STATUS_RESET = 3
+STATUS_NUMERICAL = 4
+STATUS_NAMES: tuple[str, ...] = ("ok", "predicted", "reacquiring", "reset", "numerical")
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Options of the tracking loop (the filter's own ones are in ``filter``)."""
+
+    filter: HandFilterConfig = field(default_factory=HandFilterConfig)
+    association: AssociationConfig = field(default_factory=AssociationConfig)
+    fps: float = 30.0
+    max_dt_s: float = 0.5
+    min_associated: int = 3
+    nis_ratio_max: float = 6.0
+    nis_ratio_min: float = 2.0
+    nis_adapt_factor: float = 8.0
+    nis_history_frames: int = 90
+    nis_frames: int = 4
+    lost_frames: int = 15
+    reacquire_gate_chi2: float = 40.0
+    reacquire_p_clutter: float = 0.05
+    predicted_velocity_decay: float = 0.5
+    palm_reinit: bool = True
+    reinit_after_frames: int = 5
+    reject_nis_ratio: float = 15.0
+    palm_tol_mm: float = 8.0
+    reinit_T_sigma_mm: float = 6.0
+    reinit_euler_sigma_deg: float = 6.0
+    reinit_max_euler_deg: tuple[float, float, float] = (90.0, 85.0, 120.0)
+    reacquire_ok_frames: int = 3
+    reacquire_theta_sigma_deg: float = 25.0
+    reacquire_T_sigma_mm: float = 30.0
+    reacquire_euler_sigma_deg: float = 15.0
+    keep_history: bool = False
+
+
+@dataclass(frozen=True)
+class FrameEstimate:
+    """The tracker's answer for one frame (camera-frame outputs per conventions §5).
+
+    ``x`` (26,) and ``P`` (26, 26) the posterior; ``angles_deg``/``angles_std_deg`` (17,);
+    ``dip_deg`` (4,); ``wrist_position_mm``/``wrist_velocity_mm_s`` (3,) camera frame;
+    ``wrist_euler_deg`` (3,); ``markers_position_mm`` (21, 3) by FK;
+    ``markers_observed_px`` (21, 2) associated measurement (NaN where none);
+    ``labels`` (M,) association labels of the frame's blobs (0 clutter, j+1 marker j).
+    """
+
+    frame_index: int
+    timestamp_us: int
+    status: int
+    x: np.ndarray
+    P: np.ndarray
+    angles_deg: np.ndarray
+    angles_std_deg: np.ndarray
+    dip_deg: np.ndarray
+    wrist_position_mm: np.ndarray
+    wrist_velocity_mm_s: np.ndarray
+    wrist_euler_deg: np.ndarray
+    markers_position_mm: np.ndarray
+    markers_observed_px: np.ndarray
+    labels: np.ndarray
+    n_associated: int
+    n_clutter: int
+    n_depth: int
+    nis: float
+    nis_dof: int
+
+
+@dataclass
+class _StepHistory:
+    """What the smoother needs per frame (see :mod:`handtrack.smoother`)."""
+
+    predict: list[PredictRecord] = field(default_factory=list)
+    x_post: list[np.ndarray] = field(default_factory=list)
+    P_post: list[np.ndarray] = field(default_factory=list)
+    segment_start: list[bool] = field(default_factory=list)
+
+_PALM_TRIPLES = np.array([(a, b, c) for a in range(6) for b in range(a + 1, 6) for c in range(b + 1, 6)])
+
+
+def _kabsch_batch(model: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations R (B, 3, 3) and translations t (B, 3) minimising Σ |R m + t − o|² for (B, n, 3) pairs."""
+    mc, oc = model.mean(axis=1), obs.mean(axis=1)
+    H = np.einsum("bni,bnj->bij", model - mc[:, None], obs - oc[:, None])
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)))
+    D = np.zeros_like(H)
+    D[:, 0, 0] = 1.0
+    D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)
+    t = oc - np.einsum("bij,bj->bi", R, mc)
+    return R, t
+
+
+def fit_palm_pose(blobs_cam_mm: np.ndarray, palm_w0_mm: np.ndarray, *, tol_mm: float = 8.0,
+                  min_inliers: int = 4, max_blobs: int = 40, fingers_w0_mm: np.ndarray | None = None,
+                  finger_tol_mm: float = 15.0, accept=None) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """Find the rigid palm (6 markers, W0) among 3D blobs without any prior pose.
+
+    Every triple of palm markers is matched against every ordered triple of blobs whose
+    pairwise distances agree within ``tol_mm``; each candidate gives a pose by Kabsch, scored
+    by the number of palm markers with a blob within ``tol_mm``, then by the number of blobs
+    near the optional ``fingers_w0_mm`` (n, 3) (the finger markers at their current estimate,
+    within ``finger_tol_mm``), then the RMS. Poses whose palm normal (W0 Z, dorsal) points away
+    from the camera are rejected (markers are on the back of the hand), and so are poses
+    for which ``accept(R (B, 3, 3), t (B, 3)) -> (B,) bool`` is False. Returns
+    ``(R (3, 3), t (3,), n_inliers)`` mapping W0 → camera, or None.
+    """
+    P = np.asarray(blobs_cam_mm, dtype=float).reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)][:max_blobs]
+    M = len(P)
+    if M < min_inliers:
+        return None
+    D = np.linalg.norm(P[:, None] - P[None], axis=2)
+    d = np.linalg.norm(palm_w0_mm[:, None] - palm_w0_mm[None], axis=2)
+    cand_t, cand_b = [], []
+    for a, b, c in _PALM_TRIPLES:  # 20 palm triples, each an (M, M, M) consistency test
+        ok_ab = np.abs(D - d[a, b]) < tol_mm
+        ok_bc = np.abs(D - d[b, c]) < tol_mm
+        ok_ac = np.abs(D - d[a, c]) < tol_mm
+        mask = ok_ab[:, :, None] & ok_bc[None, :, :] & ok_ac[:, None, :]
+        ijk = np.argwhere(mask)
+        if len(ijk):
+            cand_t.append(np.broadcast_to([a, b, c], ijk.shape))
+            cand_b.append(ijk)
+    if not cand_t:
+        return None
+    tri = np.concatenate(cand_t)[:5000]
+    blob = np.concatenate(cand_b)[:5000]
+    R, t = _kabsch_batch(palm_w0_mm[tri], P[blob])
+    pred = np.einsum("bij,nj->bni", R, palm_w0_mm) + t[:, None, :]        # (B, 6, 3)
+    dist = np.linalg.norm(pred[:, :, None, :] - P[None, None], axis=3).min(axis=2)  # (B, 6)
+    inl = dist < tol_mm
+    n_in = inl.sum(axis=1)
+    facing = np.einsum("bi,bi->b", R[:, :, 2], -t) > 0
+    if accept is not None:
+        facing &= np.asarray(accept(R, t), dtype=bool)
+    n_in = np.where(facing, n_in, 0)
+    rms = np.sqrt(np.where(inl, dist ** 2, 0).sum(axis=1) / np.maximum(n_in, 1))
+    n_fing = np.zeros(len(R), dtype=np.int64)
+    if fingers_w0_mm is not None and len(fingers_w0_mm):
+        fp = np.einsum("bij,nj->bni", R, fingers_w0_mm) + t[:, None, :]
+        dfin = np.linalg.norm(fp[:, :, None, :] - P[None, None], axis=3).min(axis=1)   # (B, M) per blob
+        n_fing = (dfin < finger_tol_mm).sum(axis=1)
+    best = np.lexsort((rms, -n_fing, -n_in))[0]
+    if n_in[best] < min_inliers:
+        return None
+    return R[best], t[best], int(n_in[best])
+
+
+class Tracker:
+    """Stateful frame-by-frame hand tracker.
+
+    Build it from a calibration (:meth:`from_calibration`) or from its parts.
+    """
+
+    def __init__(self, geometry, g_w0c, intrinsics, *, initial_angles_rad: np.ndarray,
+                 config: TrackerConfig = TrackerConfig()) -> None:
+        self.config = config
+        self.intrinsics = intrinsics
+        self.filter = HandFilter(geometry, g_w0c, intrinsics, initial_angles_rad=initial_angles_rad,
+                                 config=config.filter)
+        self.image_area_px2 = float(intrinsics.width * intrinsics.height)
+        self._acfg_reacquire = replace(config.association, p_clutter=config.reacquire_p_clutter)
+        self._last_ts: int | None = None
+        self._n_steps = 0
+        self._bad_nis_run = 0
+        self._few_run = 0
+        self._reacquiring = False
+        self._good_run = 0
+        self._last_good: tuple[np.ndarray, np.ndarray] = (self.filter.x.copy(), self.filter.P.copy())
+        self._nis_history: deque[float] = deque(maxlen=config.nis_history_frames)
+        self._segment_start = True
+        self.history = _StepHistory() if config.keep_history else None
+
+    @classmethod
+    def from_calibration(cls, calibration: Any, config: TrackerConfig = TrackerConfig()) -> "Tracker":
+        """From a :class:`handtrack.calibration.Calibration` (geometry, g_w0c, intrinsics, initial angles)."""
+        return cls(calibration.geometry, calibration.g_w0c, calibration.intrinsics,
+                   initial_angles_rad=np.deg2rad(np.asarray(calibration.initial_angles_deg, dtype=float)),
+                   config=config)
+
+    @property
+    def reacquiring(self) -> bool:
+        return self._reacquiring
+
+    def _dt(self, timestamp_us: int | None) -> float:
+        nominal = 1.0 / self.config.fps
+        if self._n_steps == 0:
+            dt = 0.0
+        elif timestamp_us is None or self._last_ts is None or timestamp_us <= self._last_ts:
+            dt = nominal
+        else:
+            dt = min((timestamp_us - self._last_ts) * 1e-6, self.config.max_dt_s)
+        if timestamp_us is not None and (self._last_ts is None or timestamp_us > self._last_ts):
+            self._last_ts = int(timestamp_us)
+        return dt
+
+    def step(self, centroids_px: np.ndarray, *, depth_mm: np.ndarray | None = None,
+             timestamp_us: int | None = None, frame_index: int | None = None) -> FrameEstimate:
+        """Track one frame: ``centroids_px`` (M, 2) blob centroids (u, v), ``depth_mm`` (H, W) registered depth."""
+        cfg = self.config
+        Y = np.asarray(centroids_px, dtype=float).reshape(-1, 2)
+        Y = Y[np.all(np.isfinite(Y), axis=1)]
+        frame_index = self._n_steps if frame_index is None else int(frame_index)
+        dt = self._dt(timestamp_us)
+        status = STATUS_OK
+        labels = np.zeros(len(Y), dtype=np.int64)
+        observed = np.full((N_MARKERS, 2), np.nan)
+        n_assoc = n_depth = dof = 0
+        nis = 0.0
+        if ((self._reacquiring or self._few_run >= cfg.reinit_after_frames) and cfg.palm_reinit
+                and cfg.filter.use_depth and depth_mm is not None and self._good_run == 0 and len(Y) >= 4):
+            self._palm_reinit(Y, depth_mm)
+        try:
+            self.filter.predict(dt, keep_record=self.history is not None)
+            pm = self.filter.predict_measurements()
+            gate = cfg.reacquire_gate_chi2 if self._reacquiring else None
+            acfg = self._acfg_reacquire if self._reacquiring else cfg.association
+            blob_depth = None
+            if depth_mm is not None and cfg.filter.use_depth:
+                blob_depth = sample_depth(depth_mm, Y, window_px=cfg.filter.depth_window_px,
+                                          edge_mm=cfg.filter.depth_edge_mm)
+            assoc = associate(Y, pm.markers, image_area_px2=self.image_area_px2,
+                              config=acfg, gate_chi2=gate, measurement_depth_mm=blob_depth)
+            labels = assoc.labels
+            idx = assoc.associated_markers
+            meas_idx = assoc.marker_to_measurement[idx]
+            uv = Y[meas_idx]
+            depth = None if blob_depth is None else blob_depth[meas_idx]
+            n_assoc = len(idx)
+            if n_assoc >= cfg.min_associated:
+                x_prior, P_prior = self.filter.x.copy(), self.filter.P.copy()
+                info = self.filter.update(pm, idx, uv, depth)
+                n_depth, nis, dof = info.n_depth, info.nis, info.dof
+                if dof and nis / dof > cfg.reject_nis_ratio:
+                    # an impossible innovation: some association is wrong. Undo; retry with the
+                    # palm markers alone (rigid, the most reliable), else keep the prediction.
+                    self.filter.ukf.x, self.filter.ukf.P = x_prior.copy(), P_prior.copy()
+                    palm = np.isin(idx, PALM_MARKERS)
+                    ok_palm = False
+                    if palm.sum() >= cfg.min_associated:
+                        info = self.filter.update(pm, idx[palm], uv[palm], None if depth is None else depth[palm])
+                        ok_palm = not (info.dof and info.nis / info.dof > cfg.reject_nis_ratio)
+                        if not ok_palm:
+                            self.filter.ukf.x, self.filter.ukf.P = x_prior, P_prior
+                    if ok_palm:
+                        labels, n_assoc, n_depth, nis, dof = self._refine_fingers(
+                            Y, blob_depth, acfg, gate, idx[palm], info)
+                        for j in np.flatnonzero(labels > 0):
+                            observed[labels[j] - 1] = Y[j]
+                    else:
+                        status = STATUS_PREDICTED
+                        labels = np.zeros_like(labels)
+                        n_assoc = n_depth = 0
+                else:
+                    observed[idx] = uv
+            else:
+                self.filter.update(pm, idx[:0], uv[:0])
+                # without measurements the wrist is assumed to come to rest (its covariance keeps growing)
+                self.filter.ukf.x[SLICE_V] *= cfg.predicted_velocity_decay
+                status = STATUS_PREDICTED
+                labels = np.zeros_like(labels)
+                n_assoc = 0
+        except FilterNumericalError:
+            self.filter.ukf.x, self.filter.ukf.P = self._last_good[0].copy(), self._last_good[1].copy()
+            status = STATUS_NUMERICAL
+            labels = np.zeros(len(Y), dtype=np.int64)
+            observed[:] = np.nan
+            n_assoc = n_depth = dof = 0
+            nis = 0.0
+        if self.history is not None:
+            if status == STATUS_NUMERICAL:
+                self._segment_start = True
+            self._record()
+        status = self._check_divergence(status, n_assoc, nis, dof)
+        if status in (STATUS_OK, STATUS_REACQUIRING) and n_assoc >= cfg.min_associated:
+            self._last_good = (self.filter.x.copy(), self.filter.P.copy())
+        self._n_steps += 1
+        return self._estimate(frame_index, timestamp_us, status, observed, labels, n_assoc, len(Y) - n_assoc,
+                              n_depth, nis, dof)
+
+    def _refine_fingers(self, Y: np.ndarray, blob_depth: np.ndarray | None, acfg: AssociationConfig,
+                        gate: float | None, palm_idx: np.ndarray, palm_info) -> tuple:
+        """After a palm-only correction: redraw the sigma points, associate again, and correct
+        chain by chain, keeping only the chains whose own NIS is plausible."""
+        cfg = self.config
+        f = self.filter
+        ukf = f.ukf
+        ukf.sigmas_f = f.constrain(ukf.points_x.sigma_points(ukf.x, ukf.P))
+        pm = f.predict_measurements()
+        assoc = associate(Y, pm.markers, image_area_px2=self.image_area_px2, config=acfg, gate_chi2=gate,
+                          measurement_depth_mm=blob_depth)
+        labels = np.zeros(len(Y), dtype=np.int64)
+        for j in palm_idx:
+            i = assoc.marker_to_measurement[j]
+            if i >= 0:
+                labels[i] = j + 1
+        n_depth, nis_sum, dof_sum = palm_info.n_depth, palm_info.nis, palm_info.dof
+        for chain in CHAIN_MARKERS.values():
+            idx = np.array([j for j in chain if j not in PALM_MARKERS and assoc.marker_to_measurement[j] >= 0])
+            if len(idx) == 0:
+                continue
+            meas = assoc.marker_to_measurement[idx]
+            x0, P0, sig0 = ukf.x.copy(), ukf.P.copy(), ukf.sigmas_f
+            info = f.update(pm, idx, Y[meas], None if blob_depth is None else blob_depth[meas])
+            if info.dof and info.nis / info.dof > cfg.reject_nis_ratio:
+                ukf.x, ukf.P = x0, P0
+            else:
+                labels[meas] = idx + 1
+                n_depth, nis_sum, dof_sum = n_depth + info.n_depth, nis_sum + info.nis, dof_sum + info.dof
+            # the next chain sees the corrected state through freshly drawn sigma points
+            ukf.sigmas_f = sig0 if info.dof and info.nis / info.dof > cfg.reject_nis_ratio else \
+                f.constrain(ukf.points_x.sigma_points(ukf.x, ukf.P))
+            pm = f.predict_measurements()
+        return labels, int(np.count_nonzero(labels)), n_depth, float(nis_sum), int(dof_sum)
+
+    def _record(self) -> None:
+        h = self.history
+        rec = self.filter.ukf.last_predict
+        if rec is None:
+            rec = PredictRecord(self.filter.x.copy(), self.filter.P.copy(), self.filter.x.copy(),
+                                self.filter.P.copy(), self.filter.P.copy())
+        h.predict.append(rec)
+        h.x_post.append(self.filter.x.copy())
+        h.P_post.append(self.filter.P.copy())
+        h.segment_start.append(self._segment_start)
+        self._segment_start = False
+
+    def _check_divergence(self, status: int, n_assoc: int, nis: float, dof: int) -> int:
+        cfg = self.config
+        few = n_assoc < cfg.min_associated
+        self._few_run = self._few_run + 1 if few else 0
+        bad_nis = dof > 0 and nis / dof > self.nis_threshold()
+        self._bad_nis_run = self._bad_nis_run + 1 if bad_nis else 0
+        if dof > 0 and not bad_nis and not self._reacquiring:
+            self._nis_history.append(nis / dof)
+        if self._reacquiring:
+            self._good_run = 0 if (few or bad_nis) else self._good_run + 1
+            if self._good_run >= cfg.reacquire_ok_frames:
+                self._reacquiring = False
+            elif status == STATUS_OK or status == STATUS_PREDICTED:
+                status = STATUS_REACQUIRING
+            # while re-acquiring a persistent NIS problem restarts the recovery
+            if self._bad_nis_run >= cfg.nis_frames:
+                self.reacquire(neutral_fingers=True)
+                return STATUS_RESET
+            return status
+        if self._bad_nis_run >= cfg.nis_frames:
+            self.reacquire(neutral_fingers=True)
+            return STATUS_RESET
+        if self._few_run >= cfg.lost_frames:
+            self.reacquire(neutral_fingers=False)
+            return STATUS_RESET
+        return status
+
+    def _palm_reinit(self, Y: np.ndarray, depth_mm: np.ndarray) -> bool:
+        """Re-initialise the wrist pose from the palm markers found among the blobs (3D from depth)."""
+        cfg = self.config
+        f = self.filter
+        z = sample_depth(depth_mm, Y, window_px=cfg.filter.depth_window_px, edge_mm=cfg.filter.depth_edge_mm)
+        intr = self.intrinsics
+        P = np.stack([(Y[:, 0] - intr.cx) * z / intr.fx, (Y[:, 1] - intr.cy) * z / intr.fy, z], axis=1)
+        g = f.g_w0c
+        markers_w0 = markers_in_w0(f.geometry, f.x[None, SLICE_THETA])[0]
+        fingers = markers_w0[[i for i in range(N_MARKERS) if i not in PALM_MARKERS]]
+        lim = np.deg2rad(cfg.reinit_max_euler_deg)
+
+        def plausible(R_b: np.ndarray, t_b: np.ndarray) -> np.ndarray:
+            e = matrix_to_euler_zyx(np.swapaxes(g.R, 0, 1)[None] @ R_b)
+            return np.all(np.abs(e) <= lim, axis=1)
+
+        fit = fit_palm_pose(P, f.geometry.palm_points_w0(), tol_mm=cfg.palm_tol_mm, fingers_w0_mm=fingers,
+                            accept=plausible)
+        if fit is None:
+            return False
+        R_c, t_c, _ = fit
+        R = g.R.T @ R_c                      # g(t) = g_w0c⁻¹ ∘ G
+        T = g.R.T @ (t_c - g.T_mm)
+        euler = matrix_to_euler_zyx(R)
+        x = f.x.copy()
+        P0 = f.initial_covariance(theta_sigma_deg=cfg.reacquire_theta_sigma_deg,
+                                  T_sigma_mm=cfg.reinit_T_sigma_mm)
+        P0[SLICE_EULER, SLICE_EULER] = np.eye(3) * np.deg2rad(cfg.reinit_euler_sigma_deg) ** 2
+        f.reset(theta_rad=x[SLICE_THETA], T_mm=T, euler_rad=euler, P=P0)
+        self._segment_start = True
+        return True
+
+    def nis_threshold(self) -> float:
+        """NIS per dof above which a frame counts as inconsistent: ``nis_adapt_factor`` × the median
+        of the recent good frames, within [``nis_ratio_min``, ``nis_ratio_max``] (adapts to the
+        actual noise of the sensor and scene; the fixed maximum applies until 10 frames are known)."""
+        cfg = self.config
+        if len(self._nis_history) < 10:
+            return cfg.nis_ratio_max
+        med = float(np.median(np.fromiter(self._nis_history, float)))
+        return float(np.clip(cfg.nis_adapt_factor * med, cfg.nis_ratio_min, cfg.nis_ratio_max))
+
+    def reacquire(self, *, neutral_fingers: bool = True) -> None:
+        """Start re-acquisition: inflate the covariance (fingers, wrist position and angles), v = 0,
+        wide association gate and low clutter prior until the track is confirmed.
+
+        ``neutral_fingers``: put the fingers back to the calibration pose (after a divergence:
+        the finger estimate is not to be trusted); otherwise keep their last estimate (the
+        markers were merely hidden, e.g. in a fist).
+        """
+        cfg = self.config
+        f = self.filter
+        x = f.x.copy()
+        P = f.initial_covariance(theta_sigma_deg=cfg.reacquire_theta_sigma_deg,
+                                 T_sigma_mm=cfg.reacquire_T_sigma_mm)
+        e_sd = np.deg2rad(cfg.reacquire_euler_sigma_deg)
+        P[SLICE_EULER, SLICE_EULER] = np.eye(3) * e_sd ** 2
+        theta = f.initial_angles_rad if neutral_fingers else x[SLICE_THETA]
+        f.reset(theta_rad=theta, T_mm=x[SLICE_T], euler_rad=x[SLICE_EULER], P=P)
+        self._reacquiring = True
+        self._good_run = 0
+        self._bad_nis_run = 0
+        self._few_run = 0
+        self._segment_start = True
+
+    def _estimate(self, frame_index: int, timestamp_us: int | None, status: int, observed: np.ndarray,
+                  labels: np.ndarray, n_assoc: int, n_clutter: int, n_depth: int, nis: float,
+                  dof: int) -> FrameEstimate:
+        f = self.filter
+        x, P = f.x.copy(), f.P.copy()
+        g = f.g_w0c
+        theta = x[SLICE_THETA]
+        markers = f.markers_camera_mm(x[None])[0]
+        std = np.sqrt(np.maximum(np.diag(P)[SLICE_THETA], 0.0))
+        return FrameEstimate(
+            frame_index=frame_index, timestamp_us=int(timestamp_us if timestamp_us is not None else -1),
+            status=status, x=x, P=P,
+            angles_deg=np.rad2deg(theta), angles_std_deg=np.rad2deg(std),
+            dip_deg=np.rad2deg(dip_from_pip(theta)),
+            wrist_position_mm=g.R @ x[SLICE_T] + g.T_mm,
+            wrist_velocity_mm_s=g.R @ x[SLICE_V],
+            wrist_euler_deg=np.rad2deg(x[SLICE_EULER]),
+            markers_position_mm=markers, markers_observed_px=observed, labels=labels,
+            n_associated=int(n_assoc), n_clutter=int(n_clutter), n_depth=int(n_depth),
+            nis=float(nis), nis_dof=int(dof))
+
+    # -- offline ------------------------------------------------------------------------
+    def smoothed_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """Unscented RTS smoothing of every frame stepped so far (needs ``keep_history``).
+
+        Returns ``(xs (N, 26), Ps (N, 26, 26))``.
+        """
+        if self.history is None:
+            raise ValueError("smoothing needs TrackerConfig(keep_history=True)")
+        h = self.history
+        if not h.x_post:
+            return np.zeros((0, 26)), np.zeros((0, 26, 26))
+        return rts_smooth(np.array(h.x_post), np.array(h.P_post), h.predict, h.segment_start,
+                          residual=state_residual, constrain=self.filter.constrain)
+
+    def outputs_from_states(self, xs: np.ndarray, Ps: np.ndarray) -> dict[str, np.ndarray]:
+        """Camera-frame outputs (TrackWriter names) of (N, 26) states, batched."""
+        f = self.filter
+        g = f.g_w0c
+        theta = xs[:, SLICE_THETA]
+        std = np.sqrt(np.maximum(np.diagonal(Ps, axis1=1, axis2=2)[:, SLICE_THETA], 0.0))
+        return dict(angles_deg=np.rad2deg(theta), angles_std_deg=np.rad2deg(std),
+                    wrist_position_mm=xs[:, SLICE_T] @ g.R.T + g.T_mm,
+                    wrist_velocity_mm_s=xs[:, SLICE_V] @ g.R.T,
+                    wrist_euler_deg=np.rad2deg(xs[:, SLICE_EULER]),
+                    markers_position_mm=f.markers_camera_mm(xs))
+
+
+# Per-frame quality datasets the track command adds to the §5 layout (TrackWriter ``extra``).
+QUALITY_EXTRA: dict[str, tuple[tuple[int, ...], str, str]] = {
+    "quality/status": ((), "int8", "1"),
+    "quality/nis": ((), "float32", "1"),
+    "quality/nis_dof": ((), "int32", "1"),
+    "quality/n_depth": ((), "int32", "1"),
+}
+
+
+def writer_values(est: FrameEstimate) -> dict[str, Any]:
+    """Keyword arguments of ``TrackWriter.append`` for one estimate (with the quality extras)."""
+    return dict(frame_index=est.frame_index, timestamp_us=est.timestamp_us, angles_deg=est.angles_deg,
+                angles_std_deg=est.angles_std_deg, wrist_position_mm=est.wrist_position_mm,
+                wrist_velocity_mm_s=est.wrist_velocity_mm_s, wrist_euler_deg=est.wrist_euler_deg,
+                markers_position_mm=est.markers_position_mm, markers_observed_px=est.markers_observed_px,
+                n_associated=est.n_associated, n_clutter=est.n_clutter,
+                extra_values={"quality/status": est.status, "quality/nis": est.nis,
+                              "quality/nis_dof": est.nis_dof, "quality/n_depth": est.n_depth})

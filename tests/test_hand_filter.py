@@ -1,0 +1,269 @@
+"""The hand filter: process model, Euler handling, limits, measurement model, depth.
+
+``make_fk_clip`` builds synthetic measurements straight from the forward
+kinematics (no renderer): a right hand 600 mm below a camera looking down,
+palm down, fingers flexing from the calibration pose towards a target pose
+while the wrist translates and rotates a little; every visible marker yields
+its projection plus Gaussian pixel noise, clutter blobs are uniform over the
+image, markers drop out at random, and a depth image holds the table at
+680 mm with a 9×9 px patch of each visible marker's depth (nearest wins,
+except that each visible marker keeps its own depth in the 3×3 px at its centre).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from drivers.base import Intrinsics
+from handtrack.conventions import JOINT_INDEX, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
+from handtrack.geometry import HandGeometry, RigidTransform
+from handtrack.hand_filter import HandFilter, HandFilterConfig, depth_sigma_mm, sample_depth, state_mean
+from handtrack.kinematics import joint_limits_deg, markers_in_camera, named_pose_deg, project, synthetic_calibration_points
+from handtrack.rotations import euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp
+
+
+@dataclass(frozen=True)
+class FkClip:
+    geometry: HandGeometry
+    g_w0c: RigidTransform
+    intrinsics: Intrinsics
+    initial_angles_rad: np.ndarray
+    theta_rad: np.ndarray        # (N, 17)
+    T_mm: np.ndarray             # (N, 3) W0
+    euler_rad: np.ndarray        # (N, 3)
+    markers_cam_mm: np.ndarray   # (N, 21, 3)
+    pixels: np.ndarray           # (N, 21, 2) true projections
+    visible: np.ndarray          # (N, 21)
+    measurements: list           # per frame (M, 2)
+    labels: list                 # per frame (M,) true labels, 0 clutter / j + 1
+    depth: list                  # per frame (H, W) uint16, or None
+    timestamps_us: np.ndarray
+
+
+def hand_setup(hand_scale: float = 1.0):
+    geometry = HandGeometry.from_points_w0(synthetic_calibration_points(hand_scale))
+    g = RigidTransform(np.diag([1.0, -1.0, -1.0]), np.array([-60.0, -10.0, 600.0]))
+    return geometry, g, Intrinsics.default_for(640, 480)
+
+
+def make_fk_clip(n_frames: int = 60, *, seed: int = 0, target: str = "fist", amount: float = 1.0,
+                 clutter: int = 0, dropout: float = 0.0, sigma_px: float = 0.5, with_depth: bool = True,
+                 depth_noise_mm: float = 1.0, period_s: float = 2.0, fps: float = 30.0,
+                 wrist_amp: float = 1.0) -> FkClip:
+    rng = np.random.default_rng(seed)
+    geometry, g, intr = hand_setup()
+    t = np.arange(n_frames) / fps
+    s = amount * 0.5 * (1 - np.cos(2 * np.pi * t / period_s))
+    calib = np.deg2rad(named_pose_deg("calibration"))
+    theta = calib + (np.deg2rad(named_pose_deg(target)) - calib) * s[:, None]
+    T = wrist_amp * np.stack([20 * np.sin(2 * np.pi * t / 3.0), 15 * np.sin(2 * np.pi * t / 2.5),
+                              10 * np.sin(2 * np.pi * t / 4.0)], axis=1)
+    e = wrist_amp * np.deg2rad(np.stack([10 * np.sin(2 * np.pi * t / 3.5), 15 * np.sin(2 * np.pi * t / 3.0),
+                                         10 * np.sin(2 * np.pi * t / 4.5)], axis=1))
+    P3 = markers_in_camera(geometry, g, theta, T, e)
+    px = project(P3, intr)
+    vis = rng.random((n_frames, 21)) >= dropout
+    vis &= (px[..., 0] > 2) & (px[..., 0] < 637) & (px[..., 1] > 2) & (px[..., 1] < 477)
+    meas, labs, depths = [], [], []
+    off = np.arange(-4, 5)
+    for k in range(n_frames):
+        j = np.flatnonzero(vis[k])
+        m = np.vstack([px[k, j] + rng.normal(scale=sigma_px, size=(len(j), 2)),
+                       rng.uniform([0, 0], [640, 480], size=(clutter, 2))])
+        lab = np.r_[j + 1, np.zeros(clutter, int)]
+        perm = rng.permutation(len(m))
+        meas.append(m[perm])
+        labs.append(lab[perm])
+        if with_depth:
+            D = np.full((480, 640), 680, np.uint16)
+            j = j[np.argsort(-P3[k, j, 2])]  # paint far to near: the nearest surface wins
+            U = np.clip(np.rint(px[k, j, 0]).astype(int)[:, None, None] + off[None, None, :], 0, 639)
+            V = np.clip(np.rint(px[k, j, 1]).astype(int)[:, None, None] + off[None, :, None], 0, 479)
+            z = P3[k, j, 2] + rng.normal(scale=depth_noise_mm, size=len(j))
+            D[V, U] = np.rint(z)[:, None, None].astype(np.uint16)
+            # a marker seen in colour is the front surface at its own centre (3×3)
+            D[V[:, 3:6, :], U[:, :, 3:6]] = np.rint(z)[:, None, None].astype(np.uint16)
+            depths.append(D)
+        else:
+            depths.append(None)
+    return FkClip(geometry, g, intr, calib, theta, T, e, P3, px, vis, meas, labs, depths,
+                  (t * 1e6).astype(np.int64))
+
+
+def _filter(**cfg) -> HandFilter:
+    geometry, g, intr = hand_setup()
+    return HandFilter(geometry, g, intr, initial_angles_rad=np.deg2rad(named_pose_deg("calibration")),
+                      config=HandFilterConfig(**cfg))
+
+
+def test_process_model_without_noise_is_constant_velocity():
+    f = _filter()
+    rng = np.random.default_rng(0)
+    sx = np.tile(f.x, (5, 1)) + rng.normal(scale=0.1, size=(5, 26))
+    sx[:, SLICE_V] = rng.normal(scale=100, size=(5, 3))
+    out = f._fx(sx, np.zeros((5, 3)), 0.05)
+    np.testing.assert_allclose(out[:, SLICE_T], sx[:, SLICE_T] + 0.05 * sx[:, SLICE_V])
+    np.testing.assert_allclose(out[:, SLICE_V], sx[:, SLICE_V])
+    np.testing.assert_allclose(out[:, SLICE_EULER], sx[:, SLICE_EULER], atol=1e-12)
+    np.testing.assert_allclose(out[:, SLICE_THETA], sx[:, SLICE_THETA])
+
+
+def test_rotation_noise_right_multiplies_on_so3():
+    f = _filter()
+    rng = np.random.default_rng(1)
+    sx = np.tile(f.x, (4, 1))
+    sx[:, SLICE_EULER] = rng.uniform(-1, 1, size=(4, 3))
+    w = rng.normal(size=(4, 3))
+    out = f._fx(sx, w, 0.1)
+    R_expected = euler_zyx_to_matrix(sx[:, SLICE_EULER]) @ so3_exp(w * 0.1)
+    np.testing.assert_allclose(euler_zyx_to_matrix(out[:, SLICE_EULER]), R_expected, atol=1e-12)
+
+
+def test_euler_wrap_keeps_mean_near_pi():
+    """aa at π − 0.01 with rotation noise: sigma points straddle ±π; the circular mean stays at ±π."""
+    f = _filter()
+    x = f.x.copy()
+    x[6] = np.pi - 0.01
+    f.reset(theta_rad=x[SLICE_THETA], euler_rad=x[SLICE_EULER])
+    f.predict(1 / 30)
+    assert abs(abs(f.x[6]) - np.pi) < 0.05
+    assert np.all(np.abs(f.ukf.sigmas_f[:, [6, 8]]) <= np.pi)
+    assert np.sqrt(f.P[6, 6]) < 0.2  # not a 2π-wide spread
+
+
+def test_state_mean_is_circular_for_aa_ps():
+    s = np.zeros((2, 26))
+    s[0, 6], s[1, 6] = np.pi - 0.1, -np.pi + 0.1
+    m = state_mean(s, np.array([0.5, 0.5]))
+    assert abs(abs(m[6]) - np.pi) < 1e-9
+
+
+def test_fe_kept_away_from_gimbal_lock_and_joints_in_limits():
+    f = _filter()
+    x = f.x.copy()
+    x[7] = np.deg2rad(84.0)
+    x[SLICE_THETA] = np.deg2rad(joint_limits_deg()[:, 1])  # every joint at its upper limit
+    f.reset(theta_rad=x[SLICE_THETA], euler_rad=x[SLICE_EULER])
+    for _ in range(5):
+        f.predict(1 / 30)
+        f.update(f.predict_measurements(), np.zeros(0, int), np.zeros((0, 2)))
+    upper = np.deg2rad(joint_limits_deg()[:, 1] + f.config.limit_margin_deg)
+    assert np.all(f.ukf.sigmas_f[:, SLICE_THETA] <= upper + 1e-12)
+    assert np.all(f.x[SLICE_THETA] <= upper + 1e-12)
+    assert np.all(np.abs(f.ukf.sigmas_f[:, 7]) <= np.deg2rad(85.0) + 1e-12)
+
+
+def test_predicted_measurements_match_forward_kinematics():
+    f = _filter()
+    f.ukf.P = f.ukf.P * 1e-12
+    f.predict(0.0)
+    pm = f.predict_measurements()
+    x = f.x
+    P3 = markers_in_camera(f.geometry, f.g_w0c, x[None, SLICE_THETA], x[None, SLICE_T], x[None, SLICE_EULER])[0]
+    np.testing.assert_allclose(pm.markers.y_px, project(P3, f.intrinsics), atol=1e-6)
+    np.testing.assert_allclose(pm.z_pred_mm, P3[:, 2], atol=1e-6)
+    np.testing.assert_allclose(pm.markers.S_px2, np.tile(np.eye(2) * 1.5**2, (21, 1, 1)), atol=1e-6)
+    assert pm.uv_px.shape == (f.ukf.sigmas_f.shape[0], 21, 2)
+
+
+@pytest.mark.parametrize("use_depth", [False, True])
+def test_static_hand_converges_from_wrong_start(use_depth):
+    """Truth: index flexed 25/30°, wrist shifted 8 mm; start from the calibration pose."""
+    geometry, g, intr = hand_setup()
+    theta = np.deg2rad(named_pose_deg("calibration"))
+    theta[JOINT_INDEX["index_mcp_flex"]] = np.deg2rad(25.0)
+    theta[JOINT_INDEX["index_pip_flex"]] = np.deg2rad(30.0)
+    T = np.array([8.0, -5.0, 4.0])
+    P3 = markers_in_camera(geometry, g, theta[None], T[None], np.zeros((1, 3)))[0]
+    uv = project(P3, intr)
+    f = _filter(use_depth=use_depth)
+    f.reset(P=f.initial_covariance(scale=4.0))
+    for _ in range(30):
+        f.predict(1 / 30)
+        f.update(f.predict_measurements(), np.arange(21), uv, P3[:, 2] if use_depth else None)
+    err = np.rad2deg(np.abs(f.x[SLICE_THETA] - theta))
+    # 2D-only: small flexions are nearly unobservable from above (projected length ∝ cos θ),
+    # and trade off against the hand's distance; depth makes them observable.
+    assert err.max() < (2.0 if use_depth else 15.0), err
+    assert np.linalg.norm(f.x[SLICE_T] - T) < (2.0 if use_depth else 10.0)
+
+
+def test_depth_readings_far_from_prediction_are_rejected():
+    f = _filter(use_depth=True)
+    f.predict(1 / 30)
+    pm = f.predict_measurements()
+    bad = pm.z_pred_mm + 150.0  # table behind the hand
+    info = f.update(pm, np.arange(21), pm.markers.y_px, bad)
+    assert info.n_depth == 0 and info.n_2d == 21
+
+
+def test_sample_depth_holes_edges_and_median():
+    D = np.zeros((40, 40), np.uint16)
+    D[5:15, 5:15] = 600
+    D[7, 7] = 620
+    D[20:30, 20:25] = 500
+    D[20:30, 25:30] = 700   # a depth edge at column 25
+    uv = np.array([[8.0, 8.0], [35.0, 35.0], [25.0, 25.0], [0.0, 0.0], [-10.0, 5.0]])
+    z = sample_depth(D, uv, window_px=2, edge_mm=25.0)
+    assert z[0] == 600.0
+    assert np.isnan(z[1])  # hole
+    assert np.isnan(z[2])  # edge
+    assert np.isnan(z[3]) and np.isnan(z[4])  # window mostly outside the image / no reading
+    assert sample_depth(D, np.zeros((0, 2))).shape == (0,)
+
+
+def test_depth_noise_grows_quadratically():
+    cfg = HandFilterConfig()
+    s = depth_sigma_mm(np.array([500.0, 1000.0, 2000.0]), cfg)
+    assert np.all(np.diff(s) > 0)
+    np.testing.assert_allclose(s - cfg.depth_sigma0_mm, cfg.depth_sigma_k_per_mm * np.array([500.0, 1000.0, 2000.0])**2)
+
+
+def test_augment_all_matches_rotation_only_on_a_clip():
+    clip = make_fk_clip(20, amount=0.4, with_depth=False)
+    out = {}
+    for aug in ("rotation", "all"):
+        f = HandFilter(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
+                       config=HandFilterConfig(augment=aug, use_depth=False))
+        assert f.ukf.sigmas_f.shape[1] == 26
+        for k in range(20):
+            f.predict(1 / 30 if k else 0.0)
+            lab = clip.labels[k]
+            f.update(f.predict_measurements(), lab - 1, clip.measurements[k])
+        out[aug] = f.x.copy()
+    assert np.rad2deg(np.abs(out["all"][SLICE_THETA] - out["rotation"][SLICE_THETA])).max() < 1.5
+
+
+@pytest.mark.parametrize("rho1,rho2", [(0.0, 0.0), (0.5, 0.3), (0.9, 0.8)])
+def test_joint_noise_correlation_is_a_valid_correlation(rho1, rho2):
+    C = HandFilterConfig(rho_mcp_pip=rho1, rho_fingers=rho2).theta_noise_correlation()
+    np.testing.assert_allclose(C, C.T)
+    np.testing.assert_allclose(np.diag(C), 1.0)
+    assert np.linalg.eigvalsh(C).min() > -1e-12
+    j = JOINT_INDEX
+    assert C[j["index_mcp_flex"], j["index_pip_flex"]] == rho1
+    assert np.isclose(C[j["index_mcp_flex"], j["middle_mcp_flex"]], rho2)
+    assert C[j["index_mcp_abd"], j["index_mcp_flex"]] == 0.0
+
+
+def test_coupled_noise_moves_an_unobserved_pip_with_its_mcp():
+    """The index flexes (MCP 35°, PIP 45°) and its DIP and TIP markers disappear: the PIP angle
+    is unobservable. With coupled noise it follows the observed MCP towards the truth; without,
+    it stays at the calibration pose."""
+    geometry, g, intr = hand_setup()
+    theta = np.deg2rad(named_pose_deg("calibration"))
+    theta[JOINT_INDEX["index_mcp_flex"]] = np.deg2rad(35.0)
+    theta[JOINT_INDEX["index_pip_flex"]] = np.deg2rad(45.0)
+    P3 = markers_in_camera(geometry, g, theta[None], np.zeros((1, 3)), np.zeros((1, 3)))[0]
+    seen = np.array([i for i in range(21) if i not in (7, 8)])
+    pip = {}
+    for rho in (0.0, 0.6):
+        f = _filter(rho_mcp_pip=rho, rho_fingers=0.0)
+        for _ in range(10):
+            f.predict(1 / 30)
+            f.update(f.predict_measurements(), seen, project(P3, intr)[seen], P3[seen, 2])
+        pip[rho] = np.rad2deg(f.x[9 + JOINT_INDEX["index_pip_flex"]])
+    assert abs(pip[0.6] - 45.0) < abs(pip[0.0] - 45.0) - 3.0

@@ -1,0 +1,360 @@
+"""The tracking loop on synthetic measurements from the forward kinematics (see test_hand_filter.make_fk_clip)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handtrack.conventions import SLICE_THETA
+from handtrack.tracker import (
+    QUALITY_EXTRA, STATUS_NUMERICAL, STATUS_OK, STATUS_PREDICTED, STATUS_REACQUIRING, STATUS_RESET,
+    Tracker, TrackerConfig, writer_values,
+)
+from handtrack.hand_filter import HandFilterConfig
+from test_hand_filter import make_fk_clip
+
+
+def _track(clip, config=TrackerConfig(), frames=None, measurements=None):
+    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
+                 config=config)
+    meas = clip.measurements if measurements is None else measurements
+    n = len(meas) if frames is None else frames
+    est = [tr.step(meas[k], depth_mm=clip.depth[k], timestamp_us=int(clip.timestamps_us[k]), frame_index=k)
+           for k in range(n)]
+    return tr, est
+
+
+def _rmse_deg(est, clip, frames=slice(None)):
+    ang = np.array([e.angles_deg for e in est])[frames]
+    return np.sqrt(((ang - np.rad2deg(clip.theta_rad[: len(est)])[frames]) ** 2).mean(axis=0))
+
+
+def _precision(est, clip):
+    tp = fp = 0
+    for k, e in enumerate(est):
+        tl = clip.labels[k]
+        tp += np.sum((e.labels > 0) & (e.labels == tl))
+        fp += np.sum((e.labels > 0) & (e.labels != tl))
+    return tp / max(tp + fp, 1)
+
+
+@pytest.mark.parametrize("use_depth", [True, False])
+def test_clean_clip_tracks_joints_and_wrist(use_depth):
+    clip = make_fk_clip(60, amount=0.6, with_depth=use_depth)
+    _, est = _track(clip, TrackerConfig(filter=HandFilterConfig(use_depth=use_depth)))
+    rmse = _rmse_deg(est, clip)
+    assert rmse.mean() < 4.0 and rmse.max() < 8.0, rmse
+    pos = np.array([e.wrist_position_mm for e in est])
+    pos_rmse = np.sqrt(((pos - clip.markers_cam_mm[:, 0]) ** 2).sum(axis=1).mean())
+    assert pos_rmse < (3.0 if use_depth else 10.0)
+    assert _precision(est, clip) > 0.98
+    assert all(e.status == STATUS_OK for e in est)
+    assert all(e.n_depth > 0 for e in est) == use_depth
+
+
+def test_outputs_are_finite_and_consistent():
+    clip = make_fk_clip(10, amount=0.3)
+    _, est = _track(clip)
+    e = est[-1]
+    for name in ("angles_deg", "angles_std_deg", "dip_deg", "wrist_position_mm", "wrist_velocity_mm_s",
+                 "wrist_euler_deg", "markers_position_mm"):
+        assert np.all(np.isfinite(getattr(e, name))), name
+    np.testing.assert_allclose(e.markers_position_mm[0], e.wrist_position_mm, atol=1e-9)
+    np.testing.assert_allclose(e.dip_deg, 2 / 3 * e.angles_deg[[7, 10, 13, 16]])
+    seen = ~np.isnan(e.markers_observed_px[:, 0])
+    assert seen.sum() == e.n_associated
+    vals = writer_values(e)
+    assert set(vals["extra_values"]) == set(QUALITY_EXTRA)
+
+
+def test_hard_clip_with_clutter_and_dropout_stays_on_track():
+    clip = make_fk_clip(90, amount=0.6, clutter=8, dropout=0.15, seed=3)
+    _, est = _track(clip)
+    rmse = _rmse_deg(est, clip)
+    assert rmse.mean() < 8.0, rmse
+    assert _precision(est, clip) > 0.9
+    assert all(np.all(np.isfinite(e.angles_deg)) for e in est)
+
+
+def test_all_markers_hidden_then_back_recovers():
+    """Frames 20..44 show no marker (only clutter): predicted, then lost and re-acquiring;
+    once the markers return the track is back within a second."""
+    clip = make_fk_clip(100, amount=0.4, seed=4)
+    meas = [m if not (20 <= k < 45) else np.array([[30.0, 30.0], [600.0, 400.0]])
+            for k, m in enumerate(clip.measurements)]
+    cfg = TrackerConfig(lost_frames=15)
+    _, est = _track(clip, cfg, measurements=meas)
+    status = np.array([e.status for e in est])
+    assert np.all(status[20:34] == STATUS_PREDICTED)
+    assert STATUS_RESET in status[20:45]
+    assert np.all(np.isin(status[35:45], [STATUS_REACQUIRING, STATUS_RESET]))
+    assert np.all(status[75:] == STATUS_OK)
+    assert _rmse_deg(est, clip, slice(75, None)).mean() < 4.0
+    assert all(np.all(np.isfinite(e.angles_deg)) for e in est)
+
+
+def test_jump_of_the_hand_is_detected_and_reacquired():
+    """At frame 30 the measurements jump by 25 px (as if the filter had lost the hand):
+    the NIS test fires and the tracker re-acquires without a new calibration."""
+    clip = make_fk_clip(90, amount=0.3, seed=5, with_depth=False)
+    meas = [m + ([25.0, 15.0] if k >= 30 else [0.0, 0.0]) for k, m in enumerate(clip.measurements)]
+    _, est = _track(clip, TrackerConfig(filter=HandFilterConfig(use_depth=False)), measurements=meas)
+    status = np.array([e.status for e in est])
+    assert np.all(status[:30] == STATUS_OK)
+    assert STATUS_RESET in status[30:45] or STATUS_REACQUIRING in status[30:45]
+    assert np.mean([e.n_associated for e in est[60:]]) > 18
+    assert np.all(status[60:] == STATUS_OK)
+
+
+def test_numerical_failure_restores_last_good_state_and_flags_it():
+    clip = make_fk_clip(12, amount=0.2)
+    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad)
+    for k in range(5):
+        tr.step(clip.measurements[k], depth_mm=clip.depth[k], timestamp_us=int(clip.timestamps_us[k]))
+    good = tr.filter.x.copy()
+    tr.filter.ukf.P = np.full((26, 26), np.nan)
+    e = tr.step(clip.measurements[5], depth_mm=clip.depth[5], timestamp_us=int(clip.timestamps_us[5]))
+    assert e.status == STATUS_NUMERICAL
+    np.testing.assert_allclose(e.x, good)
+    assert np.all(np.isfinite(e.angles_deg)) and np.all(np.isnan(e.markers_observed_px))
+    e = tr.step(clip.measurements[6], depth_mm=clip.depth[6], timestamp_us=int(clip.timestamps_us[6]))
+    assert e.status == STATUS_OK
+
+
+def test_dt_from_timestamps_with_nominal_fallback():
+    clip = make_fk_clip(3)
+    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad)
+    assert tr._dt(1_000_000) == 0.0
+    tr._n_steps = 1
+    assert np.isclose(tr._dt(1_050_000), 0.05)
+    assert np.isclose(tr._dt(1_050_000), 1 / 30)   # not increasing
+    assert np.isclose(tr._dt(None), 1 / 30)        # missing
+    assert np.isclose(tr._dt(9_000_000), 0.5)      # capped gap
+
+
+def test_smoother_reduces_joint_error():
+    clip = make_fk_clip(60, amount=0.6, seed=6)
+    tr, est = _track(clip, TrackerConfig(keep_history=True))
+    xs, Ps = tr.smoothed_states()
+    assert xs.shape == (60, 26) and Ps.shape == (60, 26, 26)
+    truth = np.rad2deg(clip.theta_rad)
+    filt = np.sqrt(((np.array([e.angles_deg for e in est]) - truth) ** 2).mean())
+    smooth = np.sqrt(((np.rad2deg(xs[:, SLICE_THETA]) - truth) ** 2).mean())
+    assert smooth < filt
+    np.testing.assert_allclose(xs[-1], est[-1].x)
+    out = tr.outputs_from_states(xs, Ps)
+    assert out["markers_position_mm"].shape == (60, 21, 3)
+    assert np.all(np.isfinite(out["angles_std_deg"]))
+    with pytest.raises(ValueError):
+        _track(clip, frames=2)[0].smoothed_states()
+
+
+@pytest.mark.parametrize("method", ["map", "nn"])
+def test_alternative_association_rules_run(method):
+    from handtrack.association import AssociationConfig
+    clip = make_fk_clip(30, amount=0.4)
+    _, est = _track(clip, TrackerConfig(association=AssociationConfig(method=method)))
+    assert all(np.all(np.isfinite(e.angles_deg)) for e in est)
+    # the paper's rule is nearly as good on a clean clip; nearest neighbour is the weak baseline
+    assert _rmse_deg(est, clip).mean() < (6.0 if method == "map" else 15.0)
+
+
+def test_fit_palm_pose_finds_the_palm_among_clutter():
+    from handtrack.rotations import euler_zyx_to_matrix
+    from handtrack.tracker import fit_palm_pose
+    from test_hand_filter import hand_setup
+
+    geometry, g, _ = hand_setup()
+    palm = geometry.palm_points_w0()
+    rng = np.random.default_rng(7)
+    R = g.R @ euler_zyx_to_matrix(np.deg2rad([20.0, -15.0, 10.0]))
+    t = g.T_mm + [30.0, -20.0, 15.0]
+    pts = palm @ R.T + t + rng.normal(scale=1.5, size=(6, 3))
+    clutter = rng.uniform([-200, -150, 550], [200, 150, 700], size=(10, 3))
+    blobs = np.vstack([pts[[0, 2, 3, 4, 5]], clutter])[rng.permutation(15)]  # THUMB_TM hidden
+    fit = fit_palm_pose(blobs, palm)
+    assert fit is not None
+    R_fit, t_fit, n_in = fit
+    assert n_in == 5
+    np.testing.assert_allclose(R_fit, R, atol=0.05)
+    np.testing.assert_allclose(t_fit, t, atol=4.0)
+    assert fit_palm_pose(clutter[:3], palm) is None
+    # the mirror image (palm facing away from the camera) is not accepted as a palm
+    flipped = (palm * [1, 1, -1]) @ R.T + t
+    fit2 = fit_palm_pose(flipped, palm)
+    assert fit2 is None or fit2[0][:, 2] @ -fit2[1] > 0
+
+
+def test_absurd_innovation_is_rejected_not_applied():
+    from handtrack.association import AssociationConfig
+
+    clip = make_fk_clip(20, amount=0.2, with_depth=False)
+    cfg = TrackerConfig(filter=HandFilterConfig(use_depth=False), reject_nis_ratio=15.0,
+                        association=AssociationConfig(gate_chi2=np.inf, p_clutter=1e-15))
+    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
+                 config=cfg)
+    for k in range(10):
+        assert tr.step(clip.measurements[k], timestamp_us=int(clip.timestamps_us[k])).status == STATUS_OK
+    before = tr.filter.x.copy()
+    # every blob displaced 10 px in a random diagonal: forced onto the markers, no pose explains it
+    rng = np.random.default_rng(0)
+    bad = clip.measurements[10] + rng.choice([-1.0, 1.0], size=(len(clip.measurements[10]), 2)) * 10.0
+    e = tr.step(bad, timestamp_us=int(clip.timestamps_us[10]))
+    assert e.status == STATUS_PREDICTED and e.n_associated == 0
+    np.testing.assert_allclose(e.x[SLICE_THETA], before[SLICE_THETA], atol=1e-9)
+    assert np.all(np.isnan(e.markers_observed_px))
+
+
+# ---- the `track` command, end to end on a rendered recording (slow) ---------------------------------
+
+def _write_clip_oni(path, *, seconds: float, repeat: int = 1, motion: str = "abd_add"):
+    """Render a synthetic clip (handtrack.synth), write it as .oni (repeated `repeat` times)
+    and a calibration from the true pixels of frame 0; returns (calibration path, truth theta deg)."""
+    from drivers.base import Frame
+    from drivers.oni.writer import OniWriter
+    from handtrack.calibration import calibrate_from_pixels, save_calibration
+    from handtrack.synth.clip import SyntheticClip
+    from handtrack.synth.scene import SceneConfig
+
+    clip = SyntheticClip(SceneConfig(motion=motion, seconds=seconds, seed=3))
+    frames = list(clip)
+    cam = clip.camera
+    n = len(frames)
+    with OniWriter(path, width=cam.width, height=cam.height, fps=30.0, hfov_rad=cam.hfov_rad,
+                   vfov_rad=cam.vfov_rad) as w:
+        for r in range(repeat):
+            for f in frames:
+                w.write(f.rgb, f.depth, int(f.timestamp_us + r * n * 1e6 / 30.0))
+    f0 = frames[0]
+    cal = calibrate_from_pixels(Frame(0, f0.timestamp_us, f0.rgb, f0.depth), clip.truth.pixels[0],
+                                clip.intrinsics, handedness="right", source=str(path))
+    cal_path = path.with_suffix(".cal.json")
+    save_calibration(cal, cal_path)
+    return cal_path, np.rad2deg(clip.truth.theta_rad)
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    d = tmp_path_factory.mktemp("track")
+    oni = d / "clip.oni"
+    cal, truth = _write_clip_oni(oni, seconds=1.5)
+    return oni, cal, truth
+
+
+@pytest.mark.slow
+def test_track_command_writes_the_h5_layout(rendered, tmp_path, cli):
+    from handtrack.trackio import read_track
+
+    oni, cal, truth = rendered
+    out = tmp_path / "out.h5"
+    r = cli("track", "--replay", oni, "--calibration", cal, "-o", out)
+    assert r.returncode == 0, r.stderr
+    assert "Markers associated" in r.stdout and "index_mcp_flex" in r.stdout
+    data = read_track(out)
+    assert data.n_frames == len(truth)
+    np.testing.assert_array_equal(data.frame_index, np.arange(len(truth)))
+    assert np.all(np.isfinite(data.angles_deg))
+    rmse = np.sqrt(((data.angles_deg - truth) ** 2).mean(axis=0))
+    assert rmse.mean() < 5.0, rmse
+    assert set(data.extra) >= {"quality/status", "quality/nis"}
+    assert np.all(np.isfinite(data.rom_range_deg))
+    # an existing output is refused, and left untouched
+    before = out.stat().st_mtime_ns
+    r2 = cli("track", "--replay", oni, "--calibration", cal, "-o", out)
+    assert r2.returncode == 1 and "exists" in r2.stderr and "Traceback" not in r2.stderr
+    assert out.stat().st_mtime_ns == before
+
+
+@pytest.mark.slow
+def test_track_command_smooth_and_frames(rendered, tmp_path, cli):
+    from handtrack.trackio import read_track
+
+    oni, cal, truth = rendered
+    out = tmp_path / "s.h5"
+    r = cli("track", "--replay", oni, "--calibration", cal, "-o", out, "--smooth", "--start", "5",
+            "--frames", "30", "--quiet")
+    assert r.returncode == 0, r.stderr
+    data = read_track(out)
+    assert data.n_frames == 30 and data.attrs["smoothed"] == 1
+    np.testing.assert_array_equal(data.frame_index, np.arange(5, 35))
+    assert not (tmp_path / "s.h5.smoothing.tmp").exists()
+
+
+@pytest.mark.slow
+def test_track_command_rejects_a_mismatched_calibration(rendered, tmp_path, cli):
+    import json
+
+    oni, cal, _ = rendered
+    doc = json.loads(cal.read_text())
+    doc["intrinsics"]["fx"] *= 1.2
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    out = tmp_path / "o.h5"
+    r = cli("track", "--replay", oni, "--calibration", bad, "-o", out)
+    assert r.returncode == 1 and "intrinsics" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
+    r = cli("track", "--replay", tmp_path / "missing.oni", "--calibration", cal, "-o", out)
+    assert r.returncode == 1 and "not found" in r.stderr and not out.exists()
+
+
+@pytest.mark.slow
+def test_track_command_calibrates_automatically(rendered, tmp_path, cli):
+    from handtrack.calibration import load_calibration
+
+    oni, _, _ = rendered
+    out = tmp_path / "auto.h5"
+    r = cli("track", "--replay", oni, "-o", out, "--frames", "10", "--quiet")
+    assert r.returncode == 0, r.stderr
+    saved = tmp_path / "auto.calibration.json"
+    assert saved.exists() and "Calibrated automatically" in r.stderr
+    assert load_calibration(saved).handedness == "right"
+
+
+@pytest.mark.slow
+def test_killed_track_leaves_a_readable_file(tmp_path):
+    import signal
+    import subprocess
+    import time
+
+    from handtrack.trackio import read_track
+    from conftest import HANDTRACK
+
+    oni = tmp_path / "long.oni"
+    cal, _ = _write_clip_oni(oni, seconds=0.5, repeat=40)   # 600 frames
+    out = tmp_path / "k.h5"
+    proc = subprocess.Popen([str(HANDTRACK), "track", "--replay", str(oni), "--calibration", str(cal),
+                             "-o", str(out), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        n = 0
+        while time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            if out.exists():
+                try:
+                    n = read_track(out).n_frames
+                except Exception:
+                    n = 0
+                if n >= 60:
+                    break
+        assert proc.poll() is None, "the run ended before it could be killed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    data = read_track(out)
+    assert 60 <= data.n_frames < 600
+    assert np.all(np.isfinite(data.angles_deg))
+    np.testing.assert_array_equal(data.frame_index, np.arange(data.n_frames))
+
+
+def test_missing_stream_is_reported():
+    from handtrack.commands.track import _check_streams
+    from handtrack.errors import TrackingError
+
+    class ColourOnly:
+        streams = {"color": object()}
+
+    with pytest.raises(TrackingError, match="no depth stream"):
+        _check_streams(ColourOnly(), "x.oni")
+    _check_streams(type("Both", (), {"streams": {"color": 1, "depth": 2}})(), "y.oni")
