@@ -98,9 +98,14 @@ DUMMY_URI = "Dummy"
 
 def connected_uris(openni2: Any) -> list[bytes]:
     """URIs of connected devices. ``Dummy`` (OpenNI2's test device) and recordings are left out:
-    OpenNI2 lists them once they have been opened in this process."""
+    OpenNI2 lists them once they have been opened in this process (also after the file is
+    gone, hence the path-shape tests; USB URIs look like ``1d27/0601@1/2``)."""
     return [u for u in openni2.Device.enumerate_uris()
-            if u != DUMMY_URI.encode() and not os.path.isfile(u)]
+            if u != DUMMY_URI.encode() and not _looks_like_file(u)]
+
+
+def _looks_like_file(uri: bytes) -> bool:
+    return os.path.isfile(uri) or uri.startswith(b"/") or uri.lower().endswith((b".oni", b".tmp"))
 
 
 def open_openni2_device(openni2: Any, uri: str | None) -> Any:

@@ -9,7 +9,13 @@ Process model, dt in seconds::
     T ← T + v dt
     v ← v + η_v dt              η_v ~ N(0, σ_a² I)      (mm/s²)
     R ← R exp(η_ω^ dt)          η_ω ~ N(0, σ_ω² I)      (rad/s), back to ZYX Euler
-    θ ← θ + η_θ dt              η_θ ~ N(0, diag σ_θ²)   (rad/s)
+    θ ← θ + u dt + η_θ dt       η_θ ~ N(0, Σ_θ)         (rad/s)
+
+u (17,) rad/s is a known input, zero except for joints the tracker cannot see
+(``HandFilter.theta_input_rad_s``, set by :class:`handtrack.tracker.Tracker`):
+a hidden joint carries on with the velocity it had just before it was hidden,
+decaying (a finger that disappears mid-flexion keeps flexing, it does not
+freeze). The state stays the 26 of conventions §4.
 
 η_ω enters non-additively and always augments the state (3 extra sigma-point
 dimensions). η_v and η_θ enter linearly; by default (``augment="rotation"``)
@@ -240,6 +246,7 @@ class HandFilter:
         self._Q_theta = config.theta_noise_correlation() * np.outer(self._sig_theta, self._sig_theta)
         self._max_sd = self.max_sigma()
         self.initial_angles_rad = np.asarray(initial_angles_rad, dtype=float).reshape(N_JOINTS).copy()
+        self.theta_input_rad_s = np.zeros(N_JOINTS)
         self.reset(theta_rad=self.initial_angles_rad)
 
     # -- state ----------------------------------------------------------------------
@@ -270,6 +277,7 @@ class HandFilter:
         x[SLICE_THETA] = self.initial_angles_rad if theta_rad is None else theta_rad
         self.ukf.x = self.constrain(x[None])[0]
         self.ukf.P = self.initial_covariance() if P is None else P
+        self.theta_input_rad_s = np.zeros(N_JOINTS)
 
     def constrain(self, sigmas: np.ndarray) -> np.ndarray:
         """Clamp θ into the (widened) joint limits and fe into ±fe_max; wrap aa, ps."""
@@ -289,6 +297,7 @@ class HandFilter:
         # keep aa, ps continuous with the sigma point they came from (wrapping happens in constrain)
         e[:, [0, 2]] = sx[:, [6, 8]] + wrap_angle(e[:, [0, 2]] - sx[:, [6, 8]])
         out[:, SLICE_EULER] = e
+        out[:, SLICE_THETA] += self.theta_input_rad_s * dt
         if sw.shape[1] > 3:  # augment == "all": v and θ noise as sigma-point dimensions
             out[:, SLICE_V] += sw[:, 3:6] * dt
             out[:, SLICE_THETA] += sw[:, 6:23] * dt

@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 
 from handtrack.association import AssociationConfig, associate
-from handtrack.conventions import CHAIN_MARKERS, N_MARKERS, PALM_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
+from handtrack.conventions import CHAIN_JOINTS, CHAIN_MARKERS, N_JOINTS, N_MARKERS, PALM_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
 from handtrack.hand_filter import HandFilter, HandFilterConfig, sample_depth, state_residual
 from handtrack.kinematics import dip_from_pip, markers_in_w0
 from handtrack.rotations import matrix_to_euler_zyx
@@ -104,6 +104,10 @@ class TrackerConfig:
     reacquire_T_sigma_mm: float = 30.0
     reacquire_euler_sigma_deg: float = 15.0
     keep_history: bool = False
+    occlusion_carry: bool = True
+    carry_tau_s: float = 0.25
+    carry_deadzone_deg_s: float = 15.0
+    carry_fit_frames: int = 6
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,48 @@ class _StepHistory:
     x_post: list[np.ndarray] = field(default_factory=list)
     P_post: list[np.ndarray] = field(default_factory=list)
     segment_start: list[bool] = field(default_factory=list)
+
+def _distal_markers() -> np.ndarray:
+    """(17, 21) bool: the markers whose position depends on each joint beyond its own link's start
+    (the marker at the distal end of the link the joint moves and every marker after it on the chain)."""
+    out = np.zeros((N_JOINTS, N_MARKERS), dtype=bool)
+    for name, joints in CHAIN_JOINTS.items():
+        m = CHAIN_MARKERS[name]
+        # thumb: tm_abd, tm_flex -> MCP; mcp_abd, mcp_flex -> IP; ip -> TIP. Long: abd, mcp -> PIP; pip -> DIP
+        first = (1, 1, 2, 2, 3) if len(joints) == 5 else (1, 1, 2)
+        for j, k in zip(joints, first):
+            out[j, list(m[k:])] = True
+    return out
+
+
+JOINT_SEEN_BY = _distal_markers()
+
+
+def _velocity_acceleration(hist) -> tuple[np.ndarray, np.ndarray]:
+    """Per-joint velocity and acceleration at the last entry of ``hist`` ((t_s, θ (17,), seen (17,)) tuples):
+    weighted least-squares quadratic θ(t) ≈ θ0 + v (t − t_n) + a/2 (t − t_n)² over the frames in which
+    each joint was seen (linear when only three are; zero when fewer)."""
+    t = np.array([h[0] for h in hist])
+    th = np.array([h[1] for h in hist])                       # (n, 17)
+    w = np.array([h[2] for h in hist], dtype=float)            # (n, 17)
+    tau = t - t[-1]
+    A = np.stack([np.ones_like(tau), tau, 0.5 * tau ** 2], axis=1)   # (n, 3)
+    n_seen = w.sum(axis=0)
+    v = np.zeros(th.shape[1])
+    a = np.zeros(th.shape[1])
+    for k in (3, 2):  # quadratic where ≥ 4 frames were seen, else linear where ≥ 3
+        sel = (n_seen >= k + 1) & (v == 0) & (a == 0)
+        if not np.any(sel):
+            continue
+        Ak = A[:, :k]
+        G = np.einsum("nj,ni,nk->jik", w[:, sel], Ak, Ak) + np.eye(k) * 1e-12      # (J, k, k)
+        b = np.einsum("nj,ni,nj->ji", w[:, sel], Ak, th[:, sel])                     # (J, k)
+        c = np.linalg.solve(G, b[..., None])[..., 0]
+        v[sel] = c[:, 1]
+        if k == 3:
+            a[sel] = c[:, 2]
+    return v, a
+
 
 _PALM_TRIPLES = np.array([(a, b, c) for a in range(6) for b in range(a + 1, 6) for c in range(b + 1, 6)])
 
@@ -245,6 +291,10 @@ class Tracker:
         self._nis_history: deque[float] = deque(maxlen=config.nis_history_frames)
         self._segment_start = True
         self.history = _StepHistory() if config.keep_history else None
+        self._time_s = 0.0
+        self._seen_prev = np.zeros(N_JOINTS, dtype=bool)
+        self._theta_hist: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=max(config.carry_fit_frames, 2))
+        self._carry_decel = np.zeros(N_JOINTS)
 
     @classmethod
     def from_calibration(cls, calibration: Any, config: TrackerConfig = TrackerConfig()) -> "Tracker":
@@ -346,6 +396,8 @@ class Tracker:
             if status == STATUS_NUMERICAL:
                 self._segment_start = True
             self._record()
+        self._time_s += dt
+        self._update_carry(dt, np.all(np.isfinite(observed), axis=1))
         status = self._check_divergence(status, n_assoc, nis, dof)
         if status in (STATUS_OK, STATUS_REACQUIRING) and n_assoc >= cfg.min_associated:
             self._last_good = (self.filter.x.copy(), self.filter.P.copy())
@@ -387,6 +439,38 @@ class Tracker:
                 f.constrain(ukf.points_x.sigma_points(ukf.x, ukf.P))
             pm = f.predict_measurements()
         return labels, int(np.count_nonzero(labels)), n_depth, float(nis_sum), int(dof_sum)
+
+    def _update_carry(self, dt: float, associated: np.ndarray) -> None:
+        """Occlusion carry-over: the known input u of the joint process model (``HandFilter.theta_input_rad_s``).
+
+        A joint is *seen* when a marker it moves (:data:`JOINT_SEEN_BY`) was associated. When a joint
+        stops being seen its velocity just before — the weighted least-squares slope of its posterior
+        over the last ``carry_fit_frames`` frames in which it was seen, less a dead zone of
+        ``carry_deadzone_deg_s`` (jitter at rest is not motion) — becomes u_j, decaying as
+        exp(−t/``carry_tau_s``): a finger that disappears mid-flexion (a fist seen from above) keeps
+        flexing for a while instead of freezing; the joint limits bound it. Seen joints have u = 0.
+        """
+        cfg = self.config
+        f = self.filter
+        seen = np.any(JOINT_SEEN_BY & associated[None, :], axis=1)
+        if not cfg.occlusion_carry:
+            self._seen_prev = seen
+            return
+        u = f.theta_input_rad_s * np.exp(-dt / cfg.carry_tau_s) if dt > 0 else f.theta_input_rad_s.copy()
+        # a movement that was already slowing down stops where its deceleration says
+        u = np.sign(u) * np.maximum(np.abs(u) - self._carry_decel * dt, 0.0)
+        onset = self._seen_prev & ~seen
+        if np.any(onset) and len(self._theta_hist) >= 3:
+            v, a = _velocity_acceleration(self._theta_hist)
+            dz = np.deg2rad(cfg.carry_deadzone_deg_s)
+            v = np.sign(v) * np.maximum(np.abs(v) - dz, 0.0)
+            decel = np.where(v * a < 0, np.abs(a), 0.0)
+            u = np.where(onset, v, u)
+            self._carry_decel = np.where(onset, decel, self._carry_decel)
+        u[seen] = 0.0
+        f.theta_input_rad_s = u
+        self._theta_hist.append((self._time_s, f.x[SLICE_THETA].copy(), seen))
+        self._seen_prev = seen
 
     def _record(self) -> None:
         h = self.history

@@ -122,3 +122,36 @@ def test_lossy_grasp_with_occluder_is_smaller_and_bad_arguments_fail_cleanly(tmp
     missing = cli("synth", "-o", tmp_path / "no" / "x.oni")
     assert missing.returncode == 2 and "no such folder" in missing.stderr
     assert not (tmp_path / "x.avi").exists()
+
+
+def test_randomize_is_reproducible_and_explicit_options_win(tmp_path, cli):
+    runs = []
+    for name, extra in (("a", ()), ("b", ()), ("c", ("--motion", "tapping", "--skin", "dark"))):
+        out = tmp_path / f"{name}.oni"
+        res = cli("synth", "-o", out, "--randomize", "--seed", "21", "--seconds", "0.3", *extra)
+        assert res.returncode == 0, res.stderr
+        runs.append((read_track(tmp_path / f"{name}.truth.h5"), json.loads(read_track(tmp_path / f"{name}.truth.h5").attrs["synthetic"])))
+    (ta, ca), (tb, cb), (tc, cc) = runs
+    assert ca == cb
+    np.testing.assert_array_equal(ta.extra["truth/pixels"], tb.extra["truth/pixels"])
+    assert (tmp_path / "a.oni").read_bytes() == (tmp_path / "b.oni").read_bytes()
+    assert cc["motion"] == "tapping" and cc["skin_tone"] == "dark"
+    assert cc["camera"] == ca["camera"] and cc["hand_scale"] == ca["hand_scale"]
+    assert ta.extra["truth/visible"][0].all()
+
+
+def test_variety_options_reach_the_scene_and_keep_frame0(tmp_path, cli):
+    out = tmp_path / "v.oni"
+    res = cli("synth", "-o", out, "--motion", "opposition", "--seconds", "0.3", "--lossy", "--camera-tilt", "20",
+              "--camera-roll", "30", "--aim-offset", "20", "-30", "--hand-variation", "0.08", "--marker-offset", "2",
+              "--marker-size-spread", "2", "--blue-sleeve", "--blue-patches", "1", "--clutter-near", "3",
+              "--white-balance", "1.1", "1", "0.9", "--skin", "brown", "--light-gradient", "0.2")
+    assert res.returncode == 0, res.stderr
+    tr = read_track(tmp_path / "v.truth.h5")
+    cfg = json.loads(tr.attrs["synthetic"])
+    assert cfg["motion"] == "opposition" and cfg["camera"]["roll_deg"] == 30.0
+    assert cfg["camera"]["aim_offset_mm"] == [20.0, -30.0] and cfg["white_balance"] == [1.1, 1.0, 0.9]
+    assert cfg["blue_sleeve"] and cfg["n_blue_patches"] == 1 and cfg["marker_offset_mm"] == 2.0
+    assert tr.extra["truth/visible"][0].all()
+    bad = cli("synth", "-o", tmp_path / "w.oni", "--skin", "green")
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr

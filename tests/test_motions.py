@@ -45,8 +45,9 @@ def test_motion_is_smooth_and_cycles_back_to_the_start(name):
     m = sample_motion(name, t)
     vel = np.diff(np.rad2deg(m.theta_rad), axis=0) * 120.0            # deg/s
     acc = np.diff(vel, axis=0) * 120.0
-    assert np.abs(vel).max() < 400.0                                   # joints, deg/s
-    assert np.abs(acc).max() < 5000.0                                  # no jumps, even at the cycle wrap
+    vmax = MAX_JOINT_SPEED.get(name, 400.0)
+    assert np.abs(vel).max() < vmax                                    # joints, deg/s
+    assert np.abs(acc).max() < 5000.0 * (vmax / 400.0) ** 2            # no jumps, even at the cycle wrap
     arm_v = np.linalg.norm(np.diff(m.arm_mm, axis=0), axis=1) * 120.0
     assert arm_v.max() < 600.0                                         # mm/s
     # every joint (the lagging ones too) is back in the calibration pose early in the next cycle's hold
@@ -99,3 +100,89 @@ def test_min_jerk_profile():
     s = min_jerk(tau)
     assert s[0] == 0 and s[-1] == 1 and np.all(np.diff(s) >= 0)
     assert min_jerk(np.array([0.5]))[0] == pytest.approx(0.5)
+
+
+# -- the rehab additions: opposition, tapping, random -------------------------------------------------
+
+from handtrack.synth.motions import motion_spec, random_motion  # noqa: E402
+from handtrack.synth.scene import ALL_MOTION_NAMES, EXTRA_MOTION_NAMES  # noqa: E402
+
+# peak joint speed (deg/s) a motion may reach at speed 1: tapping is fast on purpose (a tap in 0.12 s)
+MAX_JOINT_SPEED = {"tapping": 800.0}
+
+
+@pytest.mark.parametrize("name", EXTRA_MOTION_NAMES)
+@pytest.mark.parametrize("handedness", ["right", "left"])
+@pytest.mark.parametrize("seed", [0, 7])
+def test_new_motions_within_limits_and_starting_still_in_calibration_pose(name, handedness, seed):
+    t = np.arange(0.0, 2 * default_seconds(name), 1 / FPS)
+    m = sample_motion(name, t, handedness=handedness, seed=seed)
+    deg = np.rad2deg(m.theta_rad)
+    lim = joint_limits_deg(handedness)
+    assert np.all(deg >= lim[:, 0] - 1e-9) and np.all(deg <= lim[:, 1] + 1e-9)
+    calib = CALIBRATION_POSE_DEG if handedness == "right" else make_hand(1.0, "left").calibration_deg
+    hold = t < HOLD_S
+    np.testing.assert_allclose(deg[hold], np.broadcast_to(calib, deg[hold].shape), atol=1e-9)
+    np.testing.assert_allclose(m.euler_rad[hold], 0.0, atol=1e-12)
+    np.testing.assert_allclose(m.arm_mm[hold], 0.0, atol=1e-12)
+    assert np.ptp(deg, axis=0).max() > 30.0
+
+
+@pytest.mark.parametrize("name", EXTRA_MOTION_NAMES)
+def test_new_motions_are_smooth_and_cycle_back(name):
+    spec = motion_spec(name, seed=3)
+    t = np.arange(0.0, 2 * spec.period_s, 1 / 240.0)
+    m = sample_motion(name, t, seed=3)
+    vel = np.diff(np.rad2deg(m.theta_rad), axis=0) * 240.0
+    acc = np.diff(vel, axis=0) * 240.0
+    assert np.abs(vel).max() < MAX_JOINT_SPEED.get(name, 400.0)
+    assert np.abs(acc).max() < 30 * MAX_JOINT_SPEED.get(name, 400.0)
+    assert np.rad2deg(np.abs(np.diff(m.euler_rad, axis=0))).max() * 240.0 < 300.0
+    again = sample_motion(name, np.array([spec.period_s + 0.2]), seed=3)
+    np.testing.assert_allclose(again.theta_rad[0], m.theta_rad[0], atol=1e-9)
+
+
+def test_opposition_brings_the_thumb_tip_to_each_fingertip_in_turn():
+    from handtrack.kinematics import markers_in_w0
+    hand = make_hand(1.0)
+    spec = motion_spec("opposition")
+    contact_s = spec.theta.times_s[2:-1:3][:4] + 0.15    # the held contact of each finger (after the lags)
+    m = sample_motion("opposition", np.concatenate([[0.0], contact_s]))
+    P = markers_in_w0(hand.geometry, m.theta_rad)                      # (5, 21, 3)
+    d = np.linalg.norm(P[:, 4:5] - P[:, [8, 12, 16, 20]], axis=-1)     # thumb nail to each fingertip nail
+    np.testing.assert_array_equal(d[1:].argmin(axis=1), [0, 1, 2, 3])  # index, middle, ring, little in turn
+    assert d[1, 0] < 20.0 and d[2, 1] < 32.0                           # contact (pads touch: nails ~14 mm apart)
+    # ring and little: as close as the model's thumb limits allow (documented), far closer than at rest
+    assert np.all(np.diag(d[1:]) < 0.6 * d[0])
+
+
+def test_tapping_flexes_one_finger_at_a_time_fast():
+    t = np.arange(0.0, default_seconds("tapping"), 1 / 240.0)
+    deg = np.rad2deg(sample_motion("tapping", t).theta_rad)
+    mcp = deg[:, [JOINT_INDEX[f"{f}_mcp_flex"] for f in ("index", "middle", "ring", "little")]]
+    lead = mcp.argmax(axis=1)[mcp.max(axis=1) > 40.0]
+    changes = [int(c) for i, c in enumerate(lead) if i == 0 or c != lead[i - 1]]
+    assert changes == [0, 1, 2, 3, 0, 1, 2, 3]
+    assert np.abs(np.diff(mcp, axis=0)).max() * 240.0 > 300.0          # fast: > 300 deg/s
+
+
+def test_random_motion_is_seeded_coupled_and_varied():
+    t = np.arange(0.0, 10.0, 1 / FPS)
+    a, b, c = (sample_motion("random", t, seed=s) for s in (4, 4, 5))
+    np.testing.assert_array_equal(a.theta_rad, b.theta_rad)
+    assert np.abs(a.theta_rad - c.theta_rad).max() > np.deg2rad(20.0)
+    deg = np.rad2deg(random_motion(4).theta.values)
+    j = JOINT_INDEX
+    for f in ("index", "middle", "ring", "little"):
+        assert np.corrcoef(deg[:, j[f"{f}_mcp_flex"]], deg[:, j[f"{f}_pip_flex"]])[0, 1] > 0.6
+    assert np.corrcoef(deg[:, j["ring_mcp_flex"]], deg[:, j["little_mcp_flex"]])[0, 1] > 0.6
+    assert len(ALL_MOTION_NAMES) == 7
+
+
+def test_fast_speed_closes_a_fist_in_a_third_of_a_second():
+    t = np.arange(0.0, 2.0, 1 / 240.0)
+    deg = np.rad2deg(sample_motion("flex_ext", t, speed=4.0).theta_rad)
+    pip = deg[:, JOINT_INDEX["middle_pip_flex"]]
+    start = np.flatnonzero(pip > 6.0)[0]
+    end = np.flatnonzero(pip > 95.0)[0]
+    assert (end - start) / 240.0 <= 0.32

@@ -14,7 +14,7 @@ from hypothesis import given, settings, strategies as st
 
 from drivers.base import Intrinsics
 from handtrack.kinematics import project
-from handtrack.synth.clip import SyntheticClip
+from handtrack.synth.clip import N_SKIN_CAPSULES, SyntheticClip
 from handtrack.synth.renderer import (
     Capsules, Discs, Renderer, depth_sigma_mm, disparity_step_mm, ray_capsule, ray_squashed_capsule,
     sensor_depth,
@@ -135,13 +135,36 @@ def test_a_disc_facing_away_is_not_drawn():
 
 # -- the synthetic hand -----------------------------------------------------------------------------
 
-def _check_centroids(clip: SyntheticClip, k: int) -> int:
-    """Every fully visible marker has a blue blob within 0.5 px of its model projection; returns their count."""
+def _merged_markers(clip: SyntheticClip, res) -> np.ndarray:
+    """(21,) bool: the marker's blue blob also holds another marker or blue clutter (blobs touching in the
+    image — legitimate when things come close, but then no centroid can be its own)."""
+    from handtrack.synth.renderer import MARKER_LABEL0, TABLE_LABEL
+    mask = _blue_mask(res.colour)
+    n, lab = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    grown = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8)).astype(int)
+    n_mov = len(clip._moving_clutter["radius"])
+    clutter = (((res.label == TABLE_LABEL) & (clip._static_clutter_id != -1))
+               | ((res.label >= N_SKIN_CAPSULES) & (res.label < N_SKIN_CAPSULES + n_mov)))
+    merged = np.zeros(21, bool)
+    for i in range(21):
+        ids = np.unique(grown[res.label == MARKER_LABEL0 + i])
+        ids = ids[ids > 0]
+        if ids.size == 0:
+            continue
+        blob = np.isin(grown, ids)
+        others = np.unique(res.label[blob & (res.label >= MARKER_LABEL0)])
+        merged[i] = len(others) > 1 or bool((blob & clutter).any())
+    return merged
+
+
+def _check_centroids(clip: SyntheticClip, k: int, full_frac: float = 0.9) -> int:
+    """Every fully visible marker (≥ ``full_frac`` of its disc painted) whose blob is its own has a blue
+    blob within 0.5 px of its model projection; returns their count."""
     res = clip.render_clean(k)
     clip._record_visibility(k, res)
     blobs = _blob_centroids(res.colour)
     truth = clip.truth.pixels[k]
-    full = clip.truth.visible[k] & (res.disc_drawn_px >= 0.9 * res.disc_front_px)
+    full = clip.truth.visible[k] & (res.disc_drawn_px >= full_frac * res.disc_front_px) & ~_merged_markers(clip, res)
     assert full.sum() >= 1
     dist = np.linalg.norm(truth[full][:, None, :] - blobs[None, :, :], axis=-1).min(axis=1)
     assert np.all(dist < 0.5), (np.flatnonzero(full), dist)
@@ -311,3 +334,148 @@ def test_motion_blur_smears_a_moving_marker_along_its_path():
     # three sub-exposures at ±e/3 spread the footprint by 2/3 of the smear (minus edge thresholding)
     assert extent(blurred) >= extent(sharp) + 0.3 * exposure_px
     np.testing.assert_array_equal(blurred.truth.pixels, sharp.truth.pixels)
+
+
+# -- variety options --------------------------------------------------------------------------------
+
+VARIED = SceneConfig(
+    motion="opposition", seconds=7.5, seed=5, color_noise=False, link_variation=0.1, finger_thickness=1.2,
+    marker_diameter_mm=9.5, marker_size_spread_mm=2.5, marker_offset_mm=3.0, skin_tone="dark",
+    brightness=0.8, white_balance=(1.1, 1.0, 0.88), vignetting=0.3, light_gradient=0.25, n_clutter=4,
+    n_clutter_near=4, blue_sleeve=True, n_blue_patches=2,
+    camera=CameraConfig(height_mm=560.0, tilt_deg=22.0, roll_deg=35.0, aim_offset_mm=(40.0, -50.0)))
+
+
+@pytest.fixture(scope="module")
+def varied_clip() -> SyntheticClip:
+    return SyntheticClip(VARIED)
+
+
+@pytest.mark.parametrize("t_s", [0.0, 1.1, 2.2])
+def test_varied_scene_draws_markers_at_their_projections(varied_clip, t_s):
+    k = int(t_s * 30)
+    n = _check_centroids(varied_clip, k, full_frac=1.0)  # unoccluded markers only
+    assert n >= (15 if k == 0 else 8)
+    if k == 0:
+        assert varied_clip.truth.visible[0].all()
+
+
+def test_varied_scene_keeps_the_calibration_contract_and_exact_truth(varied_clip):
+    from handtrack.geometry import HandGeometry
+    from handtrack.kinematics import markers_in_w0
+    from handtrack.synth.truth import marker_geometry
+    clip = varied_clip
+    assert clip.frame0_problems() == [] and clip.truth.in_view[0].all()
+    # marker sizes vary per marker within the requested spread; the hand's proportions are individual
+    d = 2 * clip.marker_radius_mm
+    assert np.ptp(d) > 1.5 and d.min() >= 9.5 - 2.5 and d.max() <= 9.5 + 2.5
+    typical = make_hand_lengths()
+    ratio = clip.hand.geometry.link_lengths_mm / typical
+    assert np.ptp(ratio) > 0.1
+    # markers off the joint line: a few mm from the model point, never the palm markers
+    skeleton = clip.g_w0c.apply(markers_in_w0(clip.hand.geometry, clip.truth.theta_rad[:1])[0])
+    off = np.linalg.norm(clip.truth.markers_cam_mm[0] - skeleton, axis=1)
+    assert np.all(off <= 3.0 + 1e-9) and off.max() > 1.0
+    np.testing.assert_allclose(off[[0, 1, 5, 9, 13, 17]], 0.0, atol=1e-9)
+    # the truth calibration is what calibration measures from the markers (same W0, marker link lengths)
+    geometry, g = HandGeometry.from_points(clip.truth.markers_cam_mm[0], "right")
+    np.testing.assert_allclose(g.R, clip.g_w0c.R, atol=1e-9)
+    np.testing.assert_allclose(geometry.link_lengths_mm, marker_geometry(clip).link_lengths_mm, atol=1e-9)
+    # truth pixels are the projections of the (offset) markers
+    np.testing.assert_allclose(clip.truth.pixels, project(clip.truth.markers_cam_mm, clip.intrinsics), atol=1e-9)
+
+
+def make_hand_lengths():
+    from handtrack.kinematics import TYPICAL_LINK_LENGTHS_MM
+    return np.asarray(TYPICAL_LINK_LENGTHS_MM)
+
+
+def test_offset_markers_move_rigidly_with_their_bone(varied_clip):
+    """The skin offset is fixed on the finger: distances between a marker and its model point stay constant."""
+    from handtrack.kinematics import markers_in_camera
+    clip = varied_clip
+    tr = clip.truth
+    model = markers_in_camera(clip.hand.geometry, clip.g_w0c, tr.theta_rad, tr.T_w0_mm, tr.euler_rad)
+    dist = np.linalg.norm(tr.markers_cam_mm - model, axis=-1)          # (N, 21)
+    np.testing.assert_allclose(dist, np.broadcast_to(dist[0], dist.shape), atol=1e-6)
+
+
+def test_occlusion_still_hides_markers_behind_fingers_in_a_varied_scene():
+    cfg = SceneConfig(motion="flex_ext", seconds=4.5, color_noise=False, marker_offset_mm=2.5,
+                      marker_size_spread_mm=2.0, finger_thickness=1.3, link_variation=0.08, seed=2,
+                      camera=CameraConfig(tilt_deg=20.0, roll_deg=-30.0))
+    clip = SyntheticClip(cfg)
+    k = int(2.0 * 30)                                   # in the fist
+    res = clip.render_clean(k)
+    clip._record_visibility(k, res)
+    vis = clip.truth.visible[k]
+    assert not vis[[8, 12, 16, 20]].any() and vis[[0, 5, 9, 13, 17]].all()
+    blue = _blue_mask(res.colour)
+    vv, uu = np.mgrid[0:480, 0:640]
+    px = clip.truth.pixels[k]
+    for i in np.flatnonzero(~vis):
+        if np.linalg.norm(px[vis] - px[i], axis=1).min() < 12.0:
+            continue
+        assert not blue[(uu - px[i, 0]) ** 2 + (vv - px[i, 1]) ** 2 <= 9.0].any()
+
+
+def test_blue_distractors_are_drawn_but_not_counted_as_markers(varied_clip):
+    clip = varied_clip
+    res = clip.render_clean(0)
+    blue = _blue_mask(res.colour)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(blue.astype(np.uint8), connectivity=8)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    marker_px = np.pi * (clip.intrinsics.fx * 6.0 / 560.0) ** 2
+    assert (areas > 20 * marker_px).sum() >= 2          # the sleeve and at least one patch, far bigger than a marker
+    assert len(clip._static_clutter["centre"]) == 4 - 4 // 3 + 2      # near-hand bits added to the table's
+    sleeve = clip._primitives(0, clip.pose)[0].albedo[N_SKIN_CAPSULES - 2:N_SKIN_CAPSULES]
+    assert np.all(sleeve[:, 2] > sleeve[:, 0] + 0.2)
+
+
+def test_light_options_scale_the_colour_and_defaults_are_unchanged():
+    base = SyntheticClip(SceneConfig(motion="wrist", seconds=1.0, seed=1))
+    again = SyntheticClip(SceneConfig(motion="wrist", seconds=1.0, seed=1, marker_offset_mm=0.0, link_variation=0.0))
+    np.testing.assert_array_equal(base.frame(3).rgb, again.frame(3).rgb)
+    dim = SyntheticClip(SceneConfig(motion="wrist", seconds=1.0, seed=1, brightness=0.6, white_balance=(1.0, 1.0, 0.8)))
+    a, b = base.frame(3).rgb.astype(float), dim.frame(3).rgb.astype(float)
+    ratio = b.reshape(-1, 3).mean(axis=0) / a.reshape(-1, 3).mean(axis=0)
+    np.testing.assert_allclose(ratio, [0.6, 0.6, 0.48], rtol=0.06)
+
+
+@pytest.mark.parametrize("seed", [0, 2, 3])
+def test_randomized_scenes_keep_frame0_and_centroids(seed):
+    from handtrack.synth.variety import randomize_scene
+    cfg = randomize_scene(seed, seconds=1.0)
+    clip = SyntheticClip(cfg)
+    assert clip.frame0_problems() == []                 # all 21 visible in frame 0
+    assert _check_centroids(clip, 0, full_frac=1.0) >= 15
+
+
+
+
+
+def test_randomize_is_reproducible_by_seed_and_varies_with_it():
+    from handtrack.synth.variety import randomize_scene
+    a, b, c = randomize_scene(12, seconds=0.2), randomize_scene(12, seconds=0.2), randomize_scene(13, seconds=0.2)
+    assert a == b and a != c
+    fa, fb = SyntheticClip(a).frame(3), SyntheticClip(b).frame(3)
+    np.testing.assert_array_equal(fa.rgb, fb.rgb)
+    np.testing.assert_array_equal(fa.depth, fb.depth)
+    draws = [randomize_scene(s) for s in range(40)]
+    assert len({d.motion for d in draws}) == 7 and len({d.skin_tone for d in draws}) >= 5
+    d_mm = np.array([[d.marker_diameter_mm - d.marker_size_spread_mm, d.marker_diameter_mm + d.marker_size_spread_mm]
+                     for d in draws])
+    assert d_mm.min() >= 7.0 and d_mm.max() <= 12.0
+    cams = np.array([[d.camera.height_mm, d.camera.tilt_deg, d.camera.roll_deg] for d in draws])
+    assert cams[:, 0].min() >= 450 and cams[:, 0].max() <= 900 and cams[:, 1].max() <= 25.0
+    assert np.ptp(cams, axis=0).min() > 15.0
+
+
+def test_benchmark_suite_names_valid_scene_sets():
+    from handtrack.synth.variety import benchmark_suite
+    suite = benchmark_suite(seconds=2.0, seed=1, n_held_out=3)
+    assert set(suite) == {"clean", "hard", "stress", "held_out"}
+    assert set(suite["clean"]) == {"flex_ext", "abd_add", "wrist", "grasp", "opposition", "tapping", "random"}
+    assert len(suite["held_out"]) == 3 and all(c.seconds == 2.0 for s in suite.values() for c in s.values())
+    assert suite["hard"]["grasp"].occluder and suite["stress"]["skin_dark"].skin_tone == "dark"
+    assert benchmark_suite(seconds=2.0, seed=1, n_held_out=3) == suite

@@ -358,3 +358,42 @@ def test_missing_stream_is_reported():
     with pytest.raises(TrackingError, match="no depth stream"):
         _check_streams(ColourOnly(), "x.oni")
     _check_streams(type("Both", (), {"streams": {"color": 1, "depth": 2}})(), "y.oni")
+
+
+def _hide(clip, markers, frames):
+    """Measurements of ``clip`` with the given markers removed in the given frames."""
+    meas = []
+    for k, (m, lab) in enumerate(zip(clip.measurements, clip.labels)):
+        keep = ~np.isin(lab - 1, markers) if k in frames else np.ones(len(m), bool)
+        meas.append(m[keep])
+    return meas
+
+
+def test_hidden_finger_carries_on_with_its_velocity():
+    """The index disappears mid-flexion (PIP, DIP, TIP markers hidden for 9 frames while it keeps
+    flexing): with the occlusion carry-over its MCP and PIP continue towards the truth instead of
+    freezing at the last estimate; once the markers are back both trackers agree again."""
+    clip = make_fk_clip(40, amount=0.8, period_s=2.0, wrist_amp=0.3)
+    hidden = range(14, 23)
+    meas = _hide(clip, [6, 7, 8], hidden)
+    j = [9 + 6, 9 + 7]                              # index_mcp_flex, index_pip_flex in the state
+    err = {}
+    for carry in (False, True):
+        _, est = _track(clip, TrackerConfig(occlusion_carry=carry), measurements=meas)
+        x = np.array([e.x for e in est])
+        err[carry] = np.abs(np.rad2deg(x[22, j] - clip.theta_rad[22, [6, 7]]))
+        assert all(e.status == STATUS_OK for e in est)
+        # after the markers return the estimate is back on the truth
+        assert np.all(np.abs(np.rad2deg(x[-1, j] - clip.theta_rad[-1, [6, 7]])) < 6.0)
+    truth_moved = np.rad2deg(clip.theta_rad[22, [6, 7]] - clip.theta_rad[13, [6, 7]])
+    assert np.all(truth_moved > 15.0)              # the hidden finger really moved
+    assert np.all(err[True] < 0.6 * err[False]), err
+
+
+def test_hidden_resting_finger_does_not_drift_with_the_carry_over():
+    """A finger at rest that disappears must not start moving: jitter is inside the dead zone."""
+    clip = make_fk_clip(40, amount=0.0, wrist_amp=0.3)
+    meas = _hide(clip, [6, 7, 8], range(10, 40))
+    _, est = _track(clip, measurements=meas)
+    x = np.array([e.x for e in est])
+    assert np.all(np.abs(np.rad2deg(x[-1, [15, 16]] - clip.theta_rad[-1, [6, 7]])) < 3.0)

@@ -11,7 +11,8 @@ import click
 
 from handtrack.errors import OutputExistsError
 
-MOTION_CHOICES = ("flex_ext", "abd_add", "wrist", "grasp")
+MOTION_CHOICES = ("flex_ext", "abd_add", "wrist", "grasp", "opposition", "tapping", "random")
+SKIN_CHOICES = ("light", "medium", "olive", "tan", "brown", "dark")
 
 
 class _Progress:
@@ -39,7 +40,8 @@ class _Progress:
                    "marker pixels (clip.points.csv) are written beside it.")
 @click.option("--motion", type=click.Choice(MOTION_CHOICES), default="grasp", show_default=True,
               help="The exercise: finger flexion/extension, finger abduction/adduction, wrist movements "
-                   "(flexion/extension, radial/ulnar deviation, pronation/supination), or reach and grasp.")
+                   "(flexion/extension, radial/ulnar deviation, pronation/supination), reach and grasp, thumb "
+                   "opposition to each fingertip, fast finger tapping, or smooth random movement (per --seed).")
 @click.option("--seconds", type=click.FloatRange(min=0.1, max=600), metavar="S", default=None,
               help="Length of the clip (default: one cycle of the motion, 4.5-9 s); longer clips repeat it.")
 @click.option("--seed", type=int, default=0, show_default=True,
@@ -55,26 +57,69 @@ class _Progress:
               help="Hand size relative to an average adult hand.")
 @click.option("--left", "left_hand", is_flag=True, help="A left hand (default: right).")
 @click.option("--speed", type=click.FloatRange(0.25, 4.0), metavar="X", default=1.0, show_default=True,
-              help="Movement speed factor (2 = twice as fast).")
+              help="Movement speed factor (2 = twice as fast; 4 closes a fist in 0.3 s).")
 @click.option("--leave-view", is_flag=True, help="The hand drifts sideways until about half of it leaves "
                                                  "the image, then comes back.")
 @click.option("--motion-blur", is_flag=True,
               help="Blur moving parts of the colour image as a 15 ms exposure would (renders 3x slower).")
+@click.option("--blur-samples", type=click.Choice(["3", "5", "7", "9"]), default="3", show_default=True,
+              help="Renders averaged for --motion-blur (more = smoother streaks for fast motion, slower).")
 @click.option("--camera-height", type=click.FloatRange(450, 900), metavar="MM", default=650.0,
               show_default=True, help="Camera height above the table (mm; the seed varies it by up to 40 mm).")
+@click.option("--camera-tilt", type=click.FloatRange(0, 30), metavar="DEG", default=8.0, show_default=True,
+              help="Camera tilt from looking straight down (the seed varies it by up to 3 degrees).")
+@click.option("--camera-roll", type=click.FloatRange(-180, 180), metavar="DEG", default=0.0, show_default=True,
+              help="Camera rotation about its optical axis (the hand no longer lines up with the image).")
+@click.option("--aim-offset", type=(float, float), metavar="X Y", default=(0.0, 0.0), show_default=True,
+              help="Aim the camera this far (mm, along and across the hand) off the hand, so it is not centred.")
+@click.option("--hand-variation", type=click.FloatRange(0.0, 0.2), metavar="F", default=0.0, show_default=True,
+              help="Individual proportions: relative spread of every finger link and of the palm (0.08 = 8 %).")
+@click.option("--finger-thickness", type=click.FloatRange(0.6, 1.5), metavar="X", default=1.0, show_default=True,
+              help="Finger thickness factor.")
+@click.option("--marker-size", type=click.FloatRange(5.0, 14.0), metavar="MM", default=9.0, show_default=True,
+              help="Marker diameter.")
+@click.option("--marker-size-spread", type=click.FloatRange(0.0, 4.0), metavar="MM", default=0.0, show_default=True,
+              help="Each marker's diameter differs from --marker-size by up to this much.")
+@click.option("--marker-offset", type=click.FloatRange(0.0, 6.0), metavar="MM", default=0.0, show_default=True,
+              help="Finger markers are stuck up to this far off the joint line, as a person sticks them.")
+@click.option("--skin", type=click.Choice(SKIN_CHOICES), default=None,
+              help="Skin tone (default: a light tone varied by the seed).")
+@click.option("--brightness", type=click.FloatRange(0.3, 2.0), metavar="X", default=1.0, show_default=True,
+              help="Exposure / room brightness factor.")
+@click.option("--white-balance", type=(click.FloatRange(0.5, 1.5), click.FloatRange(0.5, 1.5),
+                                       click.FloatRange(0.5, 1.5)), metavar="R G B", default=(1.0, 1.0, 1.0),
+              show_default=True, help="Camera colour gains (white balance).")
+@click.option("--vignetting", type=click.FloatRange(0.0, 0.6), metavar="F", default=0.18, show_default=True,
+              help="Brightness loss in the image corners.")
+@click.option("--light-gradient", type=click.FloatRange(0.0, 0.6), metavar="F", default=0.0, show_default=True,
+              help="Illumination falling off across the view by up to this fraction (direction per seed).")
+@click.option("--clutter-near", type=click.IntRange(0, 30), metavar="N", default=0, show_default=True,
+              help="Marker-like blue bits close to the hand (half on the table, half moving).")
+@click.option("--blue-sleeve", is_flag=True, help="The patient wears a blue sleeve.")
+@click.option("--blue-patches", type=click.IntRange(0, 6), metavar="N", default=0, show_default=True,
+              help="Large blue cloth/paper patches on the table (the detector must reject them).")
+@click.option("--randomize", is_flag=True,
+              help="Draw every scene option above (hand, markers, skin, camera, light, clutter, motion, speed, "
+                   "blur) from --seed for a 'held-out style' clip; options given explicitly still apply.")
 @click.option("--lossless/--lossy", default=True, show_default=True,
               help="Lossless stores colour uncompressed (about 1 MB per frame); lossy stores it as JPEG "
                    "(quality 85, about 20x smaller colour). Depth is always lossless (16zT, ~115 KB per frame).")
 @click.option("--force", is_flag=True, help="Overwrite existing output files.")
 def command(output: Path, motion: str, seconds: float | None, seed: int, clutter: int, dropout: float,
             occluder: bool, hand_scale: float, left_hand: bool, speed: float, leave_view: bool,
-            motion_blur: bool, camera_height: float, lossless: bool, force: bool) -> None:
+            motion_blur: bool, blur_samples: str, camera_height: float, camera_tilt: float, camera_roll: float,
+            aim_offset: tuple[float, float], hand_variation: float, finger_thickness: float, marker_size: float,
+            marker_size_spread: float, marker_offset: float, skin: str | None, brightness: float,
+            white_balance: tuple[float, float, float], vignetting: float, light_gradient: float,
+            clutter_near: int, blue_sleeve: bool, blue_patches: int, randomize: bool, lossless: bool,
+            force: bool) -> None:
     """Write a synthetic recording with known joint angles, for testing and benchmarking.
 
     \b
     Examples:
       handtrack synth -o grasp.oni --motion grasp --clutter 6
       handtrack synth -o wrist.oni --motion wrist --dropout 0.1 --lossy
+      handtrack synth -o held_out.oni --randomize --seed 7 --lossy
 
     The hand wears the 21 blue markers and starts in the calibration posture
     (fingers extended, thumb alongside the index, wrist neutral), held still
@@ -99,11 +144,39 @@ def command(output: Path, motion: str, seconds: float | None, seed: int, clutter
         for p in (output, truth_path, points_path):
             if p.exists():
                 raise OutputExistsError(f"{p}: already exists (use --force to overwrite it)")
-    config = SceneConfig(
-        motion=motion, seconds=seconds if seconds is not None else default_seconds(motion), seed=seed,
-        hand_scale=hand_scale, handedness="left" if left_hand else "right", speed=speed, n_clutter=clutter,
-        dropout=dropout, occluder=occluder, leave_view=leave_view, exposure_ms=15.0 if motion_blur else 0.0,
-        camera=CameraConfig(height_mm=camera_height))
+    # scene field -> (value, the click parameter it comes from)
+    given = {
+        "motion": (motion, "motion"), "hand_scale": (hand_scale, "hand_scale"),
+        "handedness": ("left" if left_hand else "right", "left_hand"), "speed": (speed, "speed"),
+        "n_clutter": (clutter, "clutter"), "dropout": (dropout, "dropout"), "occluder": (occluder, "occluder"),
+        "leave_view": (leave_view, "leave_view"), "exposure_ms": (15.0 if motion_blur else 0.0, "motion_blur"),
+        "blur_samples": (int(blur_samples), "blur_samples"),
+        "link_variation": (hand_variation, "hand_variation"), "finger_thickness": (finger_thickness, "finger_thickness"),
+        "marker_diameter_mm": (marker_size, "marker_size"),
+        "marker_size_spread_mm": (marker_size_spread, "marker_size_spread"),
+        "marker_offset_mm": (marker_offset, "marker_offset"), "skin_tone": (skin or "", "skin"),
+        "brightness": (brightness, "brightness"), "white_balance": (tuple(white_balance), "white_balance"),
+        "vignetting": (vignetting, "vignetting"), "light_gradient": (light_gradient, "light_gradient"),
+        "n_clutter_near": (clutter_near, "clutter_near"), "blue_sleeve": (blue_sleeve, "blue_sleeve"),
+        "n_blue_patches": (blue_patches, "blue_patches"),
+    }
+    cam_given = {"height_mm": (camera_height, "camera_height"), "tilt_deg": (camera_tilt, "camera_tilt"),
+                 "roll_deg": (camera_roll, "camera_roll"), "aim_offset_mm": (tuple(aim_offset), "aim_offset")}
+    if randomize:
+        import dataclasses
+
+        from handtrack.synth.variety import randomize_scene
+        ctx = click.get_current_context()
+        explicit = lambda name: ctx.get_parameter_source(name) not in (  # noqa: E731
+            click.core.ParameterSource.DEFAULT, click.core.ParameterSource.DEFAULT_MAP)
+        base = randomize_scene(seed, motion=motion if explicit("motion") else None, seconds=seconds)
+        cam = dataclasses.replace(base.camera, **{k: v for k, (v, p) in cam_given.items() if explicit(p)})
+        config = dataclasses.replace(base, camera=cam, **{k: v for k, (v, p) in given.items() if explicit(p)})
+        motion = config.motion
+    else:
+        config = SceneConfig(
+            seconds=seconds if seconds is not None else default_seconds(motion), seed=seed,
+            camera=CameraConfig(**{k: v for k, (v, _) in cam_given.items()}), **{k: v for k, (v, _) in given.items()})
     clip = SyntheticClip(config)
     for problem in clip.frame0_problems():
         click.echo(f"warning: {problem}", err=True)

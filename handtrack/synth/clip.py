@@ -20,15 +20,15 @@ import numpy as np
 
 from handtrack.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, MARKER_NAMES, N_MARKERS
 from handtrack.geometry import RigidTransform
-from handtrack.kinematics import chain_frames, markers_in_camera, project
+from handtrack.kinematics import chain_frames, markers_in_camera, markers_in_w0, project
 from handtrack.rotations import euler_zyx_to_matrix, rot_x
-from handtrack.synth.motions import HOLD_S, MOTIONS, sample_motion, wrist_translation_mm
+from handtrack.synth.motions import HOLD_S, motion_spec, sample_motion, wrist_translation_mm
 from handtrack.synth.renderer import (
     LIGHT_DIR_CAM, TABLE_LABEL, Capsules, Discs, Renderer, SensorModel, Slab,
 )
 from handtrack.synth.scene import (
-    FOREARM_ELEVATION_DEG, MARKER_DIAMETER_MM, MARKER_LIFT_MM, CameraConfig, HandBody, SceneConfig,
-    camera_pose, make_hand,
+    FOREARM_ELEVATION_DEG, MARKER_LIFT_MM, SKIN_TONES, CameraConfig, HandBody, SceneConfig, camera_pose,
+    make_hand,
 )
 
 FOREARM_ASPECT = 1.45             # forearm width / thickness
@@ -42,7 +42,14 @@ BAR_ALBEDO = np.array([0.62, 0.60, 0.55])
 POST_ALBEDO = np.array([0.55, 0.55, 0.57])
 POST_RADIUS_MM = 6.0               # the two posts holding the grasped dowel above the table
 MIN_VISIBLE_PX = 4
+MIN_MARKER_GAP_MM = 3.0            # paper markers are stuck at least this far apart (edge to edge)
 VIEW_MARGIN_PX = 12
+SLEEVE_ALBEDOS = (np.array([0.10, 0.20, 0.62]), np.array([0.08, 0.14, 0.42]), np.array([0.16, 0.30, 0.70]))
+PATCH_LABEL = -2                   # _static_clutter_id of the large blue patches (not marker-like clutter)
+# markers stuck off the joint line: the finger-joint markers only (WRIST, THUMB_TM and the MCPs define
+# W0 and the chain bases, conventions §2-3; they stay exact so the true calibration stays exact)
+_OFFSET_MARKERS = np.array([i for i in range(N_MARKERS) if MARKER_NAMES[i] not in
+                            ("WRIST", "THUMB_TM", "INDEX_MCP", "MIDDLE_MCP", "RING_MCP", "LITTLE_MCP")])
 TABLE_ALBEDOS = (np.array([0.66, 0.53, 0.38]), np.array([0.42, 0.31, 0.22]),
                  np.array([0.56, 0.55, 0.52]), np.array([0.82, 0.80, 0.76]))
 
@@ -121,7 +128,34 @@ class SyntheticClip:
     def __init__(self, config: SceneConfig) -> None:
         self.config = config
         rng = np.random.default_rng(config.seed)
-        self.hand: HandBody = make_hand(config.hand_scale, config.handedness)
+        # the variety options draw from their own stream, so the original streams (and clips) are unchanged
+        var = np.random.default_rng([config.seed, 11])
+        self.spec = motion_spec(config.motion, config.seed)
+        link_factors = palm_offsets = None
+        if config.link_variation > 0:
+            lv = config.link_variation
+            link_factors = np.clip(1.0 + lv * (0.7 * var.standard_normal((5, 1)) + 0.7 * var.standard_normal((5, 3))),
+                                   1.0 - 2.5 * lv, 1.0 + 2.5 * lv)
+            from handtrack.kinematics import _PALM_DESIGN_RIGHT_MM
+            width = 1.0 + lv * var.standard_normal()
+            palm_offsets = np.zeros((6, 3))
+            # MCPs: ±35F mm along, ±12F across, ±4F up; THUMB_TM less (it sits beside the palm slab)
+            palm_offsets[1:, 0] = lv * np.array([15.0, 35.0, 35.0, 35.0, 35.0]) * var.standard_normal(5)
+            palm_offsets[1:, 1] = (_PALM_DESIGN_RIGHT_MM[1:, 1] * (width - 1.0)
+                                   + lv * np.array([8.0, 12.0, 12.0, 12.0, 12.0]) * var.standard_normal(5))
+            palm_offsets[1:, 2] = lv * 4.0 * var.standard_normal(5)
+        self.hand: HandBody = make_hand(config.hand_scale, config.handedness, link_factors=link_factors,
+                                        palm_offsets_mm=palm_offsets, thickness=config.finger_thickness)
+        d_m = config.marker_diameter_mm + config.marker_size_spread_mm * var.uniform(-1.0, 1.0, N_MARKERS)
+        self.marker_radius_mm = np.clip(d_m, 5.0, 14.0) / 2.0                      # (21,) mm
+        self.marker_offset_mm = np.zeros((N_MARKERS, 2))               # (along the bone, across it)
+        if config.marker_offset_mm > 0:
+            rho = config.marker_offset_mm * np.sqrt(var.uniform(0.0, 1.0, len(_OFFSET_MARKERS)))
+            phi = var.uniform(0.0, 2 * np.pi, len(_OFFSET_MARKERS))
+            self.marker_offset_mm[_OFFSET_MARKERS] = np.column_stack([rho * np.cos(phi), rho * np.sin(phi)])
+        self._light_dir2 = _unit(var.standard_normal(2))               # direction of the shading gradient
+        self._sleeve_start_mm = var.uniform(40.0, 90.0) * config.hand_scale
+        self._sleeve_albedo = SLEEVE_ALBEDOS[int(var.integers(len(SLEEVE_ALBEDOS)))] * var.uniform(0.85, 1.1)
         cam = config.camera
         # per-seed variation of the set-up (seed 0 included): camera height/tilt/yaw, skin tone, light
         jitter = np.random.default_rng([config.seed, 1])
@@ -130,26 +164,32 @@ class SyntheticClip:
             height_mm=cam.height_mm + jitter.uniform(-40.0, 40.0),
             tilt_deg=cam.tilt_deg + jitter.uniform(-3.0, 3.0),
             yaw_deg=cam.yaw_deg + jitter.uniform(-8.0, 8.0),
-            projector_baseline_mm=cam.projector_baseline_mm)
+            projector_baseline_mm=cam.projector_baseline_mm, roll_deg=cam.roll_deg, aim_offset_mm=cam.aim_offset_mm)
         self.camera = cam
         self.intrinsics = cam.intrinsics
         self.skin_albedo = np.clip(SKIN_ALBEDO * jitter.uniform(0.85, 1.05) +
                                    jitter.uniform(-0.03, 0.03, 3), 0.0, 1.0)
         self.skin_albedo[2] = min(self.skin_albedo[2], 0.8 * self.skin_albedo[0])
+        if config.skin_tone:
+            self.skin_albedo = np.clip(np.array(SKIN_TONES[config.skin_tone]) * var.uniform(0.95, 1.05)
+                                       + var.uniform(-0.015, 0.015, 3), 0.0, 1.0)
         n = config.n_frames
         self.t_s = np.arange(n) / config.fps
         self.timestamp_us = np.rint(self.t_s * 1e6).astype(np.int64)
         pts0 = self.hand.calibration_points_w0()
         palm_xy = pts0[[0, 1, 5, 9, 13, 17], :2].mean(axis=0)
         reach_x = 65.0 if config.motion == "grasp" else 0.0
-        target = np.array([palm_xy[0] + 35.0 * self.hand.scale + reach_x, palm_xy[1]])
+        target = np.array([palm_xy[0] + 35.0 * self.hand.scale + reach_x, palm_xy[1]]) + np.asarray(cam.aim_offset_mm)
         self.g_w0c = self._fit_view(cam, target, pts0)
         self._grasp_lift_mm = 0.0
-        self._grasped = self._grasp_layout() if MOTIONS[config.motion].grasp_s is not None else None
+        self._grasped = self._grasp_layout() if self.spec.grasp_s is not None else None
         self.pose = self._poses(self.t_s)
         e = config.exposure_ms * 1e-3
-        # motion blur: the exposure's three sub-intervals sampled at their middles (0 = the frame time)
-        self._blur_poses = [self._poses(self.t_s + off) for off in (-e / 3, e / 3)] if e > 0 else []
+        # motion blur: the exposure's blur_samples sub-intervals sampled at their middles (the middle one is
+        # the frame time, rendered anyway); 3 samples keep the original (−e/3, e/3) offsets exactly
+        m = config.blur_samples
+        offsets = (-e / 3, e / 3) if m == 3 else tuple(e * ((j + 0.5) / m - 0.5) for j in range(m) if 2 * j + 1 != m)
+        self._blur_poses = [self._poses(self.t_s + off) for off in offsets] if e > 0 else []
         self.arm_mm = self.pose.arm_mm
         markers_cam = self.pose.markers_cam_mm
         pixels = project(markers_cam, self.intrinsics)
@@ -157,6 +197,8 @@ class SyntheticClip:
                    & (pixels[..., 0] <= cam.width - 1) & (pixels[..., 1] <= cam.height - 1))
         self.truth = ClipTruth(self.timestamp_us, self.pose.theta_rad, self.pose.euler_rad, self.pose.T_w0_mm,
                                markers_cam, pixels, in_view, np.zeros((n, N_MARKERS), bool), np.zeros(n, np.int32))
+        if config.marker_size_spread_mm or config.marker_offset_mm or config.marker_diameter_mm > 9.0:
+            self.marker_radius_mm = _separate_discs(self.marker_radius_mm, markers_cam[0], MIN_MARKER_GAP_MM)
         self._hidden = self._dropout_schedule(rng)
         self._rendered = np.zeros(n, bool)
         light = LIGHT_DIR_CAM + np.array([*jitter.uniform(-0.25, 0.25, 2), 0.0])   # the lamp moves per seed
@@ -165,8 +207,12 @@ class SyntheticClip:
         self.renderer = Renderer(self.intrinsics, light)
         self.sensor = SensorModel(self.intrinsics, np.random.default_rng([config.seed, 3]),
                                   baseline_mm=cam.projector_baseline_mm, depth_noise=config.depth_noise,
-                                  colour_noise=config.color_noise)
+                                  colour_noise=config.color_noise, vignetting=config.vignetting,
+                                  gain=self._illumination_gain())
         self._static_clutter, self._moving_clutter = self._clutter_layout(rng)
+        if config.n_clutter_near:
+            self._add_clutter_near(var)
+        self._patches = self._patch_layout(var)
         self._setup_table(rng)
         self._occluder = self._occluder_layout() if config.occluder else None
 
@@ -174,11 +220,11 @@ class SyntheticClip:
     def _poses(self, t_s: np.ndarray) -> "_Poses":
         """The hand at clip times ``t_s (N,)``: motion, arm translation (+ the leave-view drift), state."""
         c, cam = self.config, self.camera
-        motion = sample_motion(c.motion, t_s, speed=c.speed, handedness=c.handedness)
+        motion = sample_motion(c.motion, t_s, speed=c.speed, handedness=c.handedness, seed=c.seed)
         arm = motion.arm_mm * self.hand.scale          # a bigger subject reaches further
         if self._grasp_lift_mm:
             # raise the hand in proportion to the reach so the grasp closes around the object on the table
-            reach = max(float(MOTIONS[c.motion].arm.values[:, 0].max()) * self.hand.scale, 1e-9)
+            reach = max(float(self.spec.arm.values[:, 0].max()) * self.hand.scale, 1e-9)
             arm[:, 2] += self._grasp_lift_mm * np.clip(arm[:, 0] / reach, 0.0, 1.0)
         if c.leave_view:
             right = self.g_w0c.R.T @ np.array([1.0, 0.0, 0.0])
@@ -191,9 +237,110 @@ class SyntheticClip:
         T = wrist_translation_mm(motion.euler_rad, arm, self.hand.wrist_centre_w0_mm)
         geometry = self.hand.geometry
         frames_R, frames_p = chain_frames(geometry, motion.theta_rad)             # W0, g = identity
-        markers = markers_in_camera(geometry, self.g_w0c, motion.theta_rad, T, motion.euler_rad)
+        if np.any(self.marker_offset_mm):
+            markers = self._offset_markers_cam(frames_R, frames_p, motion.theta_rad, T, motion.euler_rad)
+        else:
+            markers = markers_in_camera(geometry, self.g_w0c, motion.theta_rad, T, motion.euler_rad)
         return _Poses(np.asarray(t_s, float), motion.theta_rad, motion.euler_rad, T, arm, frames_R, frames_p,
                       markers)
+
+    def _offset_markers_cam(self, frames_R: np.ndarray, frames_p: np.ndarray, theta_rad: np.ndarray,
+                            T: np.ndarray, euler_rad: np.ndarray) -> np.ndarray:
+        """Markers stuck off the joint line, camera frame (N, 21, 3): model point + a·b̂ + c·l̂, with
+        (a, c) = ``marker_offset_mm`` fixed on the skin, b̂ the bone direction (tangent to the skin) and
+        l̂ = n̂ × b̂ across the finger (n̂ the disc's dorsal normal); then ``g_w0c (R(euler) p + T)``."""
+        N = len(theta_rad)
+        c_idx = np.arange(5)[None, :, None]
+        n_idx = np.arange(N)[:, None, None]
+        start = frames_p[n_idx, c_idx, _SEG[None, ..., 0]]                     # (N, 5, 3, 3)
+        end = frames_p[n_idx, c_idx, _SEG[None, ..., 1]]
+        axis = frames_R[n_idx, c_idx, _SEG[None, ..., 2]][..., :, 2]
+        direction = _unit(end - start)
+        normals = _marker_normals_batch(_unit(np.cross(axis, direction)), self.hand.palm_normal_w0)
+        bone = np.zeros((N, N_MARKERS, 3))
+        for c, name in enumerate(CHAIN_NAMES):
+            m = CHAIN_MARKERS[name]
+            bone[:, m[0]] = direction[:, c, 0]
+            bone[:, m[1]] = direction[:, c, 0] + direction[:, c, 1]
+            bone[:, m[2]] = direction[:, c, 1] + direction[:, c, 2]
+            bone[:, m[3]] = direction[:, c, 2]
+        bone = _unit(bone - np.sum(bone * normals, axis=-1, keepdims=True) * normals)
+        across = np.cross(normals, bone)
+        off = self.marker_offset_mm
+        p = markers_in_w0(self.hand.geometry, theta_rad) + off[None, :, :1] * bone + off[None, :, 1:] * across
+        R = euler_zyx_to_matrix(euler_rad)
+        p = np.einsum("nij,nmj->nmi", R, p) + T[:, None, :]
+        return p @ self.g_w0c.R.T + self.g_w0c.T_mm
+
+    def _illumination_gain(self) -> np.ndarray | None:
+        """(H, W, 3) camera gain × lighting: ``brightness · white_balance · (1 + light_gradient · ramp)``,
+        ramp ∈ [−1, 1] a linear gradient across the view in a per-seed direction; None = all 1."""
+        c = self.config
+        if c.brightness == 1.0 and tuple(c.white_balance) == (1.0, 1.0, 1.0) and c.light_gradient == 0.0:
+            return None
+        H, W = self.intrinsics.height, self.intrinsics.width
+        yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+        ramp = ((xx - W / 2) * self._light_dir2[0] + (yy - H / 2) * self._light_dir2[1]) / (0.5 * math.hypot(W, H))
+        g = c.brightness * (1.0 + c.light_gradient * ramp)[..., None] * np.asarray(c.white_balance, np.float32)
+        return g.astype(np.float32)
+
+    def _near_hand_xy(self, var: np.random.Generator, n: int, lo_mm: float, hi_mm: float,
+                      keep_mm: float) -> np.ndarray:
+        """``n`` table points (W0 x, y) ``lo_mm``–``hi_mm`` from a random frame-0 marker and, in the
+        image, at least ``keep_mm`` (at the markers' depth) from every frame-0 marker (so no blob
+        touches a calibration marker)."""
+        pts = self.hand.calibration_points_w0()[:, :2]
+        cand = pts[var.integers(len(pts), size=40 * n)]
+        ang = var.uniform(0, 2 * np.pi, 40 * n)
+        cand = cand + var.uniform(lo_mm, hi_mm, 40 * n)[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+        # keep-out measured in the image (the table lies below the markers; tilt adds parallax)
+        K, px0 = self.intrinsics, self.truth.pixels[0]
+        P = self.g_w0c.apply(np.column_stack([cand, np.full(len(cand), self.hand.table_z_mm)]))
+        keep_px = K.fx * keep_mm / float(self.truth.markers_cam_mm[0, :, 2].mean())
+        d = np.linalg.norm(project(P, K)[:, None] - px0[None], axis=-1).min(axis=1)
+        ok = cand[d >= keep_px]
+        return ok[:n] if len(ok) >= n else np.vstack([ok, cand[: n - len(ok)]])
+
+    def _add_clutter_near(self, var: np.random.Generator) -> None:
+        """``n_clutter_near`` marker-like blue bits next to the hand: half paper bits on the table, half
+        balls rolling close by (Lissajous, 15–40 mm amplitude); at frame 0 none touches a marker."""
+        n = self.config.n_clutter_near
+        n_mov = n // 2
+        n_sta = n - n_mov
+        s = self.hand.scale
+        st, mv = self._static_clutter, self._moving_clutter
+        xy = self._near_hand_xy(var, n_sta, 15.0 * s, 55.0 * s, 14.0 * s)
+        st["centre"] = np.vstack([st["centre"], xy])
+        st["axes"] = np.vstack([st["axes"], np.column_stack([var.uniform(3.0, 6.5, n_sta), var.uniform(2.5, 5.5, n_sta)])])
+        st["angle"] = np.concatenate([st["angle"], var.uniform(0, np.pi, n_sta)])
+        st["albedo"] = np.vstack([st["albedo"], np.clip(MARKER_ALBEDO + var.uniform(-0.04, 0.05, (n_sta, 3)), 0, 1)])
+        start = self._near_hand_xy(var, n_mov, 25.0 * s, 70.0 * s, 14.0 * s)      # where each ball is at t = 0
+        amp = var.uniform(15.0, 40.0, (n_mov, 2))
+        phase = var.uniform(0, 2 * np.pi, (n_mov, 2))
+        mv["base"] = np.vstack([mv["base"], start - amp * np.sin(phase)])
+        mv["amp"] = np.vstack([mv["amp"], amp])
+        mv["omega"] = np.vstack([mv["omega"], 2 * np.pi / var.uniform(1.5, 5.0, (n_mov, 2))])
+        mv["phase"] = np.vstack([mv["phase"], phase])
+        mv["radius"] = np.concatenate([mv["radius"], var.uniform(3.5, 6.0, n_mov)])
+        mv["albedo"] = np.vstack([mv["albedo"], np.clip(MARKER_ALBEDO + var.uniform(-0.04, 0.05, (n_mov, 3)), 0, 1)])
+
+    def _patch_layout(self, var: np.random.Generator) -> dict:
+        """``n_blue_patches`` large blue cloth/paper patches (rounded rectangles, 35–110 mm sides) on
+        the table, clear of the frame-0 hand: what the detector must reject by size and shape."""
+        n = self.config.n_blue_patches
+        half = np.column_stack([var.uniform(18.0, 55.0, n), var.uniform(12.0, 35.0, n)])
+        lo, hi = self._table_region_w0()
+        pts = self.hand.calibration_points_w0()[:, :2]
+        cand = var.uniform(lo, hi, (60 * max(n, 1), 2))
+        d = np.linalg.norm(cand[:, None] - pts[None], axis=-1).min(axis=1)
+        centres = np.zeros((n, 2))
+        for i in range(n):      # a few patches, each needing room for its own size
+            ok = np.flatnonzero(d >= half[i].max() + 30.0 * self.hand.scale)
+            centres[i] = cand[ok[0]] if len(ok) else cand[0]
+            d[ok[:1]] = -1.0
+        shade = var.uniform(0.55, 1.1, (n, 1))
+        return dict(centre=centres, half=half, angle=var.uniform(0, np.pi, n),
+                    albedo=np.clip(np.array([0.10, 0.22, 0.70]) * shade + var.uniform(-0.03, 0.03, (n, 3)), 0, 1))
 
     def _fit_view(self, cam: CameraConfig, target: np.ndarray, pts0: np.ndarray) -> RigidTransform:
         """``g_w0c`` aiming at ``target``, moved back towards the hand (10 mm steps) until every
@@ -300,6 +447,16 @@ class SyntheticClip:
                 inside = x * x + y * y <= 1.0
                 alb[inside] = static["albedo"][i]
                 clutter_id[inside] = i
+            pt = self._patches
+            for i in range(len(pt["centre"])):            # rounded rectangles |x|⁴ + |y|⁴ ≤ 1, woven
+                rel = q[..., :2] - pt["centre"][i]
+                ca, sa = math.cos(pt["angle"][i]), math.sin(pt["angle"][i])
+                x = (ca * rel[..., 0] + sa * rel[..., 1]) / pt["half"][i, 0]
+                y = (-sa * rel[..., 0] + ca * rel[..., 1]) / pt["half"][i, 1]
+                inside = x ** 4 + y ** 4 <= 1.0
+                weave = 1.0 + 0.06 * np.sin(2.4 * x * pt["half"][i, 0]) * np.sin(2.4 * y * pt["half"][i, 1])
+                alb[inside] = pt["albedo"][i] * (weave * (1.0 + 0.04 * noise(4)))[inside][:, None]
+                clutter_id[inside] = PATCH_LABEL
             return np.clip(alb, 0.0, 1.0)
 
         point = self.g_w0c.apply(np.array([0.0, 0.0, table_z]))
@@ -316,7 +473,7 @@ class SyntheticClip:
         below the table; two posts hold the dowel up from the table.
         """
         hand, s = self.hand, self.hand.scale
-        spec = MOTIONS[self.config.motion]
+        spec = self.spec
         t_grasp = HOLD_S + (spec.grasp_s - HOLD_S) / self.config.speed
         at = self._poses(np.array([t_grasp]))
         idx = [CHAIN_MARKERS[f][k] for f in CHAIN_NAMES[1:] for k in range(4)]
@@ -391,6 +548,8 @@ class SyntheticClip:
         fr, sc = hand.forearm_radius_mm, hand.scale
         drop = np.array([0.0, 0.0, -4.0 * sc])          # axis a little below the joint centre
         stations = np.array([-6.0, 70.0, 160.0, 330.0]) * sc
+        if self.config.blue_sleeve:
+            stations[1] = self._sleeve_start_mm
         radii = np.array([1.0, 1.08, 1.2]) * (fr + 4.0 * sc)
         P = drop + stations[:, None] * e[None, :]
         P = P @ Rps.T + c + pose.arm_mm[k]
@@ -401,8 +560,14 @@ class SyntheticClip:
         nh = len(hand_r) + len(frr)
         sq = np.concatenate([np.ones(len(hand_r)), np.full(len(frr), fsq)])
         sq_dir = np.vstack([np.tile([1.0, 0.0, 0.0], (len(hand_r), 1)), np.tile(lateral, (len(frr), 1))])
+        albedo = np.tile(self.skin_albedo, (nh, 1))
+        spec_k = np.full(nh, 0.10)
+        if self.config.blue_sleeve:                     # a blue sleeve (cloth: matt, a little wider)
+            albedo[-2:] = self._sleeve_albedo
+            spec_k[-2:] = 0.02
+            frr[1:] = [x + 3.0 * sc for x in frr[1:]]
         parts = [Capsules(np.vstack([hand_A, fa]), np.vstack([hand_B, fb]), np.concatenate([hand_r, frr]),
-                          np.tile(self.skin_albedo, (nh, 1)), np.full(nh, 0.10), sq_dir, sq)]
+                          albedo, spec_k, sq_dir, sq)]
         mv = self._moving_clutter
         if len(mv["radius"]):
             tk = pose.t_s[k]
@@ -416,8 +581,8 @@ class SyntheticClip:
         caps = Capsules.concat(parts)
         slab = Slab(hand.palm_polygon_w0_mm @ M.T + t, M @ n_palm, hand.palm_half_thickness_mm,
                     self.skin_albedo, 0.10)
-        discs = Discs(pose.markers_cam_mm[k], n_marker @ M.T,
-                      MARKER_DIAMETER_MM / 2.0, self.marker_albedo, ~self._hidden[k])
+        radius = self.marker_radius_mm if np.ptp(self.marker_radius_mm) > 0 else float(self.marker_radius_mm[0])
+        discs = Discs(pose.markers_cam_mm[k], n_marker @ M.T, radius, self.marker_albedo, ~self._hidden[k])
         return caps, [slab], discs
 
     def _occluder_caps(self, t_s: float) -> Capsules | None:
@@ -489,7 +654,7 @@ class SyntheticClip:
         self.truth.visible[k] = vis
         # clutter blobs with >= MIN_VISIBLE_PX pixels on screen
         n_static = len(self._static_clutter["centre"])
-        seen = self._static_clutter_id[(res.label == TABLE_LABEL) & (self._static_clutter_id >= 0)]
+        seen = self._static_clutter_id[(res.label == TABLE_LABEL) & (self._static_clutter_id >= 0)]  # not patches
         n_vis = int(np.sum(np.bincount(seen, minlength=n_static) >= MIN_VISIBLE_PX)) if n_static else 0
         n_moving = len(self._moving_clutter["radius"])
         if n_moving:
@@ -501,6 +666,32 @@ class SyntheticClip:
     def __iter__(self) -> Iterator[Frame]:
         for k in range(self.truth.n_frames):
             yield self.frame(k)
+
+
+def _separate_discs(radius_mm: np.ndarray, points_mm: np.ndarray, gap_mm: float) -> np.ndarray:
+    """Shrink disc radii ``(21,)`` so every pair of markers ``points_mm (21, 3)`` keeps ``gap_mm`` between
+    their edges, ``r_i + r_j + gap ≤ |p_i − p_j|`` (as a person sticking them would; a few passes)."""
+    r = np.asarray(radius_mm, float).copy()
+    d = np.linalg.norm(points_mm[:, None] - points_mm[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    for _ in range(4):
+        s = np.minimum(1.0, (d - gap_mm) / (r[:, None] + r[None, :]))
+        r = r * np.clip(s.min(axis=1), 0.3, 1.0)
+    return r
+
+
+def _marker_normals_batch(palmar: np.ndarray, n_palm: np.ndarray) -> np.ndarray:
+    """:meth:`SyntheticClip._marker_normals` for N poses at once: ``palmar (N, 5, 3, 3)`` → ``(N, 21, 3)``."""
+    dorsal = -palmar
+    out = np.zeros((len(palmar), N_MARKERS, 3))
+    out[:, MARKER_INDEX["WRIST"]] = n_palm
+    for c, name in enumerate(CHAIN_NAMES):
+        m = CHAIN_MARKERS[name]
+        out[:, m[0]] = dorsal[:, c, 0] + 2.0 * n_palm
+        out[:, m[1]] = dorsal[:, c, 0] + dorsal[:, c, 1]
+        out[:, m[2]] = dorsal[:, c, 1] + dorsal[:, c, 2]
+        out[:, m[3]] = dorsal[:, c, 2]
+    return _unit(out)
 
 
 def cv2_resize(img: np.ndarray, W: int, H: int) -> np.ndarray:

@@ -21,13 +21,14 @@ state convention ``g(t) = {R, T}`` that is ``T = a + c − R c``
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from handtrack.conventions import JOINT_INDEX, N_JOINTS
-from handtrack.kinematics import NAMED_POSES_DEG, mirror_angles
+from handtrack.kinematics import JOINT_LIMITS_DEG, NAMED_POSES_DEG, mirror_angles
 from handtrack.rotations import euler_zyx_to_matrix
-from handtrack.synth.scene import CALIBRATION_POSE_DEG, MOTION_NAMES
+from handtrack.synth.scene import ALL_MOTION_NAMES, CALIBRATION_POSE_DEG, MOTION_NAMES
 
 HOLD_S = 0.5
 
@@ -161,30 +162,160 @@ def _build() -> dict[str, MotionSpec]:
         grasp_s=h + 2.8,
         description="reach forward opening the hand, cylindrical grasp with thumb opposition, release, return")
     assert tuple(specs) == MOTION_NAMES
+    # opposition: thumb tip to each fingertip in turn (index, middle, ring, little), the finger flexing
+    # to meet it; 0.7 s to each contact, 0.3 s held, back to a half-open hand between contacts
+    t, th = [0.0, h], [CAL, CAL]
+    for pose in OPPOSE:
+        t += [t[-1] + 0.7, t[-1] + 1.0, t[-1] + 1.5]
+        th += [pose, pose, HALF_OPEN]
+    t += [t[-1] + 0.6]
+    th += [CAL]
+    lift = [z3, z3, [0.0, 0.0, 15.0], [0.0, 0.0, 15.0], z3]
+    ta = [0.0, h, h + 0.6, t[-2], t[-1]]
+    specs["opposition"] = MotionSpec(
+        "opposition", t[-1], _kf(t, th), _kf(ta, [z3, z3, [0, -8, 0], [0, -8, 0], z3]), _kf(ta, lift),
+        description="thumb opposition to each fingertip in turn (index, middle, ring, little)")
+    # tapping: fast individual finger flexions (down 0.12 s, up 0.12 s), index → little, twice; the
+    # neighbours follow a quarter of the way (tendon coupling); the hand is held a little above the table
+    t, th = [0.0, h, h + 0.5], [CAL, CAL, TAP_READY]
+    for _ in range(2):
+        for f in ("index", "middle", "ring", "little"):
+            t += [t[-1] + 0.12, t[-1] + 0.24, t[-1] + 0.36]
+            th += [_tap(f), TAP_READY, TAP_READY]
+    t += [t[-1] + 0.5]
+    th += [CAL]
+    ta = [0.0, h, h + 0.5, t[-2], t[-1]]
+    specs["tapping"] = MotionSpec(
+        "tapping", t[-1], _kf(t, th), _kf(ta, [z3, z3, [0, -10, 0], [0, -10, 0], z3]),
+        _kf(ta, [z3, z3, [0.0, 0.0, 18.0], [0.0, 0.0, 18.0], z3]),
+        description="fast individual finger flexions (tapping), index to little, twice")
     return specs
+
+
+HALF_OPEN = _pose((0.0, 20.0, 0.0, 10.0, 10.0), {"index": (0, 15, 15), "middle": (0, 15, 15),
+                                                  "ring": (2, 15, 15), "little": (4, 15, 15)})
+# thumb-to-fingertip contact poses (solved offline by least squares on the typical hand: nail markers
+# ~14 mm apart, thumb palm-side; ring and little are as close as the thumb's limits allow)
+OPPOSE = (
+    _pose((-24.0, 34.0, -13.0, 12.0, 17.0), {"index": (6, 47, 42), "middle": (0, 15, 18),
+                                              "ring": (2, 15, 18), "little": (4, 15, 18)}),
+    _pose((-30.0, 45.0, -12.0, 16.0, 70.0), {"index": (0, 20, 20), "middle": (0, 80, 40),
+                                              "ring": (2, 25, 25), "little": (4, 18, 18)}),
+    _pose((-33.0, 52.0, -13.0, 35.0, 72.0), {"index": (0, 18, 18), "middle": (0, 30, 28),
+                                              "ring": (5, 82, 48), "little": (4, 35, 30)}),
+    _pose((-33.0, 58.0, -13.0, 48.0, 75.0), {"index": (0, 15, 15), "middle": (0, 20, 20),
+                                              "ring": (3, 40, 35), "little": (10, 85, 50)}),
+)
+TAP_READY = _pose((-10.0, 10.0, 0.0, 10.0, 10.0), {"index": (-2, 10, 10), "middle": (0, 10, 10),
+                                                    "ring": (2, 10, 10), "little": (5, 10, 10)})
+
+
+def _tap(finger: str) -> np.ndarray:
+    """TAP_READY with ``finger`` flexed (MCP +45, PIP +35) and its neighbours a quarter of that."""
+    order = ("index", "middle", "ring", "little")
+    p = TAP_READY.copy()
+    i = order.index(finger)
+    for j, f in enumerate(order):
+        w = 1.0 if j == i else (0.25 if abs(j - i) == 1 else 0.0)
+        p[JOINT_INDEX[f"{f}_mcp_flex"]] += 45.0 * w
+        p[JOINT_INDEX[f"{f}_pip_flex"]] += 35.0 * w
+    return p
+
+
+RANDOM_PERIOD_S = 30.0          # about this long before it returns to the calibration posture and repeats
+MAX_RANDOM_SPEED_DEG_S = 300.0  # peak joint / wrist speed of the random motion at speed 1
+
+
+@lru_cache(maxsize=32)
+def random_motion(seed: int) -> MotionSpec:
+    """Smooth random movement (``--motion random``), seeded: keyframes every 0.35–1.1 s (longer where
+    needed to keep peak speeds ≤ 300 deg/s at speed 1), minimum jerk between them, every angle inside :data:`~handtrack.kinematics.JOINT_LIMITS_DEG` (3° margin).
+
+    Physiological coupling: each long finger's flexion f ∈ [−0.15, 1] is a shared grip level plus
+    a per-finger part, with middle–ring–little correlated (common flexor) and the index freer;
+    MCP = f·80°·(1 ± 0.25), PIP = f·95°·(1 ± 0.25) (DIP follows as 2/3 PIP in the model);
+    abduction spreads less the more a finger flexes; thumb opposition o ∈ [0, 1] drives tm_flex and
+    tm_abd together, MCP/IP flexion follow grip. Wrist: fe ±35°, aa −20…+12°, ps ±40°; the hand
+    rises 0–30 mm with grip so it does not press the fingers into the table. Starts (after the
+    calibration hold) and ends in the calibration posture.
+    """
+    rng = np.random.default_rng([seed, 101])
+    lim = JOINT_LIMITS_DEG + np.array([3.0, -3.0])
+    n = 48                                           # free keyframes (the first ones that fit are used)
+    grip = np.clip(rng.beta(1.2, 1.6, n) * 1.15 - 0.15, -0.15, 1.0)
+    C = np.array([[1.0, 0.45, 0.35, 0.3], [0.45, 1.0, 0.75, 0.6], [0.35, 0.75, 1.0, 0.8],
+                  [0.3, 0.6, 0.8, 1.0]])
+    own = rng.multivariate_normal(np.zeros(4), C, n) * 0.3
+    f = np.clip(grip[:, None] + own, -0.15, 1.0)                               # (n, 4)
+    spread = rng.uniform(-0.4, 1.0, n)[:, None] * (1.0 - np.clip(f, 0.0, 1.0))
+    opp = rng.uniform(0.0, 1.0, n)
+    th = np.zeros((n, N_JOINTS))
+    fingers = ("index", "middle", "ring", "little")
+    spread_deg = np.array([15.0, 3.0, -10.0, -20.0])
+    neutral_abd = np.array([CAL[JOINT_INDEX[f"{x}_mcp_abd"]] for x in fingers])
+    for i, x in enumerate(fingers):
+        th[:, JOINT_INDEX[f"{x}_mcp_abd"]] = neutral_abd[i] + spread[:, 0] * (spread_deg[i] - neutral_abd[i])
+        th[:, JOINT_INDEX[f"{x}_mcp_flex"]] = f[:, i] * 80.0 * rng.uniform(0.75, 1.25, n)
+        th[:, JOINT_INDEX[f"{x}_pip_flex"]] = np.maximum(f[:, i], 0.0) * 95.0 * rng.uniform(0.75, 1.25, n)
+    th[:, 0] = -15.0 + opp * 45.0 + rng.normal(0, 6, n)                   # tm_abd
+    th[:, 1] = opp * 50.0 + grip * 10.0 + rng.normal(0, 5, n)             # tm_flex
+    th[:, 2] = rng.normal(0, 5, n)
+    th[:, 3] = np.clip(grip, 0, 1) * 45.0 + rng.normal(5, 8, n)
+    th[:, 4] = np.clip(grip, 0, 1) * 55.0 + rng.normal(5, 10, n)
+    th = np.clip(th, lim[:, 0], lim[:, 1])
+    euler = np.column_stack([rng.uniform(-20.0, 12.0, n), rng.uniform(-35.0, 35.0, n),
+                             rng.uniform(-40.0, 40.0, n)]) * rng.uniform(0.3, 1.0, (n, 1))
+    arm = np.column_stack([rng.uniform(-25.0, 40.0, n), rng.uniform(-25.0, 25.0, n),
+                           8.0 + 22.0 * np.clip(grip, 0.0, 1.0)])
+    z3 = np.zeros(3)
+    # segment durations 0.35–1.1 s, stretched so no joint's peak speed (1.875 Δ/T) exceeds 300 deg/s
+    poses = np.vstack([CAL, th, CAL])
+    angles = np.hstack([poses, np.vstack([z3, euler, z3])])
+    need = 1.875 * np.abs(np.diff(angles, axis=0)).max(axis=1) / MAX_RANDOM_SPEED_DEG_S
+    dur = np.maximum(rng.uniform(0.35, 1.1, n + 1), need)
+    t = HOLD_S + np.concatenate([[0.0], np.cumsum(dur[:-1])])        # times of CAL, th[0], ...
+    m = max(1, int(np.searchsorted(t, RANDOM_PERIOD_S - 2.0)) - 1)    # keyframes th[:m] fit
+    back = max(0.8, 1.875 * np.abs(angles[m] - angles[-1]).max() / MAX_RANDOM_SPEED_DEG_S)
+    times = np.concatenate([[0.0], t[:m + 1], [t[m] + back]])
+    return MotionSpec(
+        "random", float(times[-1]),
+        Keyframes(times, np.vstack([CAL, CAL, th[:m], CAL])),
+        Keyframes(times, np.vstack([z3, z3, euler[:m], z3])),
+        Keyframes(times, np.vstack([z3, z3, arm[:m], z3])),
+        description="smooth random joint trajectories within the joint limits, physiologically coupled")
+
+
+def motion_spec(name: str, seed: int = 0) -> MotionSpec:
+    """The cycle of motion ``name`` (``random`` depends on ``seed``; the others do not)."""
+    if name == "random":
+        return random_motion(int(seed))
+    if name not in MOTIONS:
+        raise KeyError(f"unknown motion {name!r}; known: {', '.join(ALL_MOTION_NAMES)}")
+    return MOTIONS[name]
 
 
 MOTIONS: dict[str, MotionSpec] = _build()
 
 
 def default_seconds(name: str) -> float:
-    """One cycle of the motion, rounded up to 0.5 s."""
-    return float(np.ceil(MOTIONS[name].period_s * 2.0) / 2.0)
+    """One cycle of the motion, rounded up to 0.5 s (``random``: 10 s)."""
+    if name == "random":
+        return 10.0
+    return float(np.ceil(motion_spec(name).period_s * 2.0) / 2.0)
 
 
 def sample_motion(name: str, t_s: np.ndarray, *, speed: float = 1.0, handedness: str = "right",
-                  calibration_deg: np.ndarray | None = None) -> MotionSample:
+                  calibration_deg: np.ndarray | None = None, seed: int = 0) -> MotionSample:
     """Evaluate motion ``name`` at clip times ``t_s (N,)``.
 
     Motion time is ``t`` during the first ``HOLD_S`` (the calibration hold lasts
     HOLD_S at any speed), then ``HOLD_S + speed (t − HOLD_S)``, modulo the period.
 
     ``calibration_deg`` (17,) replaces :data:`CALIBRATION_POSE_DEG` in every
-    keyframe by adding the difference (right-hand signs; default: none).
+    keyframe by adding the difference (right-hand signs; default: none). ``seed`` selects the
+    ``random`` motion's trajectory.
     """
-    if name not in MOTIONS:
-        raise KeyError(f"unknown motion {name!r}; known: {', '.join(MOTIONS)}")
-    spec = MOTIONS[name]
+    spec = motion_spec(name, seed)
     t = np.asarray(t_s, float)
     # motion clock: the first HOLD_S of the clip is real time (calibration hold), then speed × time
     clock = np.where(t < HOLD_S, t, HOLD_S + (t - HOLD_S) * speed)

@@ -86,12 +86,12 @@ class Slab:
 
 @dataclass(frozen=True, eq=False)
 class Discs:
-    """Marker discs: ``centre_mm, normal (n, 3)``, ``radius_mm``, ``albedo (n, 3)``, ``drawn (n,)`` bool
-    (False = dropped out: not painted)."""
+    """Marker discs: ``centre_mm, normal (n, 3)``, ``radius_mm`` (one for all, or ``(n,)``),
+    ``albedo (n, 3)``, ``drawn (n,)`` bool (False = dropped out: not painted)."""
 
     centre_mm: np.ndarray
     normal: np.ndarray
-    radius_mm: float
+    radius_mm: float | np.ndarray
     albedo: np.ndarray
     drawn: np.ndarray
 
@@ -357,8 +357,9 @@ class Renderer:
         """All discs at once in fixed square windows ``(n, w, w)`` around their projected centres,
         anti-aliased: 4×4 sub-pixel rays give each pixel a coverage α; the disc colour is blended
         with weight α and a pixel belongs to the disc (z-buffer, label, counts) when α ≥ 1/2."""
-        C, Nrm, r = discs.centre_mm, discs.normal, discs.radius_mm
+        C, Nrm = discs.centre_mm, discs.normal
         n = len(C)
+        r = np.broadcast_to(np.asarray(discs.radius_mm, float), (n,))
         front_px = np.zeros(n, dtype=np.int64)
         drawn_px = np.zeros(n, dtype=np.int64)
         if n == 0:
@@ -367,7 +368,7 @@ class Renderer:
         Z = np.maximum(C[:, 2], 50.0)
         uc = K.fx * C[:, 0] / Z + K.cx
         vc = K.fy * C[:, 1] / Z + K.cy
-        half = int(np.ceil(max(K.fx, K.fy) * r / Z.min())) + 1
+        half = int(np.ceil(max(K.fx, K.fy) * r.max() / Z.min())) + 1
         offs = np.arange(-half, half + 1)
         uu = np.rint(uc)[:, None, None].astype(np.int64) + offs[None, None, :]       # (n, 1, w)
         vv = np.rint(vc)[:, None, None].astype(np.int64) + offs[None, :, None]       # (n, w, 1)
@@ -383,7 +384,7 @@ class Renderer:
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.einsum("nk,nk->n", C, Nrm)[:, None, None, None, None] / dn
         P = d * np.where(np.isfinite(t), t, 0.0)[..., None]
-        on_disc = np.sum((P - C[:, None, None, None, None, :]) ** 2, axis=-1) <= r * r
+        on_disc = np.sum((P - C[:, None, None, None, None, :]) ** 2, axis=-1) <= (r * r)[:, None, None, None, None]
         front_s = on_disc & (dn < 0) & (t > 0) & inside_img[..., None, None]
         zz_s = t * d[..., 2]                                      # d_z = 1: t is the depth
         zpix = z[vi, ui]
@@ -458,7 +459,8 @@ class SensorModel:
     """Colour and depth sensor artefacts for frames of one size (see :func:`sensor_depth`, :func:`sensor_colour`)."""
 
     def __init__(self, intrinsics: Intrinsics, rng: np.random.Generator, *, baseline_mm: float = 75.0,
-                 depth_noise: bool = True, colour_noise: bool = True) -> None:
+                 depth_noise: bool = True, colour_noise: bool = True, vignetting: float = 0.18,
+                 gain: np.ndarray | None = None) -> None:
         H, W = intrinsics.height, intrinsics.width
         self.intrinsics = intrinsics
         self.baseline_mm = baseline_mm
@@ -468,13 +470,18 @@ class SensorModel:
         self.colour = NoiseBank((H, W, 3), rng)
         yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
         r2 = ((xx - W / 2) ** 2 + (yy - H / 2) ** 2) / ((W / 2) ** 2 + (H / 2) ** 2)
-        self.vignette = (1.0 - 0.18 * r2)[..., None].astype(np.float32)
+        self.vignette = (1.0 - vignetting * r2)[..., None].astype(np.float32)
+        self.gain = gain
+        if gain is not None:        # camera gain / white balance / illumination gradient (H, W, 3)
+            self.vignette = (self.vignette * gain).astype(np.float32)
 
     def depth(self, z_mm: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return sensor_depth(z_mm, self.intrinsics, rng, baseline_mm=self.baseline_mm, noise=self.depth_noise,
                             noise_fields=(self.corr.draw(rng), self.white.draw(rng)) if self.depth_noise else None)
 
     def rgb(self, colour: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        if self.gain is not None and not self.colour_noise:     # noise-free: still the camera's gains
+            colour = colour * self.gain
         return sensor_colour(colour, rng, noise=self.colour_noise, vignette=self.vignette,
                              noise_field=self.colour.draw(rng) if self.colour_noise else None)
 

@@ -25,7 +25,20 @@ from handtrack.conventions import JOINT_NAMES, N_JOINTS
 from handtrack.geometry import HandGeometry, RigidTransform
 from handtrack.kinematics import markers_in_w0, mirror_angles, synthetic_calibration_points
 
+# The four original motions (what benchmarks iterate by default) and the rehab additions.
 MOTION_NAMES: tuple[str, ...] = ("flex_ext", "abd_add", "wrist", "grasp")
+EXTRA_MOTION_NAMES: tuple[str, ...] = ("opposition", "tapping", "random")
+ALL_MOTION_NAMES: tuple[str, ...] = MOTION_NAMES + EXTRA_MOTION_NAMES
+# Skin albedos (linear RGB in [0, 1]) from very light to dark; "" in SceneConfig.skin_tone = the
+# original tone with the seed's small jitter.
+SKIN_TONES: dict[str, tuple[float, float, float]] = {
+    "light": (0.90, 0.70, 0.60),
+    "medium": (0.82, 0.58, 0.44),
+    "olive": (0.70, 0.52, 0.36),
+    "tan": (0.60, 0.40, 0.28),
+    "brown": (0.45, 0.29, 0.19),
+    "dark": (0.30, 0.19, 0.13),
+}
 
 # Blue paper disc markers: 9 mm diameter, lying 0.6 mm above the skin they are glued to.
 MARKER_DIAMETER_MM = 9.0
@@ -66,7 +79,10 @@ class CameraConfig:
     ``height_mm`` camera centre above the table; ``tilt_deg`` the optical axis'
     angle from the vertical (the camera leans back towards the patient);
     ``projector_baseline_mm`` the IR projector's offset along camera +x (depth
-    shadow bands fall on the −x side of objects).
+    shadow bands fall on the −x side of objects); ``roll_deg`` a rotation about
+    the optical axis (applied after the tilt: the hand is not aligned with the
+    image axes and the tilt's direction turns with it); ``aim_offset_mm`` (x, y
+    in W0 on the table) moves the aim point so the hand is not centred.
     """
 
     width: int = 640
@@ -77,6 +93,8 @@ class CameraConfig:
     tilt_deg: float = 8.0
     yaw_deg: float = 0.0
     projector_baseline_mm: float = 75.0
+    roll_deg: float = 0.0
+    aim_offset_mm: tuple[float, float] = (0.0, 0.0)
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -93,7 +111,19 @@ class SceneConfig:
     cylinder (the grasped object for ``grasp``, a bar held above the fingers
     otherwise); ``leave_view``: the hand drifts sideways until about half of it
     is out of the image, and back; ``speed``: motion time-scale factor; ``exposure_ms``: colour
-    exposure time for motion blur (0 = none).
+    exposure time for motion blur (0 = none), sampled by ``blur_samples`` renders.
+
+    Variety (each default reproduces the original renderer): ``link_variation``
+    relative std of every link length and of the palm's proportions (per seed);
+    ``finger_thickness`` capsule-radius factor; markers of ``marker_diameter_mm``
+    ± ``marker_size_spread_mm`` (uniform per marker), stuck up to
+    ``marker_offset_mm`` off the joint line (along and across the bone, per marker);
+    ``skin_tone`` a :data:`SKIN_TONES` name; light: ``brightness`` and
+    ``white_balance`` (R, G, B gains of the camera), ``vignetting`` (fractional
+    loss in the corners), ``light_gradient`` (fractional illumination ramp across
+    the view, direction per seed); ``n_clutter_near`` extra marker-like blue bits
+    next to the hand (half of them moving); ``blue_sleeve`` a blue sleeve on the
+    forearm; ``n_blue_patches`` large blue cloth/paper patches on the table.
     """
 
     motion: str = "grasp"
@@ -112,15 +142,43 @@ class SceneConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     depth_noise: bool = True
     color_noise: bool = True
+    # -- variety (defaults = the original renderer) --
+    link_variation: float = 0.0
+    finger_thickness: float = 1.0
+    marker_diameter_mm: float = MARKER_DIAMETER_MM
+    marker_size_spread_mm: float = 0.0
+    marker_offset_mm: float = 0.0
+    skin_tone: str = ""
+    brightness: float = 1.0
+    white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    vignetting: float = 0.18
+    light_gradient: float = 0.0
+    n_clutter_near: int = 0
+    blue_sleeve: bool = False
+    n_blue_patches: int = 0
+    blur_samples: int = 3
 
     def __post_init__(self) -> None:
-        if self.motion not in MOTION_NAMES:
-            raise ValueError(f"motion: expected one of {', '.join(MOTION_NAMES)}, got {self.motion!r}")
+        if self.motion not in ALL_MOTION_NAMES:
+            raise ValueError(f"motion: expected one of {', '.join(ALL_MOTION_NAMES)}, got {self.motion!r}")
+        if self.skin_tone and self.skin_tone not in SKIN_TONES:
+            raise ValueError(f"skin_tone: expected one of {', '.join(SKIN_TONES)}, got {self.skin_tone!r}")
         if self.handedness not in ("right", "left"):
             raise ValueError(f"handedness: expected 'right' or 'left', got {self.handedness!r}")
         checks = [("seconds", self.seconds > 0), ("fps", self.fps > 0), ("speed", self.speed > 0),
                   ("hand_scale", 0.5 <= self.hand_scale <= 1.6), ("dropout", 0.0 <= self.dropout < 1.0),
-                  ("n_clutter", self.n_clutter >= 0), ("exposure_ms", 0.0 <= self.exposure_ms <= 1000.0 / self.fps)]
+                  ("n_clutter", self.n_clutter >= 0), ("exposure_ms", 0.0 <= self.exposure_ms <= 1000.0 / self.fps),
+                  ("link_variation", 0.0 <= self.link_variation <= 0.2),
+                  ("finger_thickness", 0.6 <= self.finger_thickness <= 1.5),
+                  ("marker_diameter_mm", 5.0 <= self.marker_diameter_mm <= 14.0),
+                  ("marker_size_spread_mm", 0.0 <= self.marker_size_spread_mm <= 4.0),
+                  ("marker_offset_mm", 0.0 <= self.marker_offset_mm <= 6.0),
+                  ("brightness", 0.3 <= self.brightness <= 2.0),
+                  ("white_balance", len(self.white_balance) == 3 and all(0.5 <= g <= 1.5 for g in self.white_balance)),
+                  ("vignetting", 0.0 <= self.vignetting <= 0.6),
+                  ("light_gradient", 0.0 <= self.light_gradient <= 0.6),
+                  ("n_clutter_near", self.n_clutter_near >= 0), ("n_blue_patches", self.n_blue_patches >= 0),
+                  ("blur_samples", self.blur_samples in (3, 5, 7, 9))]
         for name, ok in checks:
             if not ok:
                 raise ValueError(f"{name}: out of range ({getattr(self, name)!r})")
@@ -163,15 +221,23 @@ class HandBody:
         return markers_in_w0(self.geometry, np.deg2rad(self.calibration_deg)[None])[0]
 
 
-def make_hand(scale: float = 1.0, handedness: str = "right") -> HandBody:
+def make_hand(scale: float = 1.0, handedness: str = "right", *, link_factors: np.ndarray | None = None,
+              palm_offsets_mm: np.ndarray | None = None, thickness: float = 1.0) -> HandBody:
     """The synthetic subject of ``scale`` (1 = an average adult hand) and ``handedness``.
 
     Palm markers and link lengths are :func:`handtrack.kinematics.synthetic_calibration_points`'
     design; the frame-0 pose is :data:`CALIBRATION_POSE_DEG` (mirrored abduction for a left hand).
+    Individual proportions: ``link_factors (5, 3)`` multiply each link length, ``palm_offsets_mm
+    (6, 3)`` move the palm markers (WRIST, THUMB_TM, 4 MCPs; right-hand design coordinates, x distal,
+    y radial, z dorsal, before scaling), ``thickness`` scales every finger radius. W0 and the chain
+    base frames are then rebuilt from the moved palm exactly as calibration would (conventions §2–3).
     """
     from handtrack.conventions import MARKER_INDEX
 
-    geometry = HandGeometry.from_points_w0(synthetic_calibration_points(scale, handedness), handedness)
+    if link_factors is None and palm_offsets_mm is None:
+        geometry = HandGeometry.from_points_w0(synthetic_calibration_points(scale, handedness), handedness)
+    else:
+        geometry = _varied_geometry(scale, handedness, link_factors, palm_offsets_mm)
     calib = CALIBRATION_POSE_DEG.copy()
     if handedness == "left":
         calib = mirror_angles(calib)
@@ -182,6 +248,8 @@ def make_hand(scale: float = 1.0, handedness: str = "right") -> HandBody:
     # dorsal palm surface: least-squares plane z = a + b x + c y through WRIST and the MCPs
     A = np.column_stack([np.ones(len(palm)), palm[:, 0], palm[:, 1]])
     a, b, c = np.linalg.lstsq(A, palm[:, 2], rcond=None)[0]
+    if palm_offsets_mm is not None:     # an individual palm: its dorsal surface stays under every palm marker
+        a += min(0.0, float(np.min(palm[:, 2] - (a + b * palm[:, 0] + c * palm[:, 1]))))
     normal = np.array([-b, -c, 1.0]) / math.sqrt(b * b + c * c + 1.0)
     half = PALM_HALF_THICKNESS_MM * scale
     # inner polygon (mid-plane of the slab): wrist corners and points just proximal of the MCPs,
@@ -198,7 +266,7 @@ def make_hand(scale: float = 1.0, handedness: str = "right") -> HandBody:
     poly2 = poly2[order]                     # counter-clockwise about +z
     top_z = a + b * poly2[:, 0] + c * poly2[:, 1] - MARKER_LIFT_MM / normal[2]
     poly3 = np.column_stack([poly2, top_z]) - half * normal
-    radii = FINGER_RADII_MM * scale
+    radii = FINGER_RADII_MM * scale * thickness
     # the table touches the lowest skin point of the calibration posture
     seg_bottom = pts[1:, 2] - 2.0 * np.repeat(radii.max(axis=1), 4) - MARKER_LIFT_MM
     table_z = float(min(seg_bottom.min(), poly3[:, 2].min() - half)) - 0.5
@@ -212,13 +280,33 @@ def make_hand(scale: float = 1.0, handedness: str = "right") -> HandBody:
     )
 
 
+def _varied_geometry(scale: float, handedness: str, link_factors: np.ndarray | None,
+                     palm_offsets_mm: np.ndarray | None) -> HandGeometry:
+    """Model geometry of an individual hand: the design palm moved by ``palm_offsets_mm`` and the typical
+    links times ``link_factors``; W0 refitted to the moved palm (as calibration does)."""
+    from handtrack.geometry import _w0_frame, base_frames_from_palm
+    from handtrack.kinematics import _PALM_DESIGN_RIGHT_MM, TYPICAL_LINK_LENGTHS_MM
+
+    palm = _PALM_DESIGN_RIGHT_MM + (0.0 if palm_offsets_mm is None else np.asarray(palm_offsets_mm, float))
+    palm = palm * scale
+    if handedness == "left":
+        palm = palm * np.array([1.0, -1.0, 1.0])
+    full = np.zeros((21, 3))
+    full[[0, 1, 5, 9, 13, 17]] = palm
+    g = _w0_frame(full, toward_mm=np.array([0.0, 0.0, 1e4]))
+    base_R, base_T = base_frames_from_palm(g.inverse().apply(full))
+    factors = np.ones((5, 3)) if link_factors is None else np.asarray(link_factors, float)
+    return HandGeometry(TYPICAL_LINK_LENGTHS_MM * scale * factors, base_R, base_T, handedness)
+
+
 def camera_pose(camera: CameraConfig, hand: HandBody, target_w0_mm: np.ndarray) -> RigidTransform:
     """``g_w0c`` of a camera ``camera.height_mm`` above the table whose optical axis meets the
     table at ``target_w0_mm`` (x, y; its z is ignored).
 
     Untilted, the camera looks straight down (camera z = −Z of W0), the fingers
     point up the image (camera y = −X) — the patient sits at the bottom edge.
-    ``tilt_deg`` rotates about camera x, ``yaw_deg`` about the table normal.
+    ``tilt_deg`` rotates about camera x, ``yaw_deg`` about the table normal, ``roll_deg``
+    then about the (tilted) optical axis.
     """
     t, y = math.radians(camera.tilt_deg), math.radians(camera.yaw_deg)
     # columns: camera axes expressed in W0
@@ -227,7 +315,10 @@ def camera_pose(camera: CameraConfig, hand: HandBody, target_w0_mm: np.ndarray) 
     Rx = np.array([[1.0, 0.0, 0.0], [0.0, ct, -st], [0.0, st, ct]])
     cy, sy = math.cos(y), math.sin(y)
     Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    M = Rz @ M @ Rx
+    r = math.radians(camera.roll_deg)
+    cr, sr = math.cos(r), math.sin(r)
+    Rroll = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
+    M = Rz @ M @ Rx @ Rroll if camera.roll_deg else Rz @ M @ Rx
     axis = M[:, 2]
     target = np.array([target_w0_mm[0], target_w0_mm[1], hand.table_z_mm])
     s = camera.height_mm / -axis[2]

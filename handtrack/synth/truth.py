@@ -60,11 +60,20 @@ def calibration_dict(clip, recording: str) -> dict:
         "markers": {"names": list(MARKER_NAMES), "pixels": t.pixels[0].tolist(),
                     "points_mm": t.markers_cam_mm[0].tolist()},
         "g_w0c": clip.g_w0c.to_dict(),
-        "chains": clip.hand.geometry.to_dict(),
+        "chains": marker_geometry(clip).to_dict(),
         "initial_angles_deg": np.rad2deg(t.theta_rad[0]).tolist(),
         "detector": {},
         "synthetic": True,
     }
+
+
+def marker_geometry(clip):
+    """The chain geometry a perfect calibration measures from the frame-0 markers (§3: lengths between
+    markers). It equals the subject's skeleton ``clip.hand.geometry`` unless the markers are stuck off the
+    joint line (``marker_offset_mm``); then it is what the tracker's model can know."""
+    from handtrack.geometry import HandGeometry
+    return HandGeometry.from_points_w0(clip.g_w0c.inverse().apply(clip.truth.markers_cam_mm[0]),
+                                       clip.hand.handedness)
 
 
 def scene_json(clip) -> str:
