@@ -442,13 +442,20 @@ def test_light_options_scale_the_colour_and_defaults_are_unchanged():
     np.testing.assert_allclose(ratio, [0.6, 0.6, 0.48], rtol=0.06)
 
 
-@pytest.mark.parametrize("seed", [0, 2, 3])
+@pytest.mark.parametrize("seed", [0, 2, 3, 4, 25])
 def test_randomized_scenes_keep_frame0_and_centroids(seed):
+    """The calibration contract under randomization: all 21 markers visible at frame 0, drawn at their
+    projections, and found as 21 separate blobs by the project detector (big markers on a small hand
+    are shrunk to keep them apart: seeds 4 and 25 merged blobs before that)."""
+    from handtrack.detector import detect_markers
     from handtrack.synth.variety import randomize_scene
-    cfg = randomize_scene(seed, seconds=1.0)
+    cfg = randomize_scene(seed, seconds=0.2)
     clip = SyntheticClip(cfg)
     assert clip.frame0_problems() == []                 # all 21 visible in frame 0
     assert _check_centroids(clip, 0, full_frac=1.0) >= 15
+    found = detect_markers(clip.frame(0).rgb).centroids_px.reshape(-1, 2)
+    err = np.linalg.norm(clip.truth.pixels[0][:, None] - found[None], axis=-1).min(axis=1)
+    assert np.all(err < 1.0), err
 
 
 
