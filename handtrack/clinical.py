@@ -29,6 +29,22 @@ of Orthopaedic Surgeons, *Joint Motion: Method of Measuring and Recording*,
 1965, as tabulated by Norkin & White, *Measurement of Joint Motion*), with
 the functional flexion postures of Hume et al. 1990 (J Hand Surg Am
 15(2):240-243) for context; see docs/report.md.
+
+Wrist orientation (``wrist/euler`` = (aa, fe, ps) of ``R = Rz(aa) Ry(fe) Rx(ps)``
+relative to W0, conventions §2; X distal, Z dorsal, Y = Z × X = radial for a
+right hand, ulnar for a left hand):
+
+========  ========================  =====  ====  ==========================================
+model     clinical name             right  left  positive means
+========  ========================  =====  ====  ==========================================
+aa        wrist_radial_deviation    +1     -1    +aa turns X towards +Y: radial (right hand)
+fe        wrist_flexion             +1     +1    +fe tilts X towards −Z: fingers palmarly
+ps        wrist_supination          +1     -1    +ps lifts +Y towards +Z: the thumb side rises
+========  ========================  =====  ====  ==========================================
+
+Negative = extension, ulnar deviation, pronation. ``ps`` is the rotation of the
+hand about its own long axis; it is forearm supination/pronation only while
+the upper arm does not rotate (the method's assumption).
 """
 
 from __future__ import annotations
@@ -37,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from handtrack.conventions import JOINT_NAMES, N_JOINTS
+from handtrack.conventions import EULER_NAMES, JOINT_NAMES, N_JOINTS
 
 AAOS = "AAOS 1965"
 EATON = "Eaton, Electronic Textbook of Hand Surgery (typical range)"
@@ -124,16 +140,74 @@ def to_clinical(angles_deg: np.ndarray, handedness: str) -> dict[str, np.ndarray
     return {name: clinical[..., i] for i, name in enumerate(CLINICAL_NAMES)}
 
 
-def clinical_rom(rom_min_deg: np.ndarray, rom_max_deg: np.ndarray,
-                 handedness: str) -> tuple[np.ndarray, np.ndarray]:
-    """Model ROM (17,) min/max -> clinical (min, max): a sign flip swaps and negates the ends."""
-    s = clinical_signs(handedness)
+def _signed_rom(rom_min_deg: np.ndarray, rom_max_deg: np.ndarray,
+                s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = s * np.asarray(rom_min_deg, float), s * np.asarray(rom_max_deg, float)
     return np.fmin(lo, hi), np.fmax(lo, hi)
 
 
-def below_normal(rom_range_deg: np.ndarray) -> np.ndarray:
-    """(17,) bool: the measured range is smaller than the normal arc (False where no norm or NaN)."""
-    arc = np.array([np.nan if j.normal_arc_deg is None else j.normal_arc_deg for j in CLINICAL_JOINTS])
+def clinical_rom(rom_min_deg: np.ndarray, rom_max_deg: np.ndarray,
+                 handedness: str) -> tuple[np.ndarray, np.ndarray]:
+    """Model ROM (17,) min/max -> clinical (min, max): a sign flip swaps and negates the ends."""
+    return _signed_rom(rom_min_deg, rom_max_deg, clinical_signs(handedness))
+
+
+def _normal_arcs(joints: tuple[ClinicalJoint, ...]) -> np.ndarray:
+    return np.array([np.nan if j.normal_arc_deg is None else j.normal_arc_deg for j in joints])
+
+
+def below_normal(rom_range_deg: np.ndarray,
+                 joints: tuple[ClinicalJoint, ...] | None = None) -> np.ndarray:
+    """bool per joint: the measured range is smaller than the normal arc (False where no norm or NaN).
+
+    ``joints`` defaults to the 17 :data:`CLINICAL_JOINTS`; pass :data:`WRIST_ANGLES` for the wrist.
+    """
+    arc = _normal_arcs(CLINICAL_JOINTS if joints is None else joints)
     with np.errstate(invalid="ignore"):
         return np.asarray(rom_range_deg, float) < arc
+
+
+# -- wrist orientation (conventions §2: wrist/euler = (aa, fe, ps) relative to W0) --------------
+# AAOS normal active ROM from neutral: flexion 0-80, extension 0-70, radial deviation 0-20,
+# ulnar deviation 0-30, forearm supination 0-80, pronation 0-80 (clinical signs: negative =
+# extension / ulnar / pronation).
+WRIST_ANGLES: tuple[ClinicalJoint, ...] = (
+    ClinicalJoint("wrist_aa", "wrist_radial_deviation", "Wrist radial (+) / ulnar (−) deviation",
+                  1, -1, (-30.0, 20.0), AAOS),
+    ClinicalJoint("wrist_fe", "wrist_flexion", "Wrist flexion (+) / extension (−)",
+                  1, 1, (-70.0, 80.0), AAOS),
+    ClinicalJoint("wrist_ps", "wrist_supination", "Supination (+) / pronation (−)",
+                  1, -1, (-80.0, 80.0), AAOS),
+)
+assert tuple(j.model_name for j in WRIST_ANGLES) == tuple(f"wrist_{e}" for e in EULER_NAMES)
+WRIST_CLINICAL_NAMES: tuple[str, ...] = tuple(j.clinical_name for j in WRIST_ANGLES)
+
+
+def wrist_signs(handedness: str) -> np.ndarray:
+    """(3,) ±1 in (aa, fe, ps) order: clinical wrist angle = sign * model Euler angle."""
+    return np.array([j.sign(handedness) for j in WRIST_ANGLES], dtype=float)
+
+
+def wrist_to_clinical(euler_deg: np.ndarray, handedness: str) -> dict[str, np.ndarray]:
+    """``wrist/euler`` (N,3) deg (aa, fe, ps) -> {clinical name: (N,) deg}: radial deviation,
+    flexion, supination positive (see the module table)."""
+    euler_deg = np.asarray(euler_deg, dtype=float)
+    if euler_deg.shape[-1] != len(EULER_NAMES):
+        raise ValueError(f"euler_deg: last axis must be 3 (aa, fe, ps), got shape {euler_deg.shape}")
+    clinical = euler_deg * wrist_signs(handedness)
+    return {name: clinical[..., i] for i, name in enumerate(WRIST_CLINICAL_NAMES)}
+
+
+def wrist_rom(euler_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Model (min, max, range) (3,) deg of ``wrist/euler`` (N,3), NaN-aware; NaN where no frame."""
+    e = np.asarray(euler_deg, dtype=float).reshape(-1, len(EULER_NAMES))
+    finite = np.isfinite(e)
+    lo = np.where(finite.any(axis=0), np.nanmin(np.where(finite, e, np.inf), axis=0, initial=np.inf), np.nan)
+    hi = np.where(finite.any(axis=0), np.nanmax(np.where(finite, e, -np.inf), axis=0, initial=-np.inf), np.nan)
+    return lo, hi, hi - lo
+
+
+def wrist_clinical_rom(rom_min_deg: np.ndarray, rom_max_deg: np.ndarray,
+                       handedness: str) -> tuple[np.ndarray, np.ndarray]:
+    """Model wrist ROM (3,) min/max -> clinical (min, max) in (aa, fe, ps) order."""
+    return _signed_rom(rom_min_deg, rom_max_deg, wrist_signs(handedness))

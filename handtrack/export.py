@@ -2,7 +2,9 @@
 
 - CSV: one row per tracked frame; joint angles in *clinical* names and signs
   (:mod:`handtrack.clinical`), their posterior std, derived DIP angles, wrist
-  position/velocity (camera frame) and Euler angles, quality counts. The
+  position/velocity (camera frame), wrist orientation relative to W0 in clinical
+  names and signs (``wrist_radial_deviation_deg``, ``wrist_flexion_deg``,
+  ``wrist_supination_deg``; from ``wrist/euler`` aa, fe, ps), quality counts. The
   header names every column with its unit as a suffix (``_deg``, ``_mm``,
   ``_mm_s``, ``_s``, ``_us``; counts have none); NaN is an empty field.
 - C3D (via the ``c3d`` package): the 21 markers of ``markers/position`` (model
@@ -29,8 +31,8 @@ from typing import Iterator
 
 import numpy as np
 
-from handtrack.clinical import CLINICAL_NAMES, clinical_signs
-from handtrack.conventions import DIP_NAMES, EULER_NAMES, MARKER_NAMES
+from handtrack.clinical import CLINICAL_NAMES, WRIST_CLINICAL_NAMES, clinical_signs, wrist_signs
+from handtrack.conventions import DIP_NAMES, MARKER_NAMES
 from handtrack.errors import HandtrackError, OutputExistsError
 from drivers.fileio import publish
 from handtrack.trackio import TrackData, read_track
@@ -72,24 +74,25 @@ def csv_columns() -> list[str]:
             + [f"{n}_deg" for n in DIP_NAMES]
             + [f"wrist_{a}_mm" for a in "xyz"]
             + [f"wrist_v{a}_mm_s" for a in "xyz"]
-            + [f"wrist_{e}_deg" for e in EULER_NAMES]
+            + [f"{n}_deg" for n in WRIST_CLINICAL_NAMES]
             + ["n_associated", "n_clutter"])
 
 
 def csv_table(track: TrackData) -> np.ndarray:
-    """(N, len(csv_columns())) float table of the CSV export (clinical signs)."""
+    """(N, len(csv_columns())) float table of the CSV export (clinical signs, joints and wrist)."""
     s = clinical_signs(track.handedness)
     return np.column_stack([
         track.frame_index, track.timestamp_us, track.time_s(),
         track.angles_deg * s, track.angles_std_deg, track.dip_deg,
-        track.wrist_position_mm, track.wrist_velocity_mm_s, track.wrist_euler_deg,
+        track.wrist_position_mm, track.wrist_velocity_mm_s,
+        track.wrist_euler_deg * wrist_signs(track.handedness),
         track.n_associated, track.n_clutter]).astype(float)
 
 
 def _cell(x: float, integer: bool) -> str:
     if not np.isfinite(x):
         return ""
-    return str(int(x)) if integer else f"{x:.10g}"
+    return str(int(x)) if integer else f"{x + 0.0:.10g}"  # + 0.0: no "-0"
 
 
 def to_csv(track: TrackData, path: str | os.PathLike) -> None:

@@ -53,6 +53,21 @@ def test_csv_uses_clinical_signs(tmp_path, track_file):
     np.testing.assert_allclose(ring, expected, rtol=1e-9)
 
 
+def test_csv_wrist_orientation_in_clinical_names_and_signs(tmp_path, track_file):
+    header, data = read_csv(export(track_file, "csv", tmp_path / "s.csv"))
+    t = read_track(track_file)
+    cols = ["wrist_radial_deviation_deg", "wrist_flexion_deg", "wrist_supination_deg"]
+    assert [h for h in header if h.startswith("wrist_") and h.endswith("_deg")] == cols
+    assert not any(h in header for h in ("wrist_aa_deg", "wrist_fe_deg", "wrist_ps_deg"))
+    wrist = data[:, [header.index(c) for c in cols]]
+    # right: radial = +aa, flexion = +fe, supination = +ps; left: aa and ps flip, fe does not
+    signs = [1.0, 1.0, 1.0] if t.handedness == "right" else [-1.0, 1.0, -1.0]
+    np.testing.assert_allclose(wrist, t.wrist_euler_deg * signs, rtol=1e-9, atol=1e-12)
+    assert np.ptp(wrist[:, 0]) > 1 and np.ptp(wrist[:, 1]) > 1   # the fixture's wrist moves
+    text = (tmp_path / "s.csv").read_text()
+    assert ",-0," not in text and not text.rstrip().endswith("-0")
+
+
 def test_c3d_write_read_same_trajectories(tmp_path, track_file):
     out = export(track_file, "c3d", tmp_path / "s.c3d")
     labels, rate, xyz = read_c3d(out)

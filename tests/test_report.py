@@ -9,26 +9,32 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handtrack.clinical import (CLINICAL_JOINTS, CLINICAL_NAMES, below_normal, clinical_rom,
-                                clinical_signs, to_clinical)
-from handtrack.conventions import JOINT_INDEX, JOINT_NAMES
+from handtrack.clinical import (CLINICAL_JOINTS, CLINICAL_NAMES, WRIST_ANGLES, WRIST_CLINICAL_NAMES,
+                                below_normal, clinical_rom, clinical_signs, to_clinical,
+                                wrist_clinical_rom, wrist_rom, wrist_signs, wrist_to_clinical)
+from handtrack.conventions import JOINT_INDEX, JOINT_NAMES, MARKER_INDEX, PALM_MARKERS
 from handtrack.errors import OutputExistsError, TrackFileError
 from handtrack.report import build_report, render_report, load_sessions
 from handtrack.trackio import read_track, status_names
 from test_trackio import synthetic_frames, write_track
 
 NORMAL_ARC = np.array([j.normal_arc_deg or 20.0 for j in CLINICAL_JOINTS])
+WRIST_NAMES = [j.model_name for j in WRIST_ANGLES]  # wrist_aa, wrist_fe, wrist_ps
 
 
 def clinical_session(path: Path, *, rom_fraction: float, date: str, handedness: str = "right",
                      n: int = 240) -> Path:
     """A session whose joints move sinusoidally over ``rom_fraction`` of the normal arc
-    (clinical signs, from 0 towards flexion/abduction), converted to model signs."""
+    (clinical signs, from 0 towards flexion/abduction) and whose wrist angles sweep
+    ``rom_fraction`` of their normal arcs (extension..flexion etc.), converted to model signs."""
     frames = synthetic_frames(n, seed=sum(date.encode()))
     t = np.arange(n) / 30.0
     phase = np.linspace(0, np.pi, 17)
     clin = rom_fraction * NORMAL_ARC * 0.5 * (1 - np.cos(2 * np.pi * 0.25 * t[:, None] + phase))
     frames["angles_deg"] = clin * clinical_signs(handedness)
+    lo, hi = np.array([j.normal_deg for j in WRIST_ANGLES]).T
+    wave = 0.5 * (1 - np.cos(2 * np.pi * 0.25 * t[:, None] + np.array([0.0, 1.0, 2.0])))
+    frames["wrist_euler_deg"] = rom_fraction * (lo + (hi - lo) * wave) * wrist_signs(handedness)
     write_track(path, frames, handedness=handedness, attrs={"recorded_utc": date},
                 source=f"{path.stem}.oni")
     return path
@@ -74,6 +80,76 @@ def test_clinical_rom_swaps_ends_on_sign_flip():
     assert not below_normal(np.full(17, np.nan)).any()
 
 
+def test_wrist_table_signs_and_normals():
+    assert WRIST_CLINICAL_NAMES == ("wrist_radial_deviation", "wrist_flexion", "wrist_supination")
+    assert wrist_signs("right").tolist() == [1.0, 1.0, 1.0]
+    assert wrist_signs("left").tolist() == [-1.0, 1.0, -1.0]
+    assert [j.normal_deg for j in WRIST_ANGLES] == [(-30.0, 20.0), (-70.0, 80.0), (-80.0, 80.0)]
+    assert all(j.normal_source for j in WRIST_ANGLES)
+    c = wrist_to_clinical(np.array([[10.0, -20.0, 30.0]]), "left")
+    assert (c["wrist_radial_deviation"][0], c["wrist_flexion"][0], c["wrist_supination"][0]) == (-10, -20, -30)
+    lo, hi, rng = wrist_rom(np.array([[1.0, 2.0, np.nan], [-3.0, 5.0, np.nan]]))
+    assert lo[:2].tolist() == [-3.0, 2.0] and hi[:2].tolist() == [1.0, 5.0] and np.isnan(rng[2])
+    assert below_normal(np.array([49.0, 150.0, np.nan]), WRIST_ANGLES).tolist() == [True, False, False]
+    with pytest.raises(ValueError):
+        wrist_to_clinical(np.zeros((2, 17)), "right")
+
+
+def _rodrigues(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    k = axis / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle_rad) * K + (1 - np.cos(angle_rad)) * K @ K
+
+
+@pytest.mark.parametrize("handedness", ["right", "left"])
+@pytest.mark.parametrize("motion", ["wrist_flexion", "wrist_radial_deviation", "wrist_supination"])
+def test_wrist_clinical_signs_from_real_kinematics(handedness, motion):
+    """Move a calibrated hand anatomically (directions from the camera points only), recover the
+    model's Euler angles, and check the clinical angle is +motion and reproduces the markers."""
+    from handtrack.geometry import HandGeometry
+    from handtrack.kinematics import markers_in_camera, named_pose_deg, synthetic_calibration_points
+    from handtrack.rotations import matrix_to_euler_zyx
+
+    # palm down under a camera looking at the back of the hand, turned 23 deg about the optical axis
+    c, s_ = np.cos(0.4), np.sin(0.4)
+    R_place = np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]]) @ np.diag([1.0, -1.0, -1.0])
+    P = synthetic_calibration_points(handedness=handedness) @ R_place.T + np.array([20.0, -10.0, 500.0])
+    geometry, g_w0c = HandGeometry.from_points(P, handedness)
+    theta = np.deg2rad(named_pose_deg("calibration", handedness))[None]
+    # anatomical directions of this hand, camera frame: distal, dorsal (towards the camera), radial
+    wrist = P[MARKER_INDEX["WRIST"]]
+    distal = P[MARKER_INDEX["MIDDLE_MCP"]] - wrist
+    distal /= np.linalg.norm(distal)
+    palm = P[list(PALM_MARKERS)]
+    normal = np.linalg.svd(palm - palm.mean(0))[2][2]
+    dorsal = normal if normal @ -palm.mean(0) > 0 else -normal
+    dorsal -= (dorsal @ distal) * distal
+    dorsal /= np.linalg.norm(dorsal)
+    radial = P[MARKER_INDEX["INDEX_MCP"]] - P[MARKER_INDEX["LITTLE_MCP"]]
+    radial -= (radial @ distal) * distal + (radial @ dorsal) * dorsal
+    radial /= np.linalg.norm(radial)
+    # +phi: fingers towards the palm / towards the thumb side / thumb side up (palm turning up)
+    axis = {"wrist_flexion": np.cross(distal, -dorsal), "wrist_radial_deviation": np.cross(distal, radial),
+            "wrist_supination": np.cross(radial, dorsal)}[motion]
+    phi = np.deg2rad(25.0)
+    R_cam = _rodrigues(axis, phi)
+    moved = (P - wrist) @ R_cam.T + wrist
+    tip = MARKER_INDEX["MIDDLE_TIP"]
+    if motion == "wrist_flexion":
+        assert (moved[tip] - P[tip]) @ dorsal < -10      # fingertips moved palmarly
+    if motion == "wrist_radial_deviation":
+        assert (moved[tip] - P[tip]) @ radial > 10       # fingertips moved towards the thumb
+    if motion == "wrist_supination":
+        i = MARKER_INDEX["INDEX_MCP"]
+        assert (moved[i] - P[i]) @ dorsal > 5            # radial side of the palm rises
+    euler = matrix_to_euler_zyx(g_w0c.R.T @ R_cam @ g_w0c.R)
+    np.testing.assert_allclose(markers_in_camera(geometry, g_w0c, theta, np.zeros(3), euler)[0], moved,
+                               atol=1e-6)
+    clinical = wrist_to_clinical(np.rad2deg(euler)[None], handedness)
+    for name in WRIST_CLINICAL_NAMES:
+        assert clinical[name][0] == pytest.approx(25.0 if name == motion else 0.0, abs=1e-6), name
+
+
 # -- report content ----------------------------------------------------------------------------
 def _rom_rows(html: str, section: str) -> dict[str, tuple[float, float, float]]:
     body = html.split(f"id='{section}'")[1].split("</section>")[0]
@@ -88,7 +164,7 @@ def test_report_rom_equals_file_and_flags_below_normal(tmp_path):
     html, pngs = render_report(load_sessions([p]))
     t = read_track(p)
     rows = _rom_rows(html, "session-1")
-    assert list(rows) == list(JOINT_NAMES)
+    assert list(rows) == list(JOINT_NAMES) + WRIST_NAMES
     clo, chi = clinical_rom(t.rom_min_deg, t.rom_max_deg, t.handedness)
     for i, name in enumerate(JOINT_NAMES):
         lo, hi, rng, cells = rows[name]
@@ -97,7 +173,21 @@ def test_report_rom_equals_file_and_flags_below_normal(tmp_path):
         assert shown[:3] == [f"{clo[i]:.1f}".replace("-0.0", "0.0"), f"{chi[i]:.1f}".replace("-0.0", "0.0"),
                              f"{t.rom_range_deg[i]:.1f}"]
         assert ("below normal" in cells) == (CLINICAL_JOINTS[i].normal_deg is not None)
-    assert set(pngs) == {"session1_joint_angles.png", "session1_wrist.png", "session1_rom.png"}
+    # wrist rows: the model min/max of wrist/euler, shown in clinical signs, all below normal (50 %)
+    w_lo, w_hi = np.min(t.wrist_euler_deg, axis=0), np.max(t.wrist_euler_deg, axis=0)
+    wc_lo, wc_hi = wrist_clinical_rom(w_lo, w_hi, "left")
+    clin = t.wrist_euler_deg * np.array([-1.0, 1.0, -1.0])   # left hand: aa, ps flip
+    np.testing.assert_allclose([wc_lo, wc_hi], [clin.min(0), clin.max(0)])
+    for k, name in enumerate(WRIST_NAMES):
+        lo, hi, rng, cells = rows[name]
+        assert (lo, hi, rng) == (w_lo[k], w_hi[k], w_hi[k] - w_lo[k])
+        shown = re.findall(r"<td>([-\d.]+)</td>", cells)
+        assert shown[:3] == [f"{wc_lo[k]:.1f}", f"{wc_hi[k]:.1f}", f"{rng:.1f}"]
+        assert WRIST_ANGLES[k].label in cells and "below normal" in cells
+        assert rng == pytest.approx(0.5 * WRIST_ANGLES[k].normal_arc_deg, rel=1e-3)
+    assert "Wrist orientation" in html
+    assert set(pngs) == {"session1_joint_angles.png", "session1_wrist.png", "session1_rom.png",
+                         "session1_wrist_orientation.png"}
     assert all(v[:8] == b"\x89PNG\r\n\x1a\n" for v in pngs.values())
 
 
@@ -132,6 +222,9 @@ def test_sessions_in_date_order_with_rom_change(tmp_path):
     for i, name in enumerate(JOINT_NAMES):
         assert float(changes[name]) == r_late[i] - r_early[i]
         assert r_late[i] > r_early[i]
+    w_early, w_late = wrist_rom(read_track(early).wrist_euler_deg)[2], wrist_rom(read_track(late).wrist_euler_deg)[2]
+    for k, name in enumerate(WRIST_NAMES):
+        assert float(changes[name]) == w_late[k] - w_early[k] and w_late[k] > w_early[k]
 
 
 def test_report_cli_png_dir_and_errors(tmp_path, cli):
@@ -140,7 +233,8 @@ def test_report_cli_png_dir_and_errors(tmp_path, cli):
     r = cli("report", p, "-o", out, "--png", png_dir)
     assert r.returncode == 0, r.stderr
     assert sorted(f.name for f in png_dir.iterdir()) == [
-        "session1_joint_angles.png", "session1_rom.png", "session1_wrist.png"]
+        "session1_joint_angles.png", "session1_rom.png", "session1_wrist.png",
+        "session1_wrist_orientation.png"]
     r = cli("report", p, "-o", out)
     assert r.returncode == 1 and "already exists" in r.stderr
     bad = tmp_path / "bad.h5"
@@ -199,10 +293,10 @@ def test_report_opens_offline_in_headless_chromium(tmp_path):
             browser.close()
     assert headings[0] == "Hand movement report"
     for h in ("Progress across sessions", "ROM change per joint", "Session facts",
-              "Joint angles over time", "Wrist movement", "Range of motion"):
+              "Joint angles over time", "Wrist movement", "Wrist orientation", "Range of motion"):
         assert h in headings, h
     assert sum(h.startswith("Session ") and ":" in h for h in headings) == 2
-    assert len(images) == 7 and all(c and w > 500 and h > 300 for c, w, h in images)
+    assert len(images) == 9 and all(c and w > 500 and h > 300 for c, w, h in images)
     assert all(u.startswith(("file:", "data:")) for u in requests)  # nothing left the machine
     import cv2
     img = cv2.imread(str(shot))
@@ -217,5 +311,5 @@ def test_report_of_a_run_cut_before_any_frame(tmp_path):
     with TrackWriter(p, source="s.oni", calibration_json="{}", fps=30.0, handedness="right"):
         pass
     html, pngs = render_report(load_sessions([p]))
-    assert "0 at 30.0 fps" in html and len(pngs) == 3
-    assert html.count("not measured") == 17
+    assert "0 at 30.0 fps" in html and len(pngs) == 4
+    assert html.count("not measured") == 20

@@ -6,7 +6,9 @@
 and writes HTML whose figures are PNGs embedded as base64 ``data:`` URIs, so
 the page opens offline with no other file. Sections per session: session
 facts, joint angles over time (F/E and A/A per finger, clinical signs), wrist
-movement, range of motion next to normal adult ranges (joints below normal
+movement, wrist orientation (flexion/extension, radial/ulnar deviation,
+supination/pronation relative to W0, clinical signs), range of motion of the
+17 joints and the 3 wrist angles next to normal adult ranges (below normal
 flagged). With several sessions a progress section comes first: the sessions
 in date order and the ROM change per joint.
 """
@@ -24,7 +26,8 @@ from typing import Sequence
 import numpy as np
 
 from handtrack import __version__
-from handtrack.clinical import CLINICAL_JOINTS, below_normal, clinical_rom
+from handtrack.clinical import (CLINICAL_JOINTS, WRIST_ANGLES, below_normal, clinical_rom,
+                                wrist_clinical_rom, wrist_rom)
 from handtrack.conventions import MARKER_NAMES
 from handtrack.errors import OutputExistsError
 from handtrack.export import atomic_output
@@ -137,15 +140,48 @@ def _facts_table(f: SessionFacts) -> str:
     return f'<table class="facts">{body}</table>'
 
 
-def _rom_table(track: TrackData) -> str:
+@dataclass(frozen=True)
+class RomRows:
+    """ROM table rows: the 17 joints (``rom/*`` of the file), then the 3 wrist angles (``wrist/euler``
+    min/max over the tracked frames). Model and clinical ends, deg; ``below`` = range < normal arc."""
+
+    joints: tuple               # ClinicalJoint per row
+    model_min: np.ndarray
+    model_max: np.ndarray
+    model_range: np.ndarray
+    clinical_min: np.ndarray
+    clinical_max: np.ndarray
+    below: np.ndarray
+    is_wrist: np.ndarray
+
+
+def rom_rows(track: TrackData) -> RomRows:
+    """The report's ROM rows of one session (joints in §3 order, then wrist aa, fe, ps)."""
+    w_lo, w_hi, w_rng = wrist_rom(track.wrist_euler_deg)
     lo_c, hi_c = clinical_rom(track.rom_min_deg, track.rom_max_deg, track.handedness)
-    flags = below_normal(track.rom_range_deg)
+    wlo_c, whi_c = wrist_clinical_rom(w_lo, w_hi, track.handedness)
+    return RomRows(
+        joints=CLINICAL_JOINTS + WRIST_ANGLES,
+        model_min=np.r_[track.rom_min_deg, w_lo], model_max=np.r_[track.rom_max_deg, w_hi],
+        model_range=np.r_[track.rom_range_deg, w_rng],
+        clinical_min=np.r_[lo_c, wlo_c], clinical_max=np.r_[hi_c, whi_c],
+        below=np.r_[below_normal(track.rom_range_deg), below_normal(w_rng, WRIST_ANGLES)],
+        is_wrist=np.r_[np.zeros(len(CLINICAL_JOINTS), bool), np.ones(len(WRIST_ANGLES), bool)])
+
+
+def _rom_table(track: TrackData) -> str:
+    r = rom_rows(track)
+    joints, lo_m, hi_m, rng_m = r.joints, r.model_min, r.model_max, r.model_range
+    lo_c, hi_c, flags, is_wrist = r.clinical_min, r.clinical_max, r.below, r.is_wrist
     head = ("<tr><th class='name'>Joint</th><th class='name'>model angle</th><th>min (deg)</th>"
             "<th>max (deg)</th><th>range (deg)</th><th>normal arc (deg)</th><th>% of normal</th>"
             "<th class='name'>status</th></tr>")
     rows = []
-    for i, j in enumerate(CLINICAL_JOINTS):
-        rng = track.rom_range_deg[i]
+    for i, j in enumerate(joints):
+        rng = rng_m[i]
+        if is_wrist[i] and i == len(CLINICAL_JOINTS):
+            rows.append("<tr class='group'><th class='name' colspan='8'>Wrist orientation relative to "
+                        "the calibration frame (clinical signs; from wrist/euler)</th></tr>")
         if j.normal_deg is None:
             normal, pct = "no norm", "–"
         else:
@@ -155,12 +191,13 @@ def _rom_table(track: TrackData) -> str:
             "not measured" if not np.isfinite(rng) else "")
         rows.append(
             f"<tr class='{'below' if flags[i] else ''}' data-joint='{j.model_name}' "
-            f"data-rom-min='{float(track.rom_min_deg[i])!r}' data-rom-max='{float(track.rom_max_deg[i])!r}' "
+            f"data-rom-min='{float(lo_m[i])!r}' data-rom-max='{float(hi_m[i])!r}' "
             f"data-rom-range='{float(rng)!r}'><td class='name'>{html.escape(j.label)}</td>"
             f"<td class='name'>{j.model_name}</td><td>{_fmt(lo_c[i])}</td><td>{_fmt(hi_c[i])}</td>"
             f"<td>{_fmt(rng)}</td><td>{normal}</td><td>{pct}</td><td class='name'>{status}</td></tr>")
     n_below = int(flags.sum())
-    summary = (f"<p>{n_below} of {len(CLINICAL_JOINTS)} joints move less than the normal adult range."
+    summary = (f"<p>{n_below} of {len(joints)} joints and wrist angles move less than the normal "
+               "adult range."
                "</p>" if n_below else "<p>No joint is below the normal adult range.</p>")
     return f"{summary}<table class='rom'>{head}{''.join(rows)}</table>"
 
@@ -174,12 +211,12 @@ def _progress_tables(tracks: Sequence[TrackData], labels: Sequence[str]) -> str:
     sessions = ("<table class='sessions'><tr><th>#</th><th class='name'>date (UTC)</th>"
                 "<th class='name'>recording</th><th>duration (s)</th><th>frames</th>"
                 f"<th class='name'>hand</th></tr>{sess}</table>")
-    ranges = np.array([t.rom_range_deg for t in tracks])
+    ranges = np.array([np.r_[t.rom_range_deg, wrist_rom(t.wrist_euler_deg)[2]] for t in tracks])
     change = ranges[-1] - ranges[0]
     head = ("<tr><th class='name'>Joint</th>" + "".join(f"<th>{html.escape(lb)}</th>" for lb in labels)
             + "<th>change, last − first (deg)</th></tr>")
     rows = []
-    for i, j in enumerate(CLINICAL_JOINTS):
+    for i, j in enumerate(CLINICAL_JOINTS + WRIST_ANGLES):
         cells = "".join(f"<td>{_fmt(r)}</td>" for r in ranges[:, i])
         ch = change[i]
         sign = "+" if np.isfinite(ch) and float(_fmt(ch)) > 0 else ""
@@ -203,8 +240,10 @@ def render_report(tracks: Sequence[TrackData]) -> tuple[str, dict[str, bytes]]:
               for k, t in enumerate(tracks)]
     parts = [f"<h1>Hand movement report</h1><p class='note'>{len(tracks)} session(s); generated "
              f"{_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M} UTC by handtrack {__version__}. "
-             "Angles in clinical signs (flexion positive, abduction = away from the middle finger); "
-             "normal ranges: AAOS 1965 (thumb radial abduction: Eaton), see the documentation.</p>"]
+             "Angles in clinical signs (flexion positive, abduction = away from the middle finger; "
+             "wrist: flexion, radial deviation and supination positive, relative to the calibration "
+             "posture); normal ranges: AAOS 1965 (thumb radial abduction: Eaton), see the "
+             "documentation.</p>"]
     if len(tracks) > 1:
         pngs["progress_rom.png"] = figures.png_bytes(figures.progress_figure(tracks, labels))
         parts.append("<section id='progress'><h2>Progress across sessions</h2>"
@@ -213,7 +252,7 @@ def render_report(tracks: Sequence[TrackData]) -> tuple[str, dict[str, bytes]]:
     for k, t in enumerate(tracks, start=1):
         facts = session_facts(t)
         figs = {"joint_angles": figures.joint_angles_figure(t), "wrist": figures.wrist_figure(t),
-                "rom": figures.rom_figure(t)}
+                "wrist_orientation": figures.wrist_orientation_figure(t), "rom": figures.rom_figure(t)}
         for name, fig in figs.items():
             pngs[f"session{k}_{name}.png"] = figures.png_bytes(fig)
         title = f"Session {k}: {html.escape(facts.date[:16].replace('T', ' ') or 'date unknown')} — " \
@@ -225,6 +264,11 @@ def render_report(tracks: Sequence[TrackData]) -> tuple[str, dict[str, bytes]]:
             + _img(pngs[f"session{k}_joint_angles.png"], "joint angles over time") +
             "<h3>Wrist movement</h3>"
             + _img(pngs[f"session{k}_wrist.png"], "wrist position, velocity and trajectory") +
+            "<h3>Wrist orientation</h3><p class='note'>Relative to the calibration posture; "
+            "supination/pronation is the hand turning about its long axis, i.e. forearm rotation "
+            "only while the upper arm does not rotate.</p>"
+            + _img(pngs[f"session{k}_wrist_orientation.png"],
+                   "wrist flexion/extension, radial/ulnar deviation, supination/pronation") +
             f"<h3>Range of motion</h3>{_rom_table(t)}"
             + _img(pngs[f"session{k}_rom.png"], "range of motion per joint") + "</section>")
     doc = ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"

@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from handtrack.clinical import CLINICAL_JOINTS, clinical_signs
+from handtrack.clinical import CLINICAL_JOINTS, WRIST_ANGLES, clinical_signs, wrist_rom, wrist_signs
 from handtrack.conventions import CHAIN_JOINTS, CHAIN_NAMES, JOINT_INDEX
 from handtrack.trackio import TrackData
 
@@ -126,19 +126,53 @@ def wrist_figure(track: TrackData) -> Figure:
     return fig
 
 
+# Wrist panels in clinical reading order: flexion, deviation, rotation (indices into (aa, fe, ps)).
+WRIST_PANELS: tuple[tuple[int, str, str], ...] = (
+    (1, "Wrist flexion / extension", "flexion (+) / extension (−)"),
+    (0, "Wrist radial / ulnar deviation", "radial (+) / ulnar (−)"),
+    (2, "Pronation / supination (hand about its long axis)", "supination (+) / pronation (−)"),
+)
+
+
+def wrist_orientation_figure(track: TrackData) -> Figure:
+    """Wrist orientation relative to the calibration frame W0 over time, clinical signs (deg):
+    flexion/extension, radial/ulnar deviation, supination/pronation, with the normal adult limits."""
+    t = track.time_s()
+    clin = track.wrist_euler_deg * wrist_signs(track.handedness)
+    runs = _runs(uncertain_frames(track))
+    fig = _new_figure(11, 8)
+    axes = fig.subplots(3, 1, sharex=True, squeeze=False)[:, 0]
+    for ax, (k, title, ylabel) in zip(axes, WRIST_PANELS):
+        j = WRIST_ANGLES[k]
+        _shade_uncertain(ax, t, runs, label=True)
+        ax.plot(t, clin[:, k], lw=1.2, color="#1f5f9f", label=j.label)
+        ax.axhline(0.0, color="0.5", lw=0.8)
+        for lim in j.normal_deg:
+            ax.axhline(lim, color="0.3", lw=0.8, ls="--",
+                       label="normal adult limits (AAOS)" if lim == j.normal_deg[0] else None)
+        ax.set(title=title, ylabel=f"{ylabel}\ndeg")
+        ax.title.set_fontsize(10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("time (s)")
+    return fig
+
+
 def rom_figure(track: TrackData) -> Figure:
-    """Measured range per joint (bars) next to the normal adult arc (outline), clinical names."""
+    """Measured range per joint and wrist angle (bars) next to the normal adult arc (outline)."""
+    joints = CLINICAL_JOINTS + WRIST_ANGLES
     fig = _new_figure(11, 5)
     ax = fig.add_subplot()
-    x = np.arange(len(CLINICAL_JOINTS))
+    x = np.arange(len(joints))
     normal = np.array([j.normal_arc_deg if j.normal_arc_deg is not None else np.nan
-                       for j in CLINICAL_JOINTS])
-    rng = np.nan_to_num(track.rom_range_deg, nan=0.0)
+                       for j in joints])
+    rng = np.nan_to_num(np.concatenate([track.rom_range_deg, wrist_rom(track.wrist_euler_deg)[2]]),
+                        nan=0.0)
     below = rng < normal
     ax.bar(x, normal, color="none", edgecolor="0.3", ls="--", label="normal adult arc")
     ax.bar(x, rng, width=0.6, color=np.where(below, "#d9534f", "#5b9bd5"),
            label="measured range (red: below normal)")
-    ax.set_xticks(x, [j.label for j in CLINICAL_JOINTS], rotation=60, ha="right", fontsize=8)
+    ax.set_xticks(x, [j.label for j in joints], rotation=60, ha="right", fontsize=8)
     ax.set(ylabel="deg", title="Range of motion per joint")
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
@@ -146,16 +180,20 @@ def rom_figure(track: TrackData) -> Figure:
 
 
 def progress_figure(tracks: Sequence[TrackData], labels: Sequence[str]) -> Figure:
-    """ROM range per joint across sessions (date order), one line per finger group."""
-    fig = _new_figure(11, 8)
-    axes = fig.subplots(len(CHAIN_NAMES), 1, sharex=True, squeeze=False)[:, 0]
+    """ROM range per joint across sessions (date order), one panel per finger and the wrist."""
+    fig = _new_figure(11, 9.5)
+    axes = fig.subplots(len(CHAIN_NAMES) + 1, 1, sharex=True, squeeze=False)[:, 0]
     x = np.arange(len(tracks))
     ranges = np.array([t.rom_range_deg for t in tracks])  # (S,17)
-    for ax, finger in zip(axes, CHAIN_NAMES):
-        for i in CHAIN_JOINTS[finger]:
-            ax.plot(x, ranges[:, i], "o-", lw=1.2, label=CLINICAL_JOINTS[i].label)
+    wrist = np.array([wrist_rom(t.wrist_euler_deg)[2] for t in tracks]).reshape(len(tracks), 3)
+    groups = [(f.capitalize(), [(ranges[:, i], CLINICAL_JOINTS[i].label) for i in CHAIN_JOINTS[f]])
+              for f in CHAIN_NAMES]
+    groups.append(("Wrist", [(wrist[:, k], WRIST_ANGLES[k].label) for k, _, _ in WRIST_PANELS]))
+    for ax, (title, lines) in zip(axes, groups):
+        for values, label in lines:
+            ax.plot(x, values, "o-", lw=1.2, label=label)
         ax.set_ylabel("ROM (deg)")
-        ax.set_title(finger.capitalize(), fontsize=10)
+        ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
     axes[-1].set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
