@@ -47,9 +47,10 @@ def clip_files(tmp_path_factory):
     return folder, out, res
 
 
-def test_synth_writes_three_files_and_plays_back_through_openni2(clip_files):
+def test_synth_writes_four_files_and_plays_back_through_openni2(clip_files):
     folder, out, _ = clip_files
-    assert sorted(p.name for p in folder.iterdir()) == ["clip.oni", "clip.points.csv", "clip.truth.h5"]
+    assert sorted(p.name for p in folder.iterdir()) == ["clip.oni", "clip.points.csv",
+                                                        "clip.truth.calibration.json", "clip.truth.h5"]
     assert _openni2_frame_count(out) == (30, 30, 640)
 
 
@@ -88,6 +89,42 @@ def test_truth_file_follows_the_tracking_layout_with_truth_extras(clip_files):
     np.testing.assert_allclose(cal["markers"]["pixels"], tr.extra["truth/pixels"][0])
     np.testing.assert_allclose(cal["initial_angles_deg"], tr.angles_deg[0])
     assert json.loads(tr.attrs["synthetic"])["motion"] == "flex_ext"
+
+
+def test_truth_datasets_carry_marker_names_and_units(clip_files):
+    import h5py
+    _, out, _ = clip_files
+    with h5py.File(out.with_name("clip.truth.h5"), "r") as f:
+        ref = [str(x) for x in f["markers/position"].attrs["names"]]
+        assert ref == list(MARKER_NAMES)
+        for name, units in (("truth/pixels", "px"), ("truth/visible", "1"), ("truth/in_view", "1")):
+            assert [str(x) for x in f[name].attrs["names"]] == ref, name
+            assert str(f[name].attrs["units"]) == units
+
+
+def test_true_calibration_file_loads_and_equals_the_truth_attribute(clip_files, cli):
+    from handtrack.calibration import load_calibration
+    _, out, _ = clip_files
+    path = out.with_name("clip.truth.calibration.json")
+    cal = load_calibration(path)
+    tr = read_track(out.with_name("clip.truth.h5"))
+    assert json.loads(path.read_text()) == json.loads(tr.calibration)
+    np.testing.assert_allclose(cal.pixels, tr.extra["truth/pixels"][0])
+    np.testing.assert_allclose(cal.points_mm, tr.markers_position_mm[0])
+    assert cal.min_area_px < cal.max_area_px and cal.color_model.source == "prior"
+    res = cli("calibrate", "--check", path)
+    assert res.returncode == 0, res.stderr
+
+
+def test_track_accepts_the_true_calibration(clip_files, tmp_path, cli):
+    _, out, _ = clip_files
+    res = cli("track", "--replay", out, "--calibration", out.with_name("clip.truth.calibration.json"),
+              "-o", tmp_path / "t.h5", "--frames", "10")
+    assert res.returncode == 0, res.stderr
+    tr = read_track(tmp_path / "t.h5")
+    assert tr.n_frames == 10
+    truth = read_track(out.with_name("clip.truth.h5"))
+    assert np.nanmax(np.abs(tr.angles_deg[0] - truth.angles_deg[0])) < 5.0
 
 
 def test_points_csv_has_the_frame0_pixels_of_all_21_markers(clip_files):

@@ -186,3 +186,52 @@ def test_fast_speed_closes_a_fist_in_a_third_of_a_second():
     start = np.flatnonzero(pip > 6.0)[0]
     end = np.flatnonzero(pip > 95.0)[0]
     assert (end - start) / 240.0 <= 0.32
+
+
+# -- the table is solid: no skin or marker below it, in any motion ---------------------------------
+
+from handtrack.synth.clip import SyntheticClip                      # noqa: E402
+from handtrack.synth.scene import SceneConfig                       # noqa: E402
+
+N_PHALANX_CAPSULES = 15
+
+
+def _lowest_w0_mm(clip: SyntheticClip, frames) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame: lowest W0 z of the rendered phalanx capsules (min over ends of z − r) and of the markers."""
+    inv = clip.g_w0c.inverse()
+    caps, markers = [], []
+    for k in frames:
+        c, _, _ = clip._primitives(int(k), clip.pose)
+        a, b = inv.apply(c.a_mm[:N_PHALANX_CAPSULES]), inv.apply(c.b_mm[:N_PHALANX_CAPSULES])
+        r = c.radius_mm[:N_PHALANX_CAPSULES]
+        caps.append(min((a[:, 2] - r).min(), (b[:, 2] - r).min()))
+        markers.append(inv.apply(clip.truth.markers_cam_mm[k])[:, 2].min())
+    return np.array(caps), np.array(markers)
+
+
+@pytest.mark.parametrize("name", ALL_MOTION_NAMES)
+@pytest.mark.parametrize("seed,scale,handedness", [(0, 1.0, "right"), (3, 1.4, "left"), (5, 0.7, "right")])
+def test_no_marker_or_phalanx_goes_below_the_table(name, seed, scale, handedness):
+    clip = SyntheticClip(SceneConfig(motion=name, seed=seed, hand_scale=scale, handedness=handedness,
+                                     seconds=default_seconds(name)))
+    frames = np.arange(0, clip.config.n_frames, 2)
+    caps, markers = _lowest_w0_mm(clip, frames)
+    table = clip.hand.table_z_mm
+    assert caps.min() >= table - 1e-6, (name, frames[caps.argmin()], caps.min() - table)
+    assert markers.min() >= table - 1e-6
+    np.testing.assert_array_equal(clip.arm_mm[0], 0.0)          # the calibration frame is not lifted
+
+
+def test_palmar_flexion_lifts_the_forearm_instead_of_cutting_the_range():
+    clip = SyntheticClip(SceneConfig(motion="wrist", seconds=default_seconds("wrist")))
+    fe = np.rad2deg(clip.truth.euler_rad[:, 1])
+    k = int(np.argmax(fe))
+    assert fe[k] == pytest.approx(45.0, abs=0.5)
+    assert clip.arm_mm[k, 2] > 60.0 * clip.hand.scale               # the fingertips would be ~9 cm deep
+    # the state convention still holds with the lift: T = a + c − R c
+    np.testing.assert_allclose(clip.pose.T_w0_mm, wrist_translation_mm(clip.truth.euler_rad, clip.arm_mm,
+                                                                       clip.hand.wrist_centre_w0_mm), atol=1e-9)
+    # the lift follows the lowest skin point: per frame it changes no faster than the hand itself moves
+    hand_w0 = clip.g_w0c.inverse().apply(clip.truth.markers_cam_mm.reshape(-1, 3)).reshape(-1, 21, 3)
+    own_step = np.linalg.norm(np.diff(hand_w0 - clip.arm_mm[:, None], axis=0), axis=2).max(axis=1)
+    assert np.all(np.abs(np.diff(clip.arm_mm[:, 2])) <= 1.2 * own_step + 1e-9)

@@ -279,11 +279,11 @@ def test_truth_frame0_is_what_the_tracker_calibrates_from(handedness):
     np.testing.assert_allclose(ik.theta_rad, tr.theta_rad[0], atol=np.deg2rad(0.01))
     np.testing.assert_allclose(tr.T_w0_mm[0], 0.0, atol=1e-12)
     # later frames: the truth state reproduces the markers, and a pure wrist rotation moves WRIST
-    k = int(1.5 * 30)                                          # wrist flexed, arm still
+    k = int(1.5 * 30)                                          # wrist flexed, the forearm lifted off the table
     again = markers_in_camera(geometry, g_w0c, tr.theta_rad[k:k + 1], tr.T_w0_mm[k:k + 1], tr.euler_rad[k:k + 1])
     np.testing.assert_allclose(again[0], tr.markers_cam_mm[k], atol=1e-9)
     assert np.rad2deg(abs(tr.euler_rad[k, 1])) > 30 and np.linalg.norm(tr.T_w0_mm[k]) > 5.0
-    np.testing.assert_allclose(clip.arm_mm[k], 0.0)
+    np.testing.assert_allclose(clip.arm_mm[k, :2], 0.0)        # it only rises (so the fingers stay above the table)
 
 
 def test_the_project_detector_finds_the_rendered_markers():
@@ -486,3 +486,36 @@ def test_benchmark_suite_names_valid_scene_sets():
     assert len(suite["held_out"]) == 3 and all(c.seconds == 2.0 for s in suite.values() for c in s.values())
     assert suite["hard"]["grasp"].occluder and suite["stress"]["skin_dark"].skin_tone == "dark"
     assert benchmark_suite(seconds=2.0, seed=1, n_held_out=3) == suite
+
+
+# -- the true calibration and the wrist motion's visibility ---------------------------------------
+
+@pytest.mark.parametrize("handedness", ["right", "left"])
+def test_true_calibration_passes_the_calibration_loader(handedness, tmp_path):
+    from handtrack.calibration import calibration_from_dict, load_calibration
+    from handtrack.detector import default_area_limits_px
+    from handtrack.synth.truth import calibration_dict, calibration_json
+    clip = SyntheticClip(SceneConfig(motion="abd_add", seconds=0.5, handedness=handedness, seed=1))
+    cal = calibration_from_dict(calibration_dict(clip, "clip.oni"))
+    assert (cal.min_area_px, cal.max_area_px) == default_area_limits_px(640)
+    assert cal.color_model.source == "prior" and cal.handedness == handedness
+    np.testing.assert_allclose(cal.points_mm, clip.truth.markers_cam_mm[0])
+    np.testing.assert_allclose(cal.g_w0c.R, clip.g_w0c.R, atol=1e-12)
+    path = tmp_path / "truth.calibration.json"
+    path.write_text(calibration_json(clip, "clip.oni"))
+    again = load_calibration(path)
+    np.testing.assert_allclose(again.geometry.link_lengths_mm, cal.geometry.link_lengths_mm)
+    assert again.extra.get("synthetic") is True
+
+
+def test_wrist_motion_keeps_the_markers_visible_above_the_table(wrist_clip):
+    clip = wrist_clip
+    ks = np.arange(0, clip.config.n_frames, 6)
+    for k in ks:
+        clip.frame(int(k))
+    vis = clip.truth.visible[ks]
+    euler = np.rad2deg(clip.truth.euler_rad[ks])
+    fe_aa = np.abs(euler[:, 2]) < 5.0                        # flexion/extension and deviation phases
+    assert vis[fe_aa].sum(axis=1).min() >= 19                # palmar flexion included (the hand was in the table)
+    assert vis[np.abs(euler[:, 1]) > 40].sum(axis=1).min() >= 19
+    assert vis.mean() >= 0.9                                 # pronation/supination may hide a few

@@ -36,8 +36,9 @@ class _Progress:
 
 @click.command("synth")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="The recording to write, e.g. clip.oni. The truth (clip.truth.h5) and the frame-0 "
-                   "marker pixels (clip.points.csv) are written beside it.")
+              help="The recording to write, e.g. clip.oni. The truth (clip.truth.h5), the frame-0 "
+                   "marker pixels (clip.points.csv) and the true calibration (clip.truth.calibration.json) "
+                   "are written beside it.")
 @click.option("--motion", type=click.Choice(MOTION_CHOICES), default="grasp", show_default=True,
               help="The exercise: finger flexion/extension, finger abduction/adduction, wrist movements "
                    "(flexion/extension, radial/ulnar deviation, pronation/supination), reach and grasp, thumb "
@@ -125,14 +126,17 @@ def command(output: Path, motion: str, seconds: float | None, seed: int, clutter
     (fingers extended, thumb alongside the index, wrist neutral), held still
     for half a second, so the first frame can be calibrated. Beside the
     recording: NAME.truth.h5 (the true angles, wrist pose and marker pixels
-    in the tracking-output layout, plus which markers are visible) and
-    NAME.points.csv (the frame-0 marker pixels, as clicks would give them).
+    in the tracking-output layout, plus which markers are visible),
+    NAME.points.csv (the frame-0 marker pixels, as clicks would give them)
+    and NAME.truth.calibration.json (the exact calibration, usable with
+    'handtrack track --calibration'). The hand never goes through the
+    table: where a movement would push it in, the forearm rises.
     """
     from handtrack.synth import SynthError
     from handtrack.synth.clip import SyntheticClip
     from handtrack.synth.motions import default_seconds
     from handtrack.synth.scene import CameraConfig, SceneConfig
-    from handtrack.synth.truth import truth_paths
+    from handtrack.synth.truth import truth_calibration_path, truth_paths
 
     if output.suffix.lower() != ".oni":
         raise click.BadParameter(f"{output}: the recording must end in .oni", param_hint="'-o'")
@@ -140,8 +144,9 @@ def command(output: Path, motion: str, seconds: float | None, seed: int, clutter
     if not folder.is_dir():
         raise click.BadParameter(f"{folder}: no such folder", param_hint="'-o'")
     truth_path, points_path = truth_paths(output)
+    cal_path = truth_calibration_path(output)
     if not force:
-        for p in (output, truth_path, points_path):
+        for p in (output, truth_path, points_path, cal_path):
             if p.exists():
                 raise OutputExistsError(f"{p}: already exists (use --force to overwrite it)")
     # scene field -> (value, the click parameter it comes from)
@@ -182,21 +187,22 @@ def command(output: Path, motion: str, seconds: float | None, seed: int, clutter
         click.echo(f"warning: {problem}", err=True)
     n = config.n_frames
     progress = _Progress(n)
-    tmp = {p: p.with_name(f".{p.name}.{os.getpid()}.tmp") for p in (truth_path, points_path)}
+    tmp = {p: p.with_name(f".{p.name}.{os.getpid()}.tmp") for p in (truth_path, points_path, cal_path)}
     try:
-        _write(output, clip, tmp, truth_path, points_path, lossless, progress)
+        _write(output, clip, tmp, truth_path, points_path, cal_path, lossless, progress)
     except OSError as exc:
         raise SynthError(f"{exc.filename or output}: cannot write ({exc.strerror or exc})") from None
     vis = clip.truth.visible
     click.echo(f"wrote {output} ({n} frames, {n / config.fps:.1f} s, {motion}), {truth_path.name}, "
-               f"{points_path.name}; markers visible in {100.0 * vis.mean():.0f}% of marker-frames")
+               f"{points_path.name}, {cal_path.name}; markers visible in {100.0 * vis.mean():.0f}% of marker-frames")
 
 
-def _write(output: Path, clip, tmp: dict[Path, Path], truth_path: Path, points_path: Path, lossless: bool,
-           progress: _Progress) -> None:
-    """Frames through OniWriter (temp file, renamed at close), then truth and points (temp, renamed)."""
+def _write(output: Path, clip, tmp: dict[Path, Path], truth_path: Path, points_path: Path, cal_path: Path,
+           lossless: bool, progress: _Progress) -> None:
+    """Frames through OniWriter (temp file, renamed at close), then truth, points and the true
+    calibration (temp, renamed)."""
     from drivers.oni.writer import OniWriter
-    from handtrack.synth.truth import write_points_csv, write_truth
+    from handtrack.synth.truth import calibration_json, write_points_csv, write_truth
 
     K = clip.intrinsics
     try:
@@ -208,6 +214,7 @@ def _write(output: Path, clip, tmp: dict[Path, Path], truth_path: Path, points_p
                 progress(frame.index)
             write_truth(tmp[truth_path], clip, recording=output.name)
             write_points_csv(tmp[points_path], clip.truth.pixels[0])
+            tmp[cal_path].write_text(calibration_json(clip, output.name), encoding="utf-8")
         for final, temp in tmp.items():
             os.replace(temp, final)
     finally:

@@ -182,7 +182,9 @@ class SyntheticClip:
         target = np.array([palm_xy[0] + 35.0 * self.hand.scale + reach_x, palm_xy[1]]) + np.asarray(cam.aim_offset_mm)
         self.g_w0c = self._fit_view(cam, target, pts0)
         self._grasp_lift_mm = 0.0
+        self._table_floor = False      # the dowel is fitted to the unconstrained grasp (it lifts the hand itself)
         self._grasped = self._grasp_layout() if self.spec.grasp_s is not None else None
+        self._table_floor = True
         self.pose = self._poses(self.t_s)
         e = config.exposure_ms * 1e-3
         # motion blur: the exposure's blur_samples sub-intervals sampled at their middles (the middle one is
@@ -241,8 +243,53 @@ class SyntheticClip:
             markers = self._offset_markers_cam(frames_R, frames_p, motion.theta_rad, T, motion.euler_rad)
         else:
             markers = markers_in_camera(geometry, self.g_w0c, motion.theta_rad, T, motion.euler_rad)
+        if self._table_floor:
+            # the table is solid: where the skin or a marker would dip below it, the arm rises just enough
+            bottom = np.minimum(self._skin_bottom_w0(frames_R, frames_p, motion.euler_rad, T),
+                                self.g_w0c.inverse().apply(markers.reshape(-1, 3)).reshape(markers.shape)[..., 2]
+                                .min(axis=1))
+            lift = np.maximum(self.hand.table_z_mm - bottom, 0.0)                  # (N,) mm along W0 z
+            if np.any(lift > 0):
+                up = lift[:, None] * np.array([0.0, 0.0, 1.0])
+                arm, T = arm + up, T + up
+                markers = markers + (up @ self.g_w0c.R.T)[:, None, :]
         return _Poses(np.asarray(t_s, float), motion.theta_rad, motion.euler_rad, T, arm, frames_R, frames_p,
                       markers)
+
+    def _skin_bottom_w0(self, frames_R: np.ndarray, frames_p: np.ndarray, euler_rad: np.ndarray,
+                        T_w0_mm: np.ndarray) -> np.ndarray:
+        """Lowest W0 z (N,) mm of the hand's skin capsules (15 phalanges, knuckle bar, thenar) at poses
+        ``p ↦ R(euler) p + T``: per capsule ``min(z_a, z_b) − r``, built exactly as :meth:`_primitives`."""
+        hand = self.hand
+        N = len(frames_p)
+        n_idx, c_idx = np.arange(N)[:, None, None], np.arange(5)[None, :, None]
+        start = frames_p[n_idx, c_idx, _SEG[None, ..., 0]]                       # (N, 5, 3, 3)
+        end = frames_p[n_idx, c_idx, _SEG[None, ..., 1]]
+        axis = frames_R[n_idx, c_idx, _SEG[None, ..., 2]][..., :, 2]
+        direction = _unit(end - start)
+        palmar = _unit(np.cross(axis, direction))
+        n_palm = hand.palm_normal_w0
+        n_marker = _marker_normals_batch(palmar, n_palm)                          # (N, 21, 3)
+        chain_m = np.array([CHAIN_MARKERS[c] for c in CHAIN_NAMES])
+        r = hand.radii_mm
+        A = start - (r + MARKER_LIFT_MM)[None, ..., None] * n_marker[:, chain_m[:, :3]]
+        B = end - (r + MARKER_LIFT_MM)[None, ..., None] * n_marker[:, chain_m[:, 1:]]
+        B[:, :, 2] += hand.fingertip_overhang_mm * direction[:, :, 2]
+        mcp = frames_p[:, 1:, 0]                                                   # (N, 4, 3)
+        kr = hand.knuckle_radius_mm
+        kA, kB = mcp[:, :-1] - (kr + MARKER_LIFT_MM) * n_palm, mcp[:, 1:] - (kr + MARKER_LIFT_MM) * n_palm
+        tm = frames_p[:, 0, 0]
+        centre = (frames_p[:, 1, 0] + frames_p[:, 2, 0]) / 2.0 * 0.55
+        r_th = THENAR_RADIUS_MM * hand.scale
+        tA = (tm - (r_th + MARKER_LIFT_MM) * n_palm)[:, None]
+        tB = (centre - (r_th + 10.0 * hand.scale) * n_palm)[:, None]
+        ends_a = np.concatenate([A.reshape(N, -1, 3), kA, tA], axis=1)            # (N, 19, 3)
+        ends_b = np.concatenate([B.reshape(N, -1, 3), kB, tB], axis=1)
+        radius = np.concatenate([r.reshape(-1), np.full(3, kr), [r_th]])
+        R = euler_zyx_to_matrix(np.asarray(euler_rad, float))                     # (N, 3, 3)
+        za = np.einsum("nj,nkj->nk", R[:, 2], ends_a) + T_w0_mm[:, 2:3]
+        zb = np.einsum("nj,nkj->nk", R[:, 2], ends_b) + T_w0_mm[:, 2:3]
+        return (np.minimum(za, zb) - radius[None]).min(axis=1)
 
     def _offset_markers_cam(self, frames_R: np.ndarray, frames_p: np.ndarray, theta_rad: np.ndarray,
                             T: np.ndarray, euler_rad: np.ndarray) -> np.ndarray:

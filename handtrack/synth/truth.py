@@ -12,9 +12,14 @@ and association), ``quality/n_associated`` (visible markers),
     truth/visible  (N, 21)    bool  the marker's disc is visible in the colour image
     truth/in_view  (N, 21)    bool  its projected centre lies inside the image
 
+Each carries ``units`` and the 21 marker ``names`` (§1), as ``markers/*`` do.
+
 The root attribute ``calibration`` is the TRUE calibration (§5 JSON: frame-0
-pixels and 3D points, g_w0c, chain geometry, initial angles) and ``synthetic``
-the scene configuration (JSON).
+pixels and 3D points, g_w0c, chain geometry, initial angles, the detector's
+blue prior and default area limits; it loads with
+:func:`handtrack.calibration.load_calibration`) and ``synthetic`` the scene
+configuration (JSON). ``clip.truth.calibration.json`` is the same text as a
+file, for ``handtrack track --calibration``.
 
 ``clip.points.csv``: header ``marker,u,v``, the 21 frame-0 pixels, as a user's
 clicks would give them.
@@ -47,6 +52,13 @@ def truth_paths(oni_path: str | os.PathLike) -> tuple[Path, Path]:
     return p.with_name(stem + ".truth.h5"), p.with_name(stem + ".points.csv")
 
 
+def truth_calibration_path(oni_path: str | os.PathLike) -> Path:
+    """``clip.oni`` → ``clip.truth.calibration.json`` beside it (the true calibration, §5)."""
+    p = Path(oni_path)
+    stem = p.name[: -len(p.suffix)] if p.suffix else p.name
+    return p.with_name(stem + ".truth.calibration.json")
+
+
 def calibration_dict(clip, recording: str) -> dict:
     """The true calibration of ``clip`` (a :class:`~handtrack.synth.clip.SyntheticClip`) as §5 JSON."""
     t = clip.truth
@@ -62,9 +74,25 @@ def calibration_dict(clip, recording: str) -> dict:
         "g_w0c": clip.g_w0c.to_dict(),
         "chains": marker_geometry(clip).to_dict(),
         "initial_angles_deg": np.rad2deg(t.theta_rad[0]).tolist(),
-        "detector": {},
+        "ik_rms_mm": 0.0,
+        "detector": true_detector_settings(K.width),
+        "warnings": [],
         "synthetic": True,
     }
+
+
+def true_detector_settings(width_px: int) -> dict:
+    """The §5 ``detector`` block of the true calibration: the built-in blue prior and the default blob-area
+    limits for the image width (what :func:`handtrack.calibration.load_calibration` requires)."""
+    from handtrack.detector import ColorModel, default_area_limits_px
+    lo, hi = default_area_limits_px(int(width_px))
+    return {"color_model": ColorModel().to_dict(), "min_area_px": float(lo), "max_area_px": float(hi)}
+
+
+def calibration_json(clip, recording: str) -> str:
+    """The true calibration as the text of a ``calibration.json`` (the same text as the truth file's
+    ``calibration`` attribute)."""
+    return json.dumps(calibration_dict(clip, recording), indent=1) + "\n"
 
 
 def marker_geometry(clip):
@@ -93,7 +121,7 @@ def write_truth(path: str | os.PathLike, clip, *, recording: str) -> None:
     n = t.n_frames
     g = clip.g_w0c
     observed = np.where(t.visible[..., None], t.pixels, np.nan)
-    with TrackWriter(path, source=recording, calibration_json=json.dumps(calibration_dict(clip, recording)),
+    with TrackWriter(path, source=recording, calibration_json=calibration_json(clip, recording),
                      fps=clip.config.fps, handedness=clip.hand.handedness, extra=TRUTH_EXTRA,
                      flush_every=max(30, n), overwrite=True, attrs={"synthetic": scene_json(clip)}) as w:
         w.append_batch(
@@ -104,6 +132,10 @@ def write_truth(path: str | os.PathLike, clip, *, recording: str) -> None:
             markers_observed_px=observed, n_associated=t.visible.sum(axis=1).astype(np.int32),
             n_clutter=t.n_clutter_visible.astype(np.int32),
             extra_values={"truth/pixels": t.pixels, "truth/visible": t.visible, "truth/in_view": t.in_view})
+    import h5py
+    with h5py.File(path, "r+") as f:                # per-marker datasets carry the §1 names, as markers/* do
+        for name in TRUTH_EXTRA:
+            f[name].attrs["names"] = list(MARKER_NAMES)
 
 
 def write_points_csv(path: str | os.PathLike, pixels: np.ndarray) -> None:
