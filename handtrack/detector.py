@@ -1,9 +1,11 @@
-"""Blue-marker detector: colour model → threshold → morphology → connected components.
+"""Blue-marker detector: colour score → hysteresis blobs → splitting → size/shape limits → centres.
 
 The detector knows nothing of hands. It returns the sub-pixel centroid and the
 area of every blob whose colour matches the marker colour model and whose size
-and shape fit a paper marker; clutter (other blue things of marker size) is
-reported, not dropped — telling markers from clutter is the tracker's job.
+and shape can be a paper marker (round, or elongated as a disc seen at a slant
+during flexion); clutter (other blue things of marker size) is reported, not
+dropped — telling markers from clutter is the tracker's job. Large blue areas
+(a sleeve, cloth), cables and specks are rejected by size and shape.
 
 Colour model (:class:`ColorModel`): a Gaussian in normalised chromaticity
 ``c = (r, g) = (R, G) / (R + G + B)``, which is insensitive to the brightness
@@ -12,11 +14,23 @@ of the room light. A pixel's marker score is
     s = clip((d_max − d) / (d_max − d_core), 0, 1),   d = √((c − μ)ᵀ Σ⁻¹ (c − μ)),
 
 and 0 where the brightness ``(R + G + B) / 3`` is below ``min_brightness``
-(chromaticity is noise in the dark). Pixels with ``s ≥ 0.5`` form the mask;
-a blob's centroid is the score-weighted mean of the pixels in and one pixel
-around its component, which is linear in a pixel's coverage near the edge and
-so gives sub-pixel centres. The score is looked up in a table over RGB
-quantised to 6 bits per channel (a few ms per 640×480 frame).
+(chromaticity is noise in the dark).
+
+Speed: an upper bound of the score is first looked up (a 32 KB table over RGB
+cells of 8 levels per channel) on the image averaged over 2×2 pixels, which
+finds candidate regions;
+only there is the exact score of the full-resolution pixels computed and are
+blobs labelled (about 1–1.5 ms for a 640×480 frame, see
+``benchmarks/bench_detector.py``). ``roi`` restricts the search to a box.
+
+Recall: seeds are pixels with s ≥ ``threshold``; a blob is a set of seeds
+grown by one pixel into s ≥ ``low_threshold`` (hysteresis limited to one pixel,
+so a bluish table cannot flood in) with at least MIN_SEED_PX seeds — thin,
+foreshortened markers 2–3 px wide and small far markers survive (no opening).
+Two touching markers are split where the blob's distance transform has two
+cores joined by a neck. Centre: mean over the seeds grown by one pixel,
+weighted by the score above the blob's own background level, which is linear
+in a pixel's coverage near the edge and so gives sub-pixel centres.
 """
 
 from __future__ import annotations
@@ -59,6 +73,8 @@ class ColorModel:
     min_brightness: float = 25.0
     source: str = "prior"
     _lut: np.ndarray = field(init=False, repr=False, compare=False)
+    _icov: np.ndarray = field(init=False, repr=False, compare=False)
+    _coarse_lut: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         mean = np.asarray(self.mean_rg, dtype=float)
@@ -74,6 +90,12 @@ class ColorModel:
         if not (0 <= self.min_brightness < 255):
             raise ValueError(f"min_brightness must be in [0, 255), got {self.min_brightness!r}")
         object.__setattr__(self, "_lut", self._build_lut(mean, cov))
+        object.__setattr__(self, "_icov", np.linalg.inv(cov).astype(np.float32))
+        # 5 bits per channel, the maximum of the 6-bit table's 2x2x2 cells, in 1/255: a small
+        # (cache-resident) table for the lenient candidate search
+        n6 = 1 << _LUT_BITS
+        cells = self._lut.reshape(n6 // 2, 2, n6 // 2, 2, n6 // 2, 2).max(axis=(1, 3, 5))
+        object.__setattr__(self, "_coarse_lut", np.ceil(cells.ravel() * 255.0).astype(np.uint8))
 
     def _build_lut(self, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
         levels = 1 << _LUT_BITS
@@ -92,10 +114,29 @@ class ColorModel:
 
     def score(self, rgb: np.ndarray) -> np.ndarray:
         """Marker score in [0, 1] for an (H, W, 3) uint8 RGB image → (H, W) float32."""
-        shift = 8 - _LUT_BITS
-        q = (rgb >> shift).astype(np.int32)
-        index = (q[..., 0] << (2 * _LUT_BITS)) | (q[..., 1] << _LUT_BITS) | q[..., 2]
+        q = np.asarray(rgb) >> (8 - _LUT_BITS)
+        index = ((q[..., 0].astype(np.int32) << (2 * _LUT_BITS)) | (q[..., 1].astype(np.int32) << _LUT_BITS)
+                 | q[..., 2])
         return self._lut[index]
+
+    def coarse_score_u8(self, rgb: np.ndarray) -> np.ndarray:
+        """Upper bound of the score (in 1/255, uint8) over RGB cells of 8 levels per channel."""
+        q = np.asarray(rgb) >> 3
+        index = (q[..., 0].astype(np.uint16) << 10) | (q[..., 1].astype(np.uint16) << 5) | q[..., 2]
+        return self._coarse_lut[index]
+
+    def score_values(self, rgb_values: np.ndarray) -> np.ndarray:
+        """Exact (unquantised) score of (n, 3) RGB values → (n,) float32; same formula as the table."""
+        x = np.asarray(rgb_values, dtype=np.float32).reshape(-1, 3)
+        total = x.sum(axis=1)
+        inv = 1.0 / np.maximum(total, 1e-6)
+        dr = x[:, 0] * inv - np.float32(self.mean_rg[0])
+        dg = x[:, 1] * inv - np.float32(self.mean_rg[1])
+        ic = self._icov
+        d = np.sqrt(ic[0, 0] * dr * dr + (ic[0, 1] + ic[1, 0]) * dr * dg + ic[1, 1] * dg * dg)
+        score = np.clip((np.float32(self.d_max) - d) * np.float32(1.0 / (self.d_max - self.d_core)), 0.0, 1.0)
+        score[total < 3.0 * self.min_brightness] = 0.0
+        return score
 
     @classmethod
     def learn(cls, rgb: np.ndarray, pixels_uv: np.ndarray, *, radius_px: float = 2.5,
@@ -212,53 +253,226 @@ def _default_model() -> ColorModel:
     return ColorModel()
 
 
+_KERNEL_3X3 = np.ones((3, 3), np.uint8)
+# the 2x2 full-resolution pixels (dx, dy) under one pixel of the half-resolution image
+_SUB_DX = np.array([0, 1, 0, 1], dtype=np.int32)
+_SUB_DY = np.array([0, 0, 1, 1], dtype=np.int32)
+# the 8 neighbours (dx, dy) of a pixel
+_RING_DX = np.array([-1, 0, 1, -1, 1, -1, 0, 1], dtype=np.int32)
+_RING_DY = np.array([-1, -1, -1, 0, 0, 1, 1, 1], dtype=np.int32)
+MAX_CANDIDATE_SHARE = 0.2       # above this share of the image, candidates need the seed threshold
+MIN_SEED_PX = 3                 # a blob needs this many pixels scoring >= threshold
+SPLIT_SADDLE_RATIO = 0.72       # split where the neck is thinner than this share of the smaller disc
+MIN_SPLIT_RADIUS_PX = 2.5       # each part of a split blob must be at least this thick (distance transform)
+
+
+def _clip_roi(roi: tuple[float, float, float, float], w: int, h: int) -> tuple[int, int, int, int]:
+    try:
+        u0, v0, u1, v1 = (float(x) for x in roi)
+    except (TypeError, ValueError):
+        raise ValueError(f"roi must be (u0, v0, u1, v1) pixel bounds, got {roi!r}") from None
+    if not all(math.isfinite(x) for x in (u0, v0, u1, v1)):
+        raise ValueError(f"roi must be finite, got {roi!r}")
+    return (int(np.clip(math.floor(u0), 0, w)), int(np.clip(math.floor(v0), 0, h)),
+            int(np.clip(math.ceil(u1), 0, w)), int(np.clip(math.ceil(v1), 0, h)))
+
+
+def _shape_stats(lab: np.ndarray, x: np.ndarray, y: np.ndarray, n: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per label 0..n-1: pixel count, centre (n, 2), elongation √(λ₁/λ₂) and fill
+    = count / (4π√det C) of the pixels' second-moment ellipse (1 for a filled ellipse)."""
+    count = np.bincount(lab, minlength=n).astype(np.float64)
+    c = np.maximum(count, 1.0)
+    mx = np.bincount(lab, x, n) / c
+    my = np.bincount(lab, y, n) / c
+    vxx = np.bincount(lab, x * x, n) / c - mx * mx + 1.0 / 12.0     # + a pixel's own extent
+    vyy = np.bincount(lab, y * y, n) / c - my * my + 1.0 / 12.0
+    vxy = np.bincount(lab, x * y, n) / c - mx * my
+    half_tr = 0.5 * (vxx + vyy)
+    det = np.maximum(vxx * vyy - vxy * vxy, 1e-12)
+    root = np.sqrt(np.maximum(half_tr * half_tr - det, 0.0))
+    aspect = np.sqrt((half_tr + root) / np.maximum(half_tr - root, 1e-12))
+    fill = count / (4.0 * math.pi * np.sqrt(det))
+    return count, np.stack([mx, my], axis=1), aspect, fill
+
+
+def _split_parts(blob: np.ndarray) -> list[tuple[float, float, float]]:
+    """Cores (x, y, radius) of a binary blob (uint8 crop) made of touching discs; [] if it is one.
+
+    Distance transform d; candidate discs are its local maxima. With d₂ the second
+    highest, the blob is cut at the level SPLIT_SADDLE_RATIO·d₂: the parts of {d > level}
+    whose maximum is at least MIN_SPLIT_RADIUS_PX and half the largest are separate discs.
+    """
+    dt = cv2.distanceTransform(cv2.copyMakeBorder(blob, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0),
+                               cv2.DIST_L2, 5)
+    peak = ((dt >= cv2.dilate(dt, _KERNEL_3X3)) & (dt >= MIN_SPLIT_RADIUS_PX)).view(np.uint8)
+    n_peaks, peak_lab = cv2.connectedComponents(peak, connectivity=8, ltype=cv2.CV_32S)
+    if n_peaks <= 2:                                   # background + one (plateau) maximum
+        return []
+    values = np.zeros(n_peaks)
+    np.maximum.at(values, peak_lab.ravel(), dt.ravel())
+    values = np.sort(values[1:])[::-1]
+    level = SPLIT_SADDLE_RATIO * values[1]
+    n, cores = cv2.connectedComponents((dt > level).astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    if n <= 2:
+        return []
+    ys, xs = np.nonzero(cores)
+    lab = cores[ys, xs]
+    d = dt[ys, xs]
+    best = np.zeros(n)
+    np.maximum.at(best, lab, d)
+    parts = []
+    for k in range(1, n):
+        if best[k] >= max(MIN_SPLIT_RADIUS_PX, 0.5 * values[0]):
+            at = np.flatnonzero((lab == k) & (d == best[k]))
+            parts.append((float(xs[at].mean() - 1), float(ys[at].mean() - 1), float(best[k])))
+    return parts if len(parts) >= 2 else []
+
+
 def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
                    min_area_px: float | None = None, max_area_px: float | None = None,
-                   max_aspect: float = 3.0, min_fill: float = 0.3,
-                   threshold: float = 0.5) -> Detections:
+                   max_aspect: float = 6.0, min_fill: float = 0.5,
+                   threshold: float = 0.5, low_threshold: float = 0.25,
+                   roi: tuple[float, float, float, float] | None = None,
+                   split_merged: bool = True) -> Detections:
     """Find marker-coloured blobs in an (H, W, 3) uint8 RGB image.
 
-    Steps: score = colour model; mask = score ≥ ``threshold``; 3×3 opening;
-    8-connected components; keep components with ``min_area_px ≤ area ≤
-    max_area_px`` (defaults scale with the image width, see
-    :func:`default_area_limits_px`), bounding-box aspect ≤ ``max_aspect`` and
-    area / bounding-box area ≥ ``min_fill``. Centroid = score-weighted mean of
-    the component's pixels dilated by one pixel.
+    1. Candidates: the coarse (upper-bound) score of the image averaged over
+       2×2 pixels ≥ ``threshold / 2`` (≥ ``threshold`` when that would select
+       more than MAX_CANDIDATE_SHARE of the image), grown by one
+       half-resolution pixel. (An odd last row/column is not searched.)
+    2. Inside the candidates only, the exact score s of every full-resolution
+       pixel. Seeds: s ≥ ``threshold``; blobs: 8-connected components of the
+       seeds grown by one pixel into s ≥ ``low_threshold`` (hysteresis: the
+       faint edges of thin, foreshortened or blurred markers join their
+       core), with at least MIN_SEED_PX seeds (noise specks do not).
+    3. ``split_merged``: an elongated or non-convex blob is cut into discs
+       where the distance transform of its seeds has two or more cores
+       joined by a neck (two markers touching in a fist).
+    4. Kept: ``min_area_px ≤ area ≤ max_area_px`` (pixels with s ≥
+       ``low_threshold``; defaults scale with the image width, see
+       :func:`default_area_limits_px`), moment-ellipse elongation ≤
+       ``max_aspect`` (a disc tilted 80°) and fill (area over the
+       ellipse's area) ≥ ``min_fill``. Large blue areas, cables and specks fail.
+    5. Centre: mean of the seeds grown by one pixel, weighted by s minus the
+       blob's background level (lower quartile of s on its non-seed pixels).
+
+    ``roi`` = (u0, v0, u1, v1): search only pixels with u0 ≤ u < u1 and
+    v0 ≤ v < v1 (rounded outwards, clipped to the image), e.g. around the
+    tracker's predicted hand; coordinates stay those of the whole image and
+    the default area limits those of the whole image's width.
     """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"rgb must be an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
     model = color_model if color_model is not None else _default_model()
-    h, w = rgb.shape[:2]
-    lo, hi = default_area_limits_px(w)
+    h_img, w_img = rgb.shape[:2]
+    lo, hi = default_area_limits_px(w_img)
     min_area = lo if min_area_px is None else float(min_area_px)
     max_area = hi if max_area_px is None else float(max_area_px)
+    u_off = v_off = 0
+    if roi is not None:
+        u0, v0, u1, v1 = _clip_roi(roi, w_img, h_img)
+        rgb, u_off, v_off = rgb[v0:v1, u0:u1], u0, v0
+    h2, w2 = rgb.shape[0] // 2, rgb.shape[1] // 2
+    if h2 < 2 or w2 < 2:
+        return Detections.empty()
 
-    score = model.score(rgb)
-    mask = (score >= threshold).astype(np.uint8)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
-    if n <= 1:
+    # 1. half-resolution candidates
+    small = cv2.resize(rgb[:2 * h2, :2 * w2], (w2, h2), interpolation=cv2.INTER_AREA)
+    small_score = model.coarse_score_u8(small)
+    cand = small_score >= math.floor(127.5 * threshold)
+    if np.count_nonzero(cand) > MAX_CANDIDATE_SHARE * cand.size:
+        cand = small_score >= math.floor(255.0 * threshold)    # the background itself is marker-ish
+    cand = cv2.dilate(cand.view(np.uint8), _KERNEL_3X3)
+    pts = cv2.findNonZero(cand)
+    if pts is None:
         return Detections.empty()
-    bw = stats[1:, cv2.CC_STAT_WIDTH].astype(float)
-    bh = stats[1:, cv2.CC_STAT_HEIGHT].astype(float)
-    area = stats[1:, cv2.CC_STAT_AREA].astype(float)
-    aspect = np.maximum(bw, bh) / np.minimum(bw, bh)
-    keep = (area >= min_area) & (area <= max_area) & (aspect <= max_aspect) & (area / (bw * bh) >= min_fill)
-    if not np.any(keep):
+    pts = pts.reshape(-1, 2)
+    x = (2 * pts[:, 0:1] + _SUB_DX).ravel()
+    y = (2 * pts[:, 1:2] + _SUB_DY).ravel()
+    # 2. exact score at full resolution; seeds grown by one pixel into s >= low_threshold
+    s = model.score_values(rgb[y, x])
+    x0, y0 = int(x.min()), int(y.min())
+    xl, yl = x - x0, y - y0
+    box = np.zeros((int(yl.max()) + 1, int(xl.max()) + 1), np.uint8)
+    seed = s >= threshold
+    if not np.any(seed):
         return Detections.empty()
-    # Relabel kept components 1..m (others 0), grow by one pixel, weight by score.
-    remap = np.zeros(n, dtype=np.uint16)
-    kept_ids = np.flatnonzero(keep) + 1
-    remap[kept_ids] = np.arange(1, len(kept_ids) + 1, dtype=np.uint16)
-    grown = cv2.dilate(remap[labels], np.ones((3, 3), np.uint8))
-    rows, cols = np.nonzero(grown)
-    lab = grown[rows, cols].astype(np.intp)
-    wgt = score[rows, cols].astype(float)
-    m = len(kept_ids) + 1
-    sw = np.bincount(lab, weights=wgt, minlength=m)[1:]
-    su = np.bincount(lab, weights=wgt * cols, minlength=m)[1:]
-    sv = np.bincount(lab, weights=wgt * rows, minlength=m)[1:]
-    centroids = np.stack([su / sw, sv / sw], axis=1)
-    mean_score = sw / np.maximum(area[keep], 1.0)
-    return Detections(centroids_px=centroids, areas_px=area[keep], scores=np.clip(mean_score, 0.0, 1.0))
+    box[yl[seed], xl[seed]] = 1
+    seed_box = box.copy()
+    near_seed = cv2.dilate(box, _KERNEL_3X3)[yl, xl] > 0
+    inner = (s >= low_threshold) & near_seed
+    box[yl[inner], xl[inner]] = 1
+    n, labels = cv2.connectedComponents(box, connectivity=8, ltype=cv2.CV_32S)
+    lab = labels[yl, xl].astype(np.int64)
+    # centre support: the seeds and the one-pixel ring around them (not the faint growth, which
+    # can reach into a bluish background on one side); a ring pixel takes its neighbours' label
+    member = np.where(inner, lab, 0)
+    ring = np.flatnonzero(near_seed & ~inner)
+    if len(ring):
+        hb, wb = labels.shape
+        ny = np.clip(yl[ring, None] + _RING_DY, 0, hb - 1)
+        nx = np.clip(xl[ring, None] + _RING_DX, 0, wb - 1)
+        member[ring] = labels[ny, nx].max(axis=1)
+    seeds = np.bincount(lab[s >= threshold], minlength=n)
+    xf, yf = x.astype(np.float64), y.astype(np.float64)
+    count, _, aspect, fill = _shape_stats(lab[inner], xf[inner], yf[inner], n)
+    ok = (seeds >= MIN_SEED_PX) & (count >= min_area) & (count <= max_area)
+    ok[0] = False
+
+    # 3. split touching markers
+    if split_merged:
+        todo = ok & (count >= 2 * max(min_area, 8.0)) & ((aspect > 1.3) | (fill < 0.85))
+        pix = np.flatnonzero(inner & todo[lab])
+        pix = pix[np.argsort(lab[pix], kind="stable")]
+        starts = np.searchsorted(lab[pix], np.flatnonzero(todo))
+        ends = np.append(starts[1:], len(pix))
+        for c, a, b in zip(np.flatnonzero(todo), starts, ends):
+            bx0, by0 = int(xl[pix[a:b]].min()), int(yl[pix[a:b]].min())
+            bx1, by1 = int(xl[pix[a:b]].max()) + 1, int(yl[pix[a:b]].max()) + 1
+            core = (labels[by0:by1, bx0:bx1] == c) & (seed_box[by0:by1, bx0:bx1] > 0)   # the seeds' shape
+            parts = _split_parts(core.view(np.uint8))
+            if not parts:
+                continue
+            cx = np.array([p[0] for p in parts]) + bx0 + x0
+            cy = np.array([p[1] for p in parts]) + by0 + y0
+            r2 = np.array([p[2] for p in parts]) ** 2
+            mine = np.flatnonzero(member == c)
+            d2 = (xf[mine, None] - cx) ** 2 + (yf[mine, None] - cy) ** 2 - r2     # power distance
+            part = np.argmin(d2, axis=1)
+            if np.any(np.bincount(part[inner[mine]], minlength=len(parts)) < np.maximum(min_area, 0.5 * math.pi * r2)):
+                continue                                # a part too small to be a marker: keep it whole
+            new = n + np.arange(len(parts))
+            member[mine] = new[part]
+            lab[mine[inner[mine]]] = member[mine[inner[mine]]]
+            n += len(parts)
+            ok[c] = False
+            ok = np.concatenate([ok, np.ones(len(parts), bool)])
+        if n > len(seeds):
+            seeds = np.bincount(lab[s >= threshold], minlength=n)
+            count, _, aspect, fill = _shape_stats(lab[inner], xf[inner], yf[inner], n)
+            ok &= (seeds >= MIN_SEED_PX) & (count >= min_area) & (count <= max_area)
+
+    # 4. size and shape limits
+    ok &= (aspect <= max_aspect) & (fill >= min_fill)
+    kept = np.flatnonzero(ok)
+    if len(kept) == 0:
+        return Detections.empty()
+    # 5. centres: mean over the seeds grown by one pixel, weighted by the score above the blob's
+    #    background level (lower quartile of its non-seed pixels; ~0 unless the table is bluish)
+    w = s.astype(np.float64)
+    edge = np.flatnonzero((member > 0) & ~seed)
+    if len(edge):
+        order = edge[np.lexsort((s[edge], member[edge]))]
+        first = np.searchsorted(member[order], np.arange(n), side="left")
+        size = np.searchsorted(member[order], np.arange(n), side="right") - first
+        background = np.where(size > 0, s[order[np.minimum(first + size // 4, len(order) - 1)]], 0.0)
+        w = np.maximum(w - background[member], 0.0)
+    sw = np.bincount(member, w, n)
+    su = np.bincount(member, w * xf, n)
+    sv = np.bincount(member, w * yf, n)
+    sin = np.bincount(lab[inner], s[inner].astype(np.float64), n)
+    centroids = np.stack([su[kept] / sw[kept] + u_off, sv[kept] / sw[kept] + v_off], axis=1)
+    return Detections(centroids_px=centroids, areas_px=count[kept],
+                      scores=np.clip(sin[kept] / np.maximum(count[kept], 1.0), 0.0, 1.0))

@@ -183,3 +183,125 @@ def test_rendered_frames_unoccluded_markers_within_half_pixel():
             checked += int(sel.sum())
             assert len(det) >= int(full.sum()) + int(clip.truth.n_clutter_visible[k]) - 2
     assert checked >= 60
+
+
+# --- foreshortened, small, touching markers; roi; a marker-ish background -------------------------
+
+def paint_ellipses(img: np.ndarray, centres_px, axes_px, angles_rad, colour=MARKER_RGB,
+                   *, supersample: int = 8) -> np.ndarray:
+    """Blend ellipses (semi-axes (a, b) px, major axis at ``angle`` from +u) into float ``img``
+    by pixel coverage (a disc seen at a slant: a foreshortened marker)."""
+    out = img.copy()
+    offs = (np.arange(supersample) + 0.5) / supersample - 0.5
+    h, w = out.shape[:2]
+    for (cu, cv), (a, b), ang in zip(np.reshape(centres_px, (-1, 2)), np.reshape(axes_px, (-1, 2)),
+                                     np.ravel(angles_rad)):
+        u0, u1 = max(int(np.floor(cu - a - 1)), 0), min(int(np.ceil(cu + a + 1)), w - 1)
+        v0, v1 = max(int(np.floor(cv - a - 1)), 0), min(int(np.ceil(cv + a + 1)), h - 1)
+        uu = np.arange(u0, u1 + 1)[None, :, None, None] + offs[None, None, None, :] - cu
+        vv = np.arange(v0, v1 + 1)[:, None, None, None] + offs[None, None, :, None] - cv
+        p = uu * np.cos(ang) + vv * np.sin(ang)
+        q = -uu * np.sin(ang) + vv * np.cos(ang)
+        cover = ((p / a) ** 2 + (q / b) ** 2 <= 1.0).mean(axis=(2, 3))
+        patch = out[v0:v1 + 1, u0:u1 + 1]
+        out[v0:v1 + 1, u0:u1 + 1] = patch * (1 - cover[..., None]) + np.asarray(colour) * cover[..., None]
+    return out
+
+
+def test_foreshortened_thin_markers_found_within_half_pixel():
+    """Markers seen at a slant during flexion: ellipses only 2.4-3.2 px thick (the previous
+    detector's opening erased such blobs)."""
+    rng = np.random.default_rng(21)
+    centres = random_centres(16, rng)
+    a = rng.uniform(4.5, 7.0, len(centres))
+    b = rng.uniform(1.2, 1.6, len(centres))
+    ang = rng.uniform(0, np.pi, len(centres))
+    img = finish(paint_ellipses(textured_background(480, 640, rng), centres, np.c_[a, b], ang), rng)
+    det = detect_markers(img)
+    assert len(det) == len(centres)
+    assert match(det.centroids_px, centres).max() < 0.5
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.floats(40, 600), st.floats(40, 440), st.floats(3.0, 7.0), st.floats(0.3, 1.0),
+       st.floats(0, np.pi), st.integers(0, 10_000))
+def test_single_ellipse_subpixel(cu, cv, a, ratio, ang, seed):
+    rng = np.random.default_rng(seed)
+    b = max(1.2, a * ratio)
+    img = finish(paint_ellipses(textured_background(480, 640, rng), [[cu, cv]], [[a, b]], [ang]), rng)
+    det = detect_markers(img)
+    assert len(det) == 1
+    assert np.hypot(*(det.centroids_px[0] - (cu, cv))) < 0.5
+
+
+def test_small_far_markers_found():
+    """Markers of 2.2-3 px radius (a far camera, a small hand) are kept; 1 px specks are not."""
+    rng = np.random.default_rng(22)
+    pts = random_centres(24, rng)
+    img = paint_discs(textured_background(480, 640, rng), pts[:20], rng.uniform(2.2, 3.0, 20))
+    img = paint_discs(img, pts[20:], 0.9)
+    det = detect_markers(finish(img, rng))
+    assert len(det) == 20
+    assert match(det.centroids_px, pts[:20]).max() < 0.5
+
+
+@pytest.mark.parametrize("gap_factor", [2.0, 1.75])
+def test_touching_markers_are_split(gap_factor):
+    """Two markers touching (centres 2 r apart) or overlapping (1.75 r) in a fist give two blobs
+    near their centres, not one blob between them; with split_merged=False they give one."""
+    rng = np.random.default_rng(23)
+    r = 5.0
+    pairs = np.array([[100.3, 120.6], [300.8, 260.1], [480.2, 380.7], [200.5, 400.2]])
+    angles = rng.uniform(0, np.pi, len(pairs))
+    offs = 0.5 * gap_factor * r * np.c_[np.cos(angles), np.sin(angles)]
+    centres = np.concatenate([pairs + offs, pairs - offs])
+    img = finish(paint_discs(textured_background(480, 640, rng), centres, r), rng)
+    det = detect_markers(img)
+    assert len(det) == len(centres)
+    assert match(det.centroids_px, centres).max() < 1.0
+    assert len(detect_markers(img, split_merged=False)) == len(pairs)
+
+
+def test_roi_limits_the_search_and_keeps_image_coordinates():
+    rng = np.random.default_rng(24)
+    centres = random_centres(21, rng)
+    img = paint_scene(centres, 5.0, seed=6)
+    full = detect_markers(img)
+    roi = (150.0, 100.0, 450.0, 380.0)
+    inside = ((full.centroids_px[:, 0] > roi[0] + 8) & (full.centroids_px[:, 0] < roi[2] - 8)
+              & (full.centroids_px[:, 1] > roi[1] + 8) & (full.centroids_px[:, 1] < roi[3] - 8))
+    part = detect_markers(img, roi=roi)
+    assert inside.sum() >= 3
+    assert np.all((part.centroids_px >= np.array(roi[:2]) - 1) & (part.centroids_px <= np.array(roi[2:]) + 1))
+    d = np.linalg.norm(full.centroids_px[inside][:, None] - part.centroids_px[None], axis=2).min(axis=1)
+    assert d.max() < 1e-9
+    empty = detect_markers(img, roi=(700, 500, 900, 600))
+    assert empty.centroids_px.shape == (0, 2)
+    with pytest.raises(ValueError, match="roi"):
+        detect_markers(img, roi=(0, 0, np.nan, 10))
+
+
+def test_marker_ish_background_does_not_flood_the_markers():
+    """A bluish-grey table that the wide blue prior scores about 0.4 (below the seed threshold):
+    the faint growth must not spread into it, so markers keep their size and sub-pixel centres."""
+    rng = np.random.default_rng(25)
+    base = np.empty((480, 640, 3))
+    base[:] = (128.0, 130.0, 150.0)
+    s_bg = ColorModel().score_values(np.array([[128, 130, 150]], np.uint8))[0]
+    assert 0.3 < s_bg < 0.45
+    centres = random_centres(21, rng)
+    img = finish(paint_discs(base, centres, 5.0), rng, noise=2.0)
+    det = detect_markers(img)
+    assert len(det) == 21
+    assert match(det.centroids_px, centres).max() < 0.5
+    assert np.all(det.areas_px < 3 * np.pi * 25)
+
+
+def test_exact_score_matches_the_table_within_quantisation():
+    rng = np.random.default_rng(26)
+    img = rng.integers(0, 256, (50, 60, 3), dtype=np.uint8)
+    model = ColorModel()
+    exact = model.score_values(img.reshape(-1, 3)).reshape(50, 60)
+    table = model.score(img)
+    assert exact.dtype == np.float32 and exact.min() >= 0 and exact.max() <= 1
+    assert np.mean(np.abs(exact - table) < 0.25) > 0.97
