@@ -11,6 +11,7 @@ the detector runs once, the calibration comes from the true pixels of frame 0
     nn         nearest-neighbour association, 2D + depth
     2d         joint association, 2D only (the paper's measurement model)
     smooth     the default followed by the unscented RTS smoother
+    nocarry    the default without the occlusion carry-over (hidden joints do not keep their velocity)
     ik         per-frame least-squares IK on the blobs with the TRUE association
                (3D from the depth image): the floor the measurements allow
 
@@ -24,6 +25,11 @@ error over observable frames (deg), association precision / recall, share of
 frames tracked (status ok).
 
     .venv/bin/python benchmarks/bench_tracker_accuracy.py [--seconds 4] [--full] [--motions flex_ext,wrist]
+                                                          [--held-out 4] [--held-out-seed 100]
+
+Blocks: clean, hard (and leave/small/large/fast with --full) for the four motions, and
+"held_out": scenes drawn by ``handtrack.synth.variety.randomize_scene`` (other hands, cameras,
+skin, light, distractors, motions) that no default was tuned on; the means are per block.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from drivers.base import Frame  # noqa: E402
 from handtrack.association import AssociationConfig  # noqa: E402
 from handtrack.calibration import backproject, calibrate_from_pixels  # noqa: E402
+from handtrack.errors import CalibrationError  # noqa: E402
 from handtrack.conventions import SLICE_EULER, SLICE_THETA, SLICE_T  # noqa: E402
 from handtrack.detector import detect_markers  # noqa: E402
 from handtrack.hand_filter import HandFilterConfig, sample_depth  # noqa: E402
@@ -76,12 +83,17 @@ def render(motion: str, variant: str, seconds: float, seed: int) -> Clip:
         kw.update(hand_scale=1.25)
     elif variant == "fast":
         kw.update(speed=2.0)
-    clip = SyntheticClip(SceneConfig(**kw))
+    return render_scene(f"{motion}/{variant}", SceneConfig(**kw))
+
+
+def render_scene(name: str, scene: SceneConfig) -> Clip:
+    """Render ``scene``, detect every frame, calibrate from the true pixels of frame 0."""
+    clip = SyntheticClip(scene)
     frames = list(clip)
     tr = clip.truth
     f0 = frames[0]
     cal = calibrate_from_pixels(Frame(0, f0.timestamp_us, f0.rgb, f0.depth), tr.pixels[0], clip.intrinsics,
-                                handedness="right", source=f"synth:{motion}:{variant}")
+                                handedness=scene.handedness, source=f"synth:{name}")
     cm = cal.color_model
     dets = [detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
             for f in frames]
@@ -95,7 +107,7 @@ def render(motion: str, variant: str, seconds: float, seed: int) -> Clip:
             ok = dist[np.arange(len(d)), j] <= MATCH_PX
             lab[ok] = j[ok] + 1
         labels.append(lab)
-    return Clip(f"{motion}/{variant}", frames, tr, cal, dets, labels)
+    return Clip(name, frames, tr, cal, dets, labels)
 
 
 def run_tracker(clip: Clip, config: TrackerConfig, smooth: bool = False):
@@ -147,6 +159,12 @@ def metrics(clip: Clip, xs: np.ndarray, labels, ok) -> dict[str, float]:
         for k in range(1, len(truth)):
             hold[k] = np.where(obs[k], truth[k], hold[k - 1])
         rmse_hold = np.sqrt(np.where(~obs, (hold - truth) ** 2, 0).sum(0) / (~obs).sum(0))
+        # hold the tracker's own last estimate from an observable frame (what a filter that
+        # freezes hidden joints would report)
+        hold_est = est.copy()
+        for k in range(1, len(est)):
+            hold_est[k] = np.where(obs[k], est[k], hold_est[k - 1])
+        rmse_hold_est = np.sqrt(np.where(~obs, (hold_est - truth) ** 2, 0).sum(0) / (~obs).sum(0))
         rom_err = []
         for j in range(17):
             if obs[:, j].sum() >= 2:
@@ -164,7 +182,7 @@ def metrics(clip: Clip, xs: np.ndarray, labels, ok) -> dict[str, float]:
         fp += np.sum((lab > 0) & (lab != tl))
         n_true += np.sum(tl > 0)
     return dict(mean=np.nanmean(rmse_obs), worst=np.nanmax(rmse_obs), unobs=np.nanmean(rmse_un),
-                hold=np.nanmean(rmse_hold), wrist_mm=pos_err, euler=np.sqrt((eul ** 2).mean()),
+                hold=np.nanmean(rmse_hold), hold_est=np.nanmean(rmse_hold_est), wrist_mm=pos_err, euler=np.sqrt((eul ** 2).mean()),
                 rom=float(np.mean(rom_err)) if rom_err else np.nan, prec=tp / max(tp + fp, 1),
                 rec=tp / max(n_true, 1), tracked=float(np.mean(ok)), unobs_share=float((~obs).mean()))
 
@@ -176,8 +194,21 @@ def main() -> None:
     ap.add_argument("--motions", default=",".join(MOTION_NAMES))
     ap.add_argument("--variants", default="clean,hard")
     ap.add_argument("--full", action="store_true", help="also: leave (hand leaves the view), small, large, fast")
+    ap.add_argument("--held-out", type=int, default=4,
+                    help="also N randomized 'held-out style' scenes (handtrack.synth.variety; 0 = none)")
+    ap.add_argument("--held-out-seed", type=int, default=100)
     args = ap.parse_args()
     variants = args.variants.split(",") + (["leave", "small", "large", "fast"] if args.full else [])
+    scenes: list[tuple[str, str, object]] = []     # (block, name, motion/variant or SceneConfig)
+    for motion in [m for m in args.motions.split(",") if m]:
+        for variant in variants:
+            scenes.append((variant, f"{motion}/{variant}", (motion, variant)))
+    if args.held_out:
+        from handtrack.synth.variety import randomize_scene
+        for i in range(args.held_out):
+            sd = args.held_out_seed + i
+            sc = randomize_scene(sd, seconds=args.seconds)
+            scenes.append(("held_out", f"held{sd}/{sc.motion[:6]}", sc))
     base = TrackerConfig(keep_history=True)
     trackers = {
         "joint": lambda c: run_tracker(c, base),
@@ -185,35 +216,46 @@ def main() -> None:
         "nn": lambda c: run_tracker(c, TrackerConfig(association=AssociationConfig(method="nn"))),
         "2d": lambda c: run_tracker(c, TrackerConfig(filter=HandFilterConfig(use_depth=False))),
         "smooth": lambda c: run_tracker(c, base, smooth=True),
+        "nocarry": lambda c: run_tracker(c, TrackerConfig(occlusion_carry=False)),
         "ik": run_ik,
     }
-    cols = ("mean", "worst", "unobs", "hold", "wrist_mm", "euler", "rom", "prec", "rec", "tracked")
+    cols = ("mean", "worst", "unobs", "hold", "hold_est", "wrist_mm", "euler", "rom", "prec", "rec", "tracked")
     rows = []
-    for motion in args.motions.split(","):
-        for variant in variants:
-            t0 = time.perf_counter()
-            clip = render(motion, variant, args.seconds, args.seed)
-            print(f"# {clip.name}: {len(clip.frames)} frames rendered in {time.perf_counter() - t0:.1f} s, "
-                  f"{np.mean([len(d) for d in clip.dets]):.1f} blobs/frame, "
-                  f"{clip.truth.visible.sum(1).mean():.1f} markers visible/frame", file=sys.stderr)
-            for name, fn in trackers.items():
-                m = metrics(clip, *fn(clip))
-                rows.append((clip.name, name, m))
-    head = f"{'clip':<16} {'tracker':<7} " + " ".join(f"{c:>8}" for c in cols)
+    for block, name, what in scenes:
+        t0 = time.perf_counter()
+        try:
+            clip = (render(*what, args.seconds, args.seed) if isinstance(what, tuple)
+                    else render_scene(name, what))
+        except CalibrationError as exc:   # e.g. a depth hole at a marker of frame 0: not a tracker result
+            print(f"# {name}: skipped, calibration failed: {exc}", file=sys.stderr)
+            continue
+        print(f"# {clip.name}: {len(clip.frames)} frames rendered in {time.perf_counter() - t0:.1f} s, "
+              f"{np.mean([len(d) for d in clip.dets]):.1f} blobs/frame, "
+              f"{clip.truth.visible.sum(1).mean():.1f} markers visible/frame", file=sys.stderr)
+        for tname, fn in trackers.items():
+            m = metrics(clip, *fn(clip))
+            rows.append((block, clip.name, tname, m))
     print("Joint RMSE (deg) on observable joint-frames: mean / worst joint; unobs = mean RMSE where the")
-    print("joint is not observable, hold = holding the last observable true value there; wrist_mm = WRIST")
+    print("joint is not observable, hold = holding the last observable TRUE value there (oracle), hold_est =")
+    print("holding the tracker's own last observable estimate there; wrist_mm = WRIST")
     print("position RMSE, euler = wrist Euler RMSE (deg), both over frames with >= 3 palm markers visible; rom = ROM error over observable frames (deg);")
-    print("prec/rec = association precision/recall; tracked = share of frames with status ok.")
+    print("prec/rec = association precision/recall; tracked = share of frames with status ok;")
+    print("nocarry = the default without the occlusion carry-over (hidden joints only follow the noise coupling).")
+
+    def line(label: str, tracker: str, vals: dict) -> str:
+        return f"{label:<18} {tracker:<7} " + " ".join(
+            f"{vals[c]:8.3f}" if c in ("prec", "rec", "tracked") else f"{vals[c]:8.2f}" for c in cols)
+
+    head = f"{'clip':<18} {'tracker':<7} " + " ".join(f"{c:>8}" for c in cols)
     print(head)
     print("-" * len(head))
-    for name, tracker, m in rows:
-        print(f"{name:<16} {tracker:<7} " + " ".join(f"{m[c]:8.3f}" if c in ("prec", "rec", "tracked")
-                                                    else f"{m[c]:8.2f}" for c in cols))
-    for tracker in trackers:
-        ms = [m for _, t, m in rows if t == tracker]
-        print(f"{'ALL':<16} {tracker:<7} " + " ".join(
-            f"{np.nanmean([m[c] for m in ms]):8.3f}" if c in ("prec", "rec", "tracked")
-            else f"{np.nanmean([m[c] for m in ms]):8.2f}" for c in cols))
+    for _, name, tracker, m in rows:
+        print(line(name, tracker, m))
+    print("-" * len(head))
+    for block in dict.fromkeys(b for b, _, _, _ in rows):
+        for tracker in trackers:
+            ms = [m for b, _, t, m in rows if t == tracker and b == block]
+            print(line(f"MEAN {block}", tracker, {c: np.nanmean([m[c] for m in ms]) for c in cols}))
 
 
 if __name__ == "__main__":

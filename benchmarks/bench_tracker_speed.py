@@ -123,6 +123,11 @@ def main() -> None:
     rows.append(("tracker (association + UKF)", fps_tracker))
     fps_det, _ = time_tracker(cal, dets, frames, args.repeat, with_detector=True)
     rows.append(("detector + tracker", fps_det))
+    t0 = time.perf_counter()
+    for f in frames:
+        detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
+    rows.append((f"detector alone ({np.mean([len(d) for d in dets]):.0f} blobs/frame)",
+                 n / (time.perf_counter() - t0)))
     fps_fp = time_filterpy(cal, labels, frames, max(1, args.repeat // 3))
     rows.append(("filterpy UKF, same model", fps_fp))
 
@@ -152,13 +157,33 @@ def main() -> None:
         t0 = time.perf_counter()
         subprocess.run([str(exe), "track", "--replay", str(oni), "--calibration", str(calp), "-o", str(out),
                         "--quiet"], check=True, capture_output=True)
-        fps_e2e = n_oni / (time.perf_counter() - t0)
+        t_e2e = time.perf_counter() - t0
+        fps_e2e = n_oni / t_e2e
         rows.append((f"track --replay end to end ({n_oni} frames)", fps_e2e))
+        t0 = time.perf_counter()
+        subprocess.run([str(exe), "track", "--replay", str(oni), "--calibration", str(calp), "-o", str(out),
+                        "--quiet", "--force", "--frames", "1"], check=True, capture_output=True)
+        t_start = time.perf_counter() - t0
+        rows.append(("  of which start-up (track --frames 1), s", t_start))
+        rows.append(("track --replay without start-up", (n_oni - 1) / max(t_e2e - t_start, 1e-9)))
+        from handtrack.calibration import load_calibration
+        from drivers.oni.reader import OniFileReader as _R
+        with _R(oni) as rd:
+            decoded = [f for _, f in zip(range(60), rd)]
+        cal2 = load_calibration(calp)
+        nb = np.mean([len(detect_markers(f.rgb, color_model=cal2.color_model, min_area_px=cal2.min_area_px,
+                                         max_area_px=cal2.max_area_px)) for f in decoded])
+        rows.append((f"  blobs/frame on the decoded .oni (JPEG): {nb:.0f}", float("nan")))
 
     print(f"Synthetic clip: {args.motion}, {n} frames 640x480, 4 clutter blobs; one core (BLAS threads = 1)")
-    print(f"{'what':<44} {'frames/s':>10} {'x real time':>12}")
+    print(f"{'what':<48} {'frames/s':>10} {'ms/frame':>9} {'x real time':>12}")
     for name, fps in rows:
-        print(f"{name:<44} {fps:10.1f} {fps / 30.0:12.2f}")
+        if name.endswith(", s"):
+            print(f"{name:<48} {fps:10.2f}")
+        elif fps != fps:   # NaN: an information row
+            print(name)
+        else:
+            print(f"{name:<48} {fps:10.1f} {1e3 / fps:9.2f} {fps / 30.0:12.2f}")
     print(f"{'ratio tracker / filterpy':<44} {fps_tracker / fps_fp:10.1f}")
 
 

@@ -162,21 +162,27 @@ def _depth_log_ratio(depth_mm: np.ndarray | None, prediction: MarkerPrediction, 
 
 def label_log_weights(measurements_px: np.ndarray, prediction: MarkerPrediction, *, image_area_px2: float,
                       p_clutter: float, measurement_depth_mm: np.ndarray | None = None,
-                      depth_range_mm: float = 3500.0,
-                      depth_outlier_prob: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+                      depth_range_mm: float = 3500.0, depth_outlier_prob: float = 0.1,
+                      marker_weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(M, 22) unnormalised log posteriors (column 0 clutter) and (M, 21) Mahalanobis².
 
     Marker priors: (1 − p_clutter) shared equally by the in-view markers; markers
     predicted out of view get −inf. With ``measurement_depth_mm`` (M,) (NaN = no
     reading) and predicted depths in ``prediction``, the depth likelihood ratio
-    of :func:`_depth_log_ratio` multiplies the marker terms.
+    of :func:`_depth_log_ratio` multiplies the marker terms. ``marker_weights`` (21,) ≥ 0 share the
+    marker mass unequally instead (∝ weight among the in-view markers; e.g. detection probabilities).
     """
     M = len(measurements_px)
     loglik, m2 = log_likelihoods(measurements_px, prediction)
     loglik = loglik + _depth_log_ratio(measurement_depth_mm, prediction, depth_range_mm, depth_outlier_prob)
-    n_in = max(int(np.count_nonzero(prediction.in_view)), 1)
     with np.errstate(divide="ignore"):
-        log_prior_marker = np.where(prediction.in_view, np.log((1.0 - p_clutter) / n_in), -np.inf)
+        if marker_weights is None:
+            n_in = max(int(np.count_nonzero(prediction.in_view)), 1)
+            log_prior_marker = np.where(prediction.in_view, np.log((1.0 - p_clutter) / n_in), -np.inf)
+        else:
+            w = np.where(prediction.in_view, np.asarray(marker_weights, dtype=float), 0.0)
+            log_prior_marker = np.where(w > 0, np.log((1.0 - p_clutter) * w / max(float(w.sum()), 1e-300)),
+                                        -np.inf)
     logw = np.empty((M, N_MARKERS + 1))
     logw[:, 0] = np.log(p_clutter) - np.log(image_area_px2)
     logw[:, 1:] = np.where(np.isfinite(loglik), loglik + log_prior_marker[None, :], -np.inf)
@@ -200,16 +206,20 @@ def _labels_to_markers(labels: np.ndarray) -> np.ndarray:
 
 def associate(measurements_px: np.ndarray, prediction: MarkerPrediction, *, image_area_px2: float,
               config: AssociationConfig = AssociationConfig(),
-              gate_chi2: float | None = None, measurement_depth_mm: np.ndarray | None = None) -> Association:
+              gate_chi2: float | np.ndarray | None = None,
+              measurement_depth_mm: np.ndarray | None = None,
+              marker_weights: np.ndarray | None = None) -> Association:
     """Label the (M, 2) blob centroids of one frame (see the module docstring for the rules).
 
-    ``gate_chi2`` overrides ``config.gate_chi2`` (the tracker widens it while re-acquiring).
+    ``gate_chi2`` overrides ``config.gate_chi2``: a scalar or one gate per marker (21,) (the
+    tracker widens it while re-acquiring, and for markers that were not seen in the last frame).
     ``measurement_depth_mm`` (M,) depth at each blob (NaN = none) makes the likelihoods
     depth-aware when ``prediction`` carries predicted depths (joint and MAP rules).
+    ``marker_weights`` (21,) relative prior weights of the markers (:func:`label_log_weights`).
     """
     Y = np.asarray(measurements_px, dtype=float).reshape(-1, 2)
     M = len(Y)
-    gate = config.gate_chi2 if gate_chi2 is None else float(gate_chi2)
+    gate = config.gate_chi2 if gate_chi2 is None else np.asarray(gate_chi2, dtype=float)
     if M == 0:
         return Association(np.zeros(0, np.int64), np.full(N_MARKERS, -1, np.int64),
                            np.zeros((0, N_MARKERS + 1)), np.zeros((0, N_MARKERS)))
@@ -218,7 +228,7 @@ def associate(measurements_px: np.ndarray, prediction: MarkerPrediction, *, imag
     logw, m2 = label_log_weights(Y, prediction, image_area_px2=image_area_px2, p_clutter=config.p_clutter,
                                  measurement_depth_mm=measurement_depth_mm,
                                  depth_range_mm=config.depth_range_mm,
-                                 depth_outlier_prob=config.depth_outlier_prob)
+                                 depth_outlier_prob=config.depth_outlier_prob, marker_weights=marker_weights)
     post = _normalise(logw)
     if config.method == "map":
         labels = np.argmax(logw, axis=1).astype(np.int64)
@@ -234,7 +244,7 @@ def associate(measurements_px: np.ndarray, prediction: MarkerPrediction, *, imag
     else:
         cost = np.full((M, N_MARKERS + M), np.inf)
         marker_cost = -logw[:, 1:]
-        marker_cost[~(m2 <= gate)] = np.inf
+        marker_cost[~(m2 <= gate)] = np.inf           # gate: scalar or (21,) per marker
         cost[:, :N_MARKERS] = marker_cost
         cost[np.arange(M), N_MARKERS + np.arange(M)] = -logw[:, 0]
         rows, cols = linear_sum_assignment(cost)

@@ -55,13 +55,27 @@ from typing import Literal
 import numpy as np
 
 from handtrack.association import MarkerPrediction, predict_markers
-from handtrack.conventions import N_JOINTS, N_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V, STATE_DIM
+from handtrack.conventions import CHAIN_JOINTS, CHAIN_MARKERS, N_JOINTS, N_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V, STATE_DIM
 from handtrack.geometry import HandGeometry, RigidTransform
 from handtrack.kinematics import ABDUCTION_JOINTS, joint_limits_deg, markers_in_camera, project
 from handtrack.rotations import euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp, wrap_angle
 from handtrack.ukf import AugmentedUKF, MerweScaledSigmaPoints
 
 Augment = Literal["rotation", "all"]
+
+
+def _marker_depends() -> np.ndarray:
+    """(17, 21) bool: marker i moves with joint j (the markers after the joint on its chain, conventions §3)."""
+    out = np.zeros((N_JOINTS, N_MARKERS), dtype=bool)
+    for name, joints in CHAIN_JOINTS.items():
+        m = CHAIN_MARKERS[name]
+        first = (1, 1, 2, 2, 3) if len(joints) == 5 else (1, 1, 2)   # thumb: TM·TM·MCP·MCP·IP; long: MCP·MCP·PIP
+        for j, k in zip(joints, first):
+            out[j, list(m[k:])] = True
+    return out
+
+
+MARKER_DEPENDS = _marker_depends()
 _EULER_IDX = np.arange(6, 9)
 _WRAP_IDX = np.array([6, 8])    # aa, ps
 _FE_IDX = 7
@@ -398,5 +412,11 @@ class HandFilter:
             good = np.all(np.isfinite(sigmas_h), axis=0)
             sigmas_h, zz = sigmas_h[:, good], zz[good]
             r = [np.concatenate(r)[good]]
-        self.ukf.update(zz, sigmas_h, R=np.diag(np.concatenate(r)))
+        # joints none of the measured markers depends on: their cross-covariance from the unclamped
+        # points (clamped ones would give a hidden joint next to its limit a spurious one-sided
+        # correlation with the visible markers; the random walk it drives, reflected at the limit,
+        # drifts away from it — a hidden resting finger would slowly "flex")
+        rows = np.zeros(STATE_DIM, dtype=bool)
+        rows[SLICE_THETA] = ~np.any(MARKER_DEPENDS[:, idx], axis=1)
+        self.ukf.update(zz, sigmas_h, R=np.diag(np.concatenate(r)), unconstrained_rows=rows)
         return UpdateInfo(m, n_depth, self.ukf.nis, int(zz.size))

@@ -59,8 +59,8 @@ from typing import Any
 import numpy as np
 
 from handtrack.association import AssociationConfig, associate
-from handtrack.conventions import CHAIN_JOINTS, CHAIN_MARKERS, N_JOINTS, N_MARKERS, PALM_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
-from handtrack.hand_filter import HandFilter, HandFilterConfig, sample_depth, state_residual
+from handtrack.conventions import CHAIN_JOINTS, CHAIN_MARKERS, CHAIN_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
+from handtrack.hand_filter import MARKER_DEPENDS, HandFilter, HandFilterConfig, sample_depth, state_residual
 from handtrack.kinematics import dip_from_pip, markers_in_w0
 from handtrack.rotations import matrix_to_euler_zyx
 from handtrack.smoother import rts_smooth
@@ -108,6 +108,18 @@ class TrackerConfig:
     carry_tau_s: float = 0.25
     carry_deadzone_deg_s: float = 15.0
     carry_fit_frames: int = 6
+    adaptive_clutter: bool = True
+    clutter_rate_init: float = 4.0
+    clutter_rate_min: float = 0.5
+    clutter_rate_frames: float = 30.0
+    detection_prob: float = 0.9
+    detection_prob_hidden: float = 0.3
+    hand_reinit_min_inliers: int = 5
+    link_check: bool = True
+    link_tol_mm: float = 12.0
+    link_tol_rel: float = 0.3
+    hand_reinit_tol_mm: float = 10.0
+    hand_reinit_max_blobs: int = 30
 
 
 @dataclass(frozen=True)
@@ -151,20 +163,7 @@ class _StepHistory:
     P_post: list[np.ndarray] = field(default_factory=list)
     segment_start: list[bool] = field(default_factory=list)
 
-def _distal_markers() -> np.ndarray:
-    """(17, 21) bool: the markers whose position depends on each joint beyond its own link's start
-    (the marker at the distal end of the link the joint moves and every marker after it on the chain)."""
-    out = np.zeros((N_JOINTS, N_MARKERS), dtype=bool)
-    for name, joints in CHAIN_JOINTS.items():
-        m = CHAIN_MARKERS[name]
-        # thumb: tm_abd, tm_flex -> MCP; mcp_abd, mcp_flex -> IP; ip -> TIP. Long: abd, mcp -> PIP; pip -> DIP
-        first = (1, 1, 2, 2, 3) if len(joints) == 5 else (1, 1, 2)
-        for j, k in zip(joints, first):
-            out[j, list(m[k:])] = True
-    return out
-
-
-JOINT_SEEN_BY = _distal_markers()
+JOINT_SEEN_BY = MARKER_DEPENDS   # (17, 21): a joint is seen when a marker it moves is associated
 
 
 def _velocity_acceleration(hist) -> tuple[np.ndarray, np.ndarray]:
@@ -193,7 +192,19 @@ def _velocity_acceleration(hist) -> tuple[np.ndarray, np.ndarray]:
     return v, a
 
 
-_PALM_TRIPLES = np.array([(a, b, c) for a in range(6) for b in range(a + 1, 6) for c in range(b + 1, 6)])
+def _model_triples(model_mm: np.ndarray, *, min_side_mm: float = 15.0) -> np.ndarray:
+    """Index triples (T, 3) of the model points to match against blob triples: all 20 for the 6 palm
+    points; for the whole hand (21 markers) those with at least two palm markers (rigid) and every
+    side ≥ ``min_side_mm`` (≈ 240: a hand entering the view shows a few MCPs with its fingers)."""
+    n = len(model_mm)
+    i, j, k = np.array([(a, b, c) for a in range(n) for b in range(a + 1, n) for c in range(b + 1, n)]).T
+    if n <= 6:
+        return np.stack([i, j, k], axis=1)
+    palm = np.isin(np.arange(n), PALM_MARKERS)
+    d = np.linalg.norm(model_mm[:, None] - model_mm[None], axis=2)
+    ok = (d[i, j] >= min_side_mm) & (d[j, k] >= min_side_mm) & (d[i, k] >= min_side_mm)
+    ok &= palm[i].astype(int) + palm[j] + palm[k] >= 2
+    return np.stack([i[ok], j[ok], k[ok]], axis=1)
 
 
 def _kabsch_batch(model: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -233,7 +244,7 @@ def fit_palm_pose(blobs_cam_mm: np.ndarray, palm_w0_mm: np.ndarray, *, tol_mm: f
     D = np.linalg.norm(P[:, None] - P[None], axis=2)
     d = np.linalg.norm(palm_w0_mm[:, None] - palm_w0_mm[None], axis=2)
     cand_t, cand_b = [], []
-    for a, b, c in _PALM_TRIPLES:  # 20 palm triples, each an (M, M, M) consistency test
+    for a, b, c in _model_triples(palm_w0_mm):  # 20 palm triples, each an (M, M, M) consistency test
         ok_ab = np.abs(D - d[a, b]) < tol_mm
         ok_bc = np.abs(D - d[b, c]) < tol_mm
         ok_ac = np.abs(D - d[a, c]) < tol_mm
@@ -247,8 +258,8 @@ def fit_palm_pose(blobs_cam_mm: np.ndarray, palm_w0_mm: np.ndarray, *, tol_mm: f
     tri = np.concatenate(cand_t)[:5000]
     blob = np.concatenate(cand_b)[:5000]
     R, t = _kabsch_batch(palm_w0_mm[tri], P[blob])
-    pred = np.einsum("bij,nj->bni", R, palm_w0_mm) + t[:, None, :]        # (B, 6, 3)
-    dist = np.linalg.norm(pred[:, :, None, :] - P[None, None], axis=3).min(axis=2)  # (B, 6)
+    pred = np.einsum("bij,nj->bni", R, palm_w0_mm) + t[:, None, :]        # (B, n, 3)
+    dist = np.linalg.norm(pred[:, :, None, :] - P[None, None], axis=3).min(axis=2)  # (B, n)
     inl = dist < tol_mm
     n_in = inl.sum(axis=1)
     facing = np.einsum("bi,bi->b", R[:, :, 2], -t) > 0
@@ -295,6 +306,13 @@ class Tracker:
         self._seen_prev = np.zeros(N_JOINTS, dtype=bool)
         self._theta_hist: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=max(config.carry_fit_frames, 2))
         self._carry_decel = np.zeros(N_JOINTS)
+        self._clutter_rate = config.clutter_rate_init
+        self._assoc_prev = np.ones(N_MARKERS, dtype=bool)
+        L = geometry.link_lengths_mm
+        chains = [CHAIN_MARKERS[c] for c in CHAIN_NAMES]     # the row order of link_lengths_mm
+        self._link_pairs = (np.array([c[k] for c in chains for k in range(3)]),
+                            np.array([c[k + 1] for c in chains for k in range(3)]),
+                            np.array([L[i, k] for i in range(len(chains)) for k in range(3)]))
 
     @classmethod
     def from_calibration(cls, calibration: Any, config: TrackerConfig = TrackerConfig()) -> "Tracker":
@@ -330,8 +348,9 @@ class Tracker:
         status = STATUS_OK
         labels = np.zeros(len(Y), dtype=np.int64)
         observed = np.full((N_MARKERS, 2), np.nan)
-        n_assoc = n_depth = dof = 0
+        n_assoc = n_depth = dof = n_link_dropped = 0
         nis = 0.0
+        in_view = None
         if ((self._reacquiring or self._few_run >= cfg.reinit_after_frames) and cfg.palm_reinit
                 and cfg.filter.use_depth and depth_mm is not None and self._good_run == 0 and len(Y) >= 4):
             self._palm_reinit(Y, depth_mm)
@@ -339,16 +358,25 @@ class Tracker:
             self.filter.predict(dt, keep_record=self.history is not None)
             pm = self.filter.predict_measurements()
             gate = cfg.reacquire_gate_chi2 if self._reacquiring else None
-            acfg = self._acfg_reacquire if self._reacquiring else cfg.association
+            in_view = pm.markers.in_view
+            acfg, weights = self._association_config(in_view)
             blob_depth = None
             if depth_mm is not None and cfg.filter.use_depth:
                 blob_depth = sample_depth(depth_mm, Y, window_px=cfg.filter.depth_window_px,
                                           edge_mm=cfg.filter.depth_edge_mm)
             assoc = associate(Y, pm.markers, image_area_px2=self.image_area_px2,
-                              config=acfg, gate_chi2=gate, measurement_depth_mm=blob_depth)
+                              config=acfg, gate_chi2=gate, measurement_depth_mm=blob_depth,
+                              marker_weights=weights)
             labels = assoc.labels
             idx = assoc.associated_markers
             meas_idx = assoc.marker_to_measurement[idx]
+            if cfg.link_check and blob_depth is not None and len(idx):
+                keep = self._link_consistent(Y, blob_depth, idx, meas_idx, assoc.mahalanobis2)
+                if not np.all(keep):
+                    labels = labels.copy()
+                    labels[meas_idx[~keep]] = 0
+                    n_link_dropped = int(np.count_nonzero(~keep))
+                    idx, meas_idx = idx[keep], meas_idx[keep]
             uv = Y[meas_idx]
             depth = None if blob_depth is None else blob_depth[meas_idx]
             n_assoc = len(idx)
@@ -369,7 +397,7 @@ class Tracker:
                             self.filter.ukf.x, self.filter.ukf.P = x_prior, P_prior
                     if ok_palm:
                         labels, n_assoc, n_depth, nis, dof = self._refine_fingers(
-                            Y, blob_depth, acfg, gate, idx[palm], info)
+                            Y, blob_depth, acfg, gate, idx[palm], info, weights)
                         for j in np.flatnonzero(labels > 0):
                             observed[labels[j] - 1] = Y[j]
                     else:
@@ -397,7 +425,12 @@ class Tracker:
                 self._segment_start = True
             self._record()
         self._time_s += dt
-        self._update_carry(dt, np.all(np.isfinite(observed), axis=1))
+        self._assoc_prev = np.all(np.isfinite(observed), axis=1)
+        self._update_carry(dt, self._assoc_prev, in_view)
+        if status == STATUS_OK and not self._reacquiring:
+            # blobs dropped by the chain check are doubtful, not evidence of clutter
+            n_cl = len(Y) - n_assoc - n_link_dropped
+            self._clutter_rate += (n_cl - self._clutter_rate) / cfg.clutter_rate_frames
         status = self._check_divergence(status, n_assoc, nis, dof)
         if status in (STATUS_OK, STATUS_REACQUIRING) and n_assoc >= cfg.min_associated:
             self._last_good = (self.filter.x.copy(), self.filter.P.copy())
@@ -405,17 +438,67 @@ class Tracker:
         return self._estimate(frame_index, timestamp_us, status, observed, labels, n_assoc, len(Y) - n_assoc,
                               n_depth, nis, dof)
 
+    def _link_consistent(self, Y: np.ndarray, blob_depth: np.ndarray, idx: np.ndarray, meas_idx: np.ndarray,
+                         m2: np.ndarray) -> np.ndarray:
+        """Chain check in 3D: two consecutive markers of a chain that both have a depth reading must
+        be a link length apart (|d − L| ≤ max(``link_tol_mm``, ``link_tol_rel`` L)). A pair that is
+        not — a label shifted by one along a finger, a blob on the table taken for a marker — loses
+        the member that fits its prediction worse (larger Mahalanobis²). Returns keep (m,) bool."""
+        cfg = self.config
+        intr = self.intrinsics
+        pos = np.full((N_MARKERS, 3), np.nan)
+        z = blob_depth[meas_idx]
+        uv = Y[meas_idx]
+        pos[idx] = np.stack([(uv[:, 0] - intr.cx) * z / intr.fx, (uv[:, 1] - intr.cy) * z / intr.fy, z], axis=1)
+        a, b, L = self._link_pairs
+        d = np.linalg.norm(pos[a] - pos[b], axis=1)
+        with np.errstate(invalid="ignore"):
+            bad = np.abs(d - L) > np.maximum(cfg.link_tol_mm, cfg.link_tol_rel * L)    # NaN → False
+        keep = np.ones(len(idx), dtype=bool)
+        if np.any(bad):
+            pos_of = np.full(N_MARKERS, -1)
+            pos_of[idx] = np.arange(len(idx))
+            ia, ib = pos_of[a[bad]], pos_of[b[bad]]
+            worse_a = m2[meas_idx[ia], a[bad]] >= m2[meas_idx[ib], b[bad]]
+            keep[np.where(worse_a, ia, ib)] = False
+        return keep
+
+    def _association_config(self, in_view: np.ndarray) -> tuple[AssociationConfig, np.ndarray | None]:
+        """The association options of this frame and the markers' prior weights.
+
+        With ``adaptive_clutter`` the priors follow a detection model: blobs are Poisson clutter of
+        rate λ (a running mean over ``clutter_rate_frames`` of the blobs called clutter, at least
+        ``clutter_rate_min``) plus the markers in view, each detected with probability P_D,j —
+        ``detection_prob`` if it was associated in the last frame, ``detection_prob_hidden`` if not
+        (occlusion persists: a marker hidden behind an object or a fist is likely still hidden, and
+        the clutter next to it should not be taken for it). A blob's prior is then clutter
+        λ / (λ + Σ P_D) and marker j P_D,j / (λ + Σ P_D): a clean scene favours markers, a
+        cluttered one asks for a closer match. While re-acquiring p(clutter) is at most
+        ``reacquire_p_clutter`` and all markers weigh the same.
+        """
+        cfg = self.config
+        if not cfg.adaptive_clutter:
+            return (self._acfg_reacquire if self._reacquiring else cfg.association), None
+        pd = np.where(self._assoc_prev | self._reacquiring, cfg.detection_prob, cfg.detection_prob_hidden)
+        pd = np.where(in_view, pd, 0.0)
+        lam = max(self._clutter_rate, cfg.clutter_rate_min)
+        p = lam / (lam + max(float(pd.sum()), 1e-9))
+        if self._reacquiring:
+            p = min(p, cfg.reacquire_p_clutter)
+        return replace(cfg.association, p_clutter=float(np.clip(p, 1e-3, 0.5))), pd
+
     def _refine_fingers(self, Y: np.ndarray, blob_depth: np.ndarray | None, acfg: AssociationConfig,
-                        gate: float | None, palm_idx: np.ndarray, palm_info) -> tuple:
+                        gate: float | None, palm_idx: np.ndarray, palm_info,
+                        weights: np.ndarray | None = None) -> tuple:
         """After a palm-only correction: redraw the sigma points, associate again, and correct
         chain by chain, keeping only the chains whose own NIS is plausible."""
         cfg = self.config
         f = self.filter
         ukf = f.ukf
-        ukf.sigmas_f = f.constrain(ukf.points_x.sigma_points(ukf.x, ukf.P))
+        ukf.redraw_sigma_points()
         pm = f.predict_measurements()
         assoc = associate(Y, pm.markers, image_area_px2=self.image_area_px2, config=acfg, gate_chi2=gate,
-                          measurement_depth_mm=blob_depth)
+                          measurement_depth_mm=blob_depth, marker_weights=weights)
         labels = np.zeros(len(Y), dtype=np.int64)
         for j in palm_idx:
             i = assoc.marker_to_measurement[j]
@@ -427,7 +510,7 @@ class Tracker:
             if len(idx) == 0:
                 continue
             meas = assoc.marker_to_measurement[idx]
-            x0, P0, sig0 = ukf.x.copy(), ukf.P.copy(), ukf.sigmas_f
+            x0, P0, sig0 = ukf.x.copy(), ukf.P.copy(), (ukf.sigmas_f, ukf.sigmas_x)
             info = f.update(pm, idx, Y[meas], None if blob_depth is None else blob_depth[meas])
             if info.dof and info.nis / info.dof > cfg.reject_nis_ratio:
                 ukf.x, ukf.P = x0, P0
@@ -435,12 +518,14 @@ class Tracker:
                 labels[meas] = idx + 1
                 n_depth, nis_sum, dof_sum = n_depth + info.n_depth, nis_sum + info.nis, dof_sum + info.dof
             # the next chain sees the corrected state through freshly drawn sigma points
-            ukf.sigmas_f = sig0 if info.dof and info.nis / info.dof > cfg.reject_nis_ratio else \
-                f.constrain(ukf.points_x.sigma_points(ukf.x, ukf.P))
+            if info.dof and info.nis / info.dof > cfg.reject_nis_ratio:
+                ukf.sigmas_f, ukf.sigmas_x = sig0
+            else:
+                ukf.redraw_sigma_points()
             pm = f.predict_measurements()
         return labels, int(np.count_nonzero(labels)), n_depth, float(nis_sum), int(dof_sum)
 
-    def _update_carry(self, dt: float, associated: np.ndarray) -> None:
+    def _update_carry(self, dt: float, associated: np.ndarray, in_view: np.ndarray | None = None) -> None:
         """Occlusion carry-over: the known input u of the joint process model (``HandFilter.theta_input_rad_s``).
 
         A joint is *seen* when a marker it moves (:data:`JOINT_SEEN_BY`) was associated. When a joint
@@ -449,6 +534,8 @@ class Tracker:
         ``carry_deadzone_deg_s`` (jitter at rest is not motion) — becomes u_j, decaying as
         exp(−t/``carry_tau_s``): a finger that disappears mid-flexion (a fist seen from above) keeps
         flexing for a while instead of freezing; the joint limits bound it. Seen joints have u = 0.
+        Only joints hidden *inside* the image carry on (``in_view`` (21,) predicted markers in view):
+        a hand leaving the view tells nothing about its fingers' motion.
         """
         cfg = self.config
         f = self.filter
@@ -460,6 +547,8 @@ class Tracker:
         # a movement that was already slowing down stops where its deceleration says
         u = np.sign(u) * np.maximum(np.abs(u) - self._carry_decel * dt, 0.0)
         onset = self._seen_prev & ~seen
+        if in_view is not None:
+            onset &= np.any(JOINT_SEEN_BY & in_view[None, :], axis=1)
         if np.any(onset) and len(self._theta_hist) >= 3:
             v, a = _velocity_acceleration(self._theta_hist)
             dz = np.deg2rad(cfg.carry_deadzone_deg_s)
@@ -529,6 +618,13 @@ class Tracker:
 
         fit = fit_palm_pose(P, f.geometry.palm_points_w0(), tol_mm=cfg.palm_tol_mm, fingers_w0_mm=fingers,
                             accept=plausible)
+        if fit is None and cfg.hand_reinit_min_inliers and len(Y) <= cfg.hand_reinit_max_blobs:
+            # a hand coming back into the view shows its fingers before its palm: match the whole
+            # hand (21 markers, the fingers at their last estimate — a wrist movement does not bend
+            # them) as one rigid body, with a looser tolerance and more inliers required (only among
+            # few blobs: ~240 triples × M³ candidates, and with much clutter it would be ambiguous)
+            fit = fit_palm_pose(P, markers_w0, tol_mm=cfg.hand_reinit_tol_mm,
+                                min_inliers=cfg.hand_reinit_min_inliers, accept=plausible)
         if fit is None:
             return False
         R_c, t_c, _ = fit

@@ -182,7 +182,8 @@ class AugmentedUKF:
     Attributes ``x, P, Q, Qa, R`` (R is only a default for :meth:`update`),
     ``x_prior, P_prior, x_post, P_post``, ``sigmas_f`` (2n+1, n) sigma points of
     the prediction with their weights ``Wm, Wc`` (``Wm_a, Wc_a`` those of the
-    augmented set), after an update ``y`` (innovation), ``S``, ``K``, ``nis``.
+    augmented set) and ``sigmas_x`` the same points before the state constraint (used for
+    P_xz; None = use ``sigmas_f``), after an update ``y`` (innovation), ``S``, ``K``, ``nis``.
     """
 
     def __init__(self, dim_x: int, dim_w: int, fx: Callable[..., np.ndarray], *,
@@ -217,6 +218,7 @@ class AugmentedUKF:
         self.x_post = self.x.copy()
         self.P_post = self.P.copy()
         self.sigmas_f = np.zeros((self.points_x.num_sigmas(), self.dim_x))
+        self.sigmas_x: np.ndarray | None = None
         self.y = np.zeros(0)
         self.S = np.zeros((0, 0))
         self._gain_factors: tuple[np.ndarray, np.ndarray] | None = None
@@ -265,19 +267,27 @@ class AugmentedUKF:
             C = (dx.T * self.Wc_a) @ df
             self.last_predict = PredictRecord(self.x.copy(), self.P.copy(), x_prior.copy(),
                                               P_prior.copy(), C)
-        sigmas = self.points_x.sigma_points(x_prior, P_prior)
-        if self.state_constraint is not None:
-            sigmas = self.state_constraint(sigmas)
-        self.sigmas_f = sigmas
         self.x = x_prior
         self.P = P_prior
+        self.redraw_sigma_points()
         self.x_prior = x_prior.copy()
         self.P_prior = P_prior.copy()
+
+    def redraw_sigma_points(self) -> None:
+        """Draw :attr:`sigmas_x` from the current (x, P) and :attr:`sigmas_f` = the constrained copy.
+
+        The measurement function sees the constrained points (a model evaluated inside its
+        limits); :meth:`update` may take the cross-covariance of selected state components with
+        the unconstrained ones (``unconstrained_rows``).
+        """
+        sigmas = self.points_x.sigma_points(self.x, self.P)
+        self.sigmas_x = sigmas
+        self.sigmas_f = sigmas if self.state_constraint is None else self.state_constraint(sigmas)
 
     # -- update -------------------------------------------------------------------
     def update(self, z: np.ndarray, sigmas_h: np.ndarray | None = None, *,
                R: np.ndarray | None = None, hx: Callable[..., np.ndarray] | None = None,
-               **hx_args) -> None:
+               unconstrained_rows: np.ndarray | None = None, **hx_args) -> None:
         """Correct with measurement ``z`` (m,).
 
         ``sigmas_h`` (K, m) are the predicted sigma points pushed through the
@@ -285,6 +295,10 @@ class AugmentedUKF:
         additive noise. With ẑ = Σ Wm Z_k, S = Σ Wc dZ dZᵀ + R,
         P_xz = Σ Wc dX dZᵀ, K = P_xz S⁻¹: x = x⁻ + K (z − ẑ), P = P⁻ − K S Kᵀ.
         ``nis`` = (z − ẑ)ᵀ S⁻¹ (z − ẑ). An empty ``z`` leaves the prediction.
+        P_xz is taken with the constrained points ``sigmas_f`` (the model's actual response
+        at its limits), except for the state components in the boolean mask
+        ``unconstrained_rows`` (n,), which use ``sigmas_x``: for a state the measurement does
+        not depend on, clamped points would create a spurious, one-sided correlation.
         """
         z = np.asarray(z, dtype=float).reshape(-1)
         R = self.R if R is None else R
@@ -305,6 +319,9 @@ class AugmentedUKF:
         zp = self.Wm @ sigmas_h
         dz = self.residual_z(sigmas_h, zp)
         dx = self.residual_x(self.sigmas_f, self.x)
+        if unconstrained_rows is not None and self.sigmas_x is not None:
+            rows = np.asarray(unconstrained_rows, dtype=bool)
+            dx[:, rows] = self.residual_x(self.sigmas_x, self.x)[:, rows]
         S = (dz.T * self.Wc) @ dz
         if R is not None:
             S = S + R

@@ -152,3 +152,25 @@ def test_joint_is_a_valid_assignment_with_best_total_posterior(seed, n_markers, 
     logw, _ = label_log_weights(meas, pred, image_area_px2=AREA, p_clutter=cfg_j.p_clutter)
     rows = np.arange(len(meas))
     assert logw[rows, j.labels].sum() >= logw[rows, m.labels].sum() - 1e-9
+
+
+def test_marker_weights_make_a_long_hidden_marker_less_eager_for_clutter():
+    """A marker with a wide prediction (hidden for a while) and a blob 1.5 σ away: with equal
+    weights the blob is taken for it; when the marker's detection prior is low (it was not seen in
+    the last frame) the blob is clutter — a clear match still wins."""
+    pred = _grid_prediction(sigma_px=2.0)
+    S = pred.S_px2.copy()
+    S[3] = np.eye(2) * 30.0 ** 2
+    pred = MarkerPrediction(pred.y_px, S, pred.in_view)
+    seen = np.delete(np.arange(21), 3)
+    meas = np.vstack([pred.y_px[seen], pred.y_px[3] + [45.0, 0.0]])
+    cfg = AssociationConfig(p_clutter=0.05)
+    equal = associate(meas, pred, image_area_px2=AREA, config=cfg)
+    assert equal.labels[-1] == 4
+    w = np.full(21, 0.9)
+    w[3] = 0.05
+    low = associate(meas, pred, image_area_px2=AREA, config=cfg, marker_weights=w)
+    assert low.labels[-1] == 0
+    np.testing.assert_array_equal(low.labels[:-1], seen + 1)
+    close = np.vstack([pred.y_px[seen], pred.y_px[3] + [3.0, 0.0]])
+    assert associate(close, pred, image_area_px2=AREA, config=cfg, marker_weights=w).labels[-1] == 4

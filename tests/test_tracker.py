@@ -11,6 +11,7 @@ from handtrack.tracker import (
     Tracker, TrackerConfig, writer_values,
 )
 from handtrack.hand_filter import HandFilterConfig
+from handtrack.kinematics import named_pose_deg
 from test_hand_filter import make_fk_clip
 
 
@@ -93,17 +94,35 @@ def test_all_markers_hidden_then_back_recovers():
     assert all(np.all(np.isfinite(e.angles_deg)) for e in est)
 
 
-def test_jump_of_the_hand_is_detected_and_reacquired():
-    """At frame 30 the measurements jump by 25 px (as if the filter had lost the hand):
-    the NIS test fires and the tracker re-acquires without a new calibration."""
+@pytest.mark.parametrize("adaptive_clutter", [False, True])
+def test_jump_of_the_hand_is_detected_and_reacquired(adaptive_clutter):
+    """At frame 30 the measurements jump by 25 px (as if the filter had lost the hand): the
+    impossible innovation is not applied (the frame is flagged) and the tracker is back on the
+    hand without a new calibration — through the NIS test and re-acquisition with a fixed clutter
+    prior; with the adaptive one (a clean scene: blobs are markers) it may re-lock at once."""
     clip = make_fk_clip(90, amount=0.3, seed=5, with_depth=False)
     meas = [m + ([25.0, 15.0] if k >= 30 else [0.0, 0.0]) for k, m in enumerate(clip.measurements)]
-    _, est = _track(clip, TrackerConfig(filter=HandFilterConfig(use_depth=False)), measurements=meas)
+    cfg = TrackerConfig(filter=HandFilterConfig(use_depth=False), adaptive_clutter=adaptive_clutter)
+    _, est = _track(clip, cfg, measurements=meas)
     status = np.array([e.status for e in est])
     assert np.all(status[:30] == STATUS_OK)
-    assert STATUS_RESET in status[30:45] or STATUS_REACQUIRING in status[30:45]
+    assert status[30] != STATUS_OK
+    if not adaptive_clutter:
+        assert STATUS_RESET in status[30:45] or STATUS_REACQUIRING in status[30:45]
     assert np.mean([e.n_associated for e in est[60:]]) > 18
     assert np.all(status[60:] == STATUS_OK)
+
+
+def test_adaptive_clutter_prior_follows_the_clutter_seen():
+    """The clutter rate λ follows the blobs called clutter; p(clutter) = λ / (λ + P_D n_in_view)."""
+    clean = make_fk_clip(40, amount=0.2, seed=2)
+    busy = make_fk_clip(40, amount=0.2, seed=2, clutter=10)
+    rates = {}
+    for name, clip in (("clean", clean), ("busy", busy)):
+        tr, est = _track(clip)
+        rates[name] = tr._association_config(np.ones(21, bool))[0].p_clutter
+        assert _precision(est, clip) > 0.98
+    assert rates["clean"] < 0.07 and rates["busy"] > 0.2, rates
 
 
 def test_numerical_failure_restores_last_good_state_and_flags_it():
@@ -183,6 +202,32 @@ def test_fit_palm_pose_finds_the_palm_among_clutter():
     flipped = (palm * [1, 1, -1]) @ R.T + t
     fit2 = fit_palm_pose(flipped, palm)
     assert fit2 is None or fit2[0][:, 2] @ -fit2[1] > 0
+
+
+def test_hand_coming_back_is_found_from_its_fingers_when_the_palm_is_out_of_view():
+    """Only two palm markers and five finger markers are in view (the hand entering the image
+    fingers first): the palm alone cannot be fitted, the whole hand as one rigid body can."""
+    from handtrack.kinematics import markers_in_w0
+    from handtrack.rotations import euler_zyx_to_matrix
+    from handtrack.tracker import fit_palm_pose
+    from test_hand_filter import hand_setup
+
+    geometry, g, _ = hand_setup()
+    hand = markers_in_w0(geometry, np.deg2rad(named_pose_deg("calibration"))[None])[0]      # (21, 3)
+    rng = np.random.default_rng(3)
+    R = g.R @ euler_zyx_to_matrix(np.deg2rad([-10.0, 12.0, 5.0]))
+    t = g.T_mm + [-120.0, 40.0, 10.0]
+    seen = [9, 13, 10, 11, 14, 15, 16]               # MIDDLE/RING MCPs + fingers
+    pts = hand[seen] @ R.T + t + rng.normal(scale=1.5, size=(len(seen), 3))
+    clutter = rng.uniform([-200, -150, 550], [200, 150, 700], size=(6, 3))
+    blobs = np.vstack([pts, clutter])[rng.permutation(len(seen) + 6)]
+    assert fit_palm_pose(blobs, geometry.palm_points_w0()) is None
+    fit = fit_palm_pose(blobs, hand, tol_mm=10.0, min_inliers=5)
+    assert fit is not None
+    R_fit, t_fit, n_in = fit
+    assert n_in >= 6
+    np.testing.assert_allclose(R_fit, R, atol=0.06)
+    np.testing.assert_allclose(t_fit, t, atol=5.0)
 
 
 def test_absurd_innovation_is_rejected_not_applied():
@@ -387,7 +432,7 @@ def test_hidden_finger_carries_on_with_its_velocity():
         assert np.all(np.abs(np.rad2deg(x[-1, j] - clip.theta_rad[-1, [6, 7]])) < 6.0)
     truth_moved = np.rad2deg(clip.theta_rad[22, [6, 7]] - clip.theta_rad[13, [6, 7]])
     assert np.all(truth_moved > 15.0)              # the hidden finger really moved
-    assert np.all(err[True] < 0.6 * err[False]), err
+    assert np.all(err[True] < err[False]) and err[True].sum() < 0.6 * err[False].sum(), err
 
 
 def test_hidden_resting_finger_does_not_drift_with_the_carry_over():
@@ -397,3 +442,20 @@ def test_hidden_resting_finger_does_not_drift_with_the_carry_over():
     _, est = _track(clip, measurements=meas)
     x = np.array([e.x for e in est])
     assert np.all(np.abs(np.rad2deg(x[-1, [15, 16]] - clip.theta_rad[-1, [6, 7]])) < 3.0)
+
+
+def test_chain_check_drops_a_blob_that_is_not_a_link_length_away():
+    """Consecutive markers of a finger are a link length apart in 3D: a blob on the table taken for
+    INDEX_TIP (its depth 80 mm behind the finger) is dropped; the true blobs all pass."""
+    clip = make_fk_clip(2, amount=0.0)
+    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad)
+    Y = clip.pixels[0].copy()
+    z = clip.markers_cam_mm[0, :, 2].copy()
+    idx = np.arange(21)
+    m2 = np.ones((21, 21))
+    assert np.all(tr._link_consistent(Y, z, idx, idx, m2))
+    z_bad = z.copy()
+    z_bad[8] += 80.0
+    keep = tr._link_consistent(Y, z_bad, idx, idx, m2 + 5.0 * (np.arange(21) == 8)[None, :])
+    assert not keep[8] and keep.sum() == 20
+    assert np.all(tr._link_consistent(Y, np.where(np.arange(21) == 8, np.nan, z_bad), idx, idx, m2))

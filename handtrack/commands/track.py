@@ -59,6 +59,72 @@ def _auto_calibrate(frame, intrinsics, *, source: str):
     return calibrate_from_pixels(frame, np.asarray(pixels), intrinsics, handedness=handedness, source=source)
 
 
+class _Prefetch:
+    """Read frames in a background thread and detect their blobs in a small thread pool, ahead of
+    the tracker, in order.
+
+    Decoding (JPEG/PNG, zlib) and blob detection are numpy/OpenCV work that mostly releases the
+    GIL, so they overlap with the filter and with each other on a multi-core machine. The queue
+    is bounded (``depth`` frames): memory stays flat and a live sensor's frames are not hoarded.
+    Iterating yields ``(frame, detection)``; an exception in the reader or a detector is
+    re-raised in the consumer; :meth:`close` stops the threads.
+    """
+
+    _END = object()
+
+    def __init__(self, frames, detect, *, workers: int = 2, depth: int = 6) -> None:
+        import queue
+        import threading
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._q: "queue.Queue" = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._frames = frames
+        self._detect = detect
+        self._pool = ThreadPoolExecutor(max_workers=max(int(workers), 1), thread_name_prefix="handtrack-detect")
+        self._thread = threading.Thread(target=self._run, name="handtrack-reader", daemon=True)
+        self._thread.start()
+
+    def _put(self, item) -> bool:
+        import queue
+
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self) -> None:
+        try:
+            for frame in self._frames:
+                if self._stop.is_set():
+                    return
+                fut = self._pool.submit(self._detect, frame) if frame.rgb is not None else None
+                if not self._put((frame, fut)):
+                    return
+        except BaseException as exc:  # forwarded to the consumer
+            self._put(exc)
+            return
+        self._put(self._END)
+
+    def __iter__(self):
+        while True:
+            item = self._q.get()
+            if item is self._END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            frame, fut = item
+            yield frame, (None if fut is None else fut.result())
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
 class _Progress:
     """A one-line progress report on stderr: frames, frames/s, share of markers associated."""
 
@@ -225,15 +291,23 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
         skipped = 0
         last_index = last_ts = None
         t_start = time.monotonic()
+        def detect(fr):
+            return detect_markers(fr.rgb, color_model=color_model, min_area_px=cal.min_area_px,
+                                  max_area_px=cal.max_area_px)
+
+        def all_frames():
+            yield first
+            yield from frames
+
+        prefetch = _Prefetch(all_frames(), detect, workers=min(2, os.cpu_count() or 1))
+        append = writer.append
+        step = tracker.step
         try:
-            frame = first
-            while frame is not None:
+            for frame, det in prefetch:
                 _check_frame(frame, where)
-                det = detect_markers(frame.rgb, color_model=color_model, min_area_px=cal.min_area_px,
-                                     max_area_px=cal.max_area_px)
-                est = tracker.step(det.centroids_px, depth_mm=frame.depth, timestamp_us=frame.timestamp_us,
-                                   frame_index=frame.index)
-                writer.append(**writer_values(est))
+                est = step(det.centroids_px, depth_mm=frame.depth, timestamp_us=frame.timestamp_us,
+                           frame_index=frame.index)
+                append(**writer_values(est))
                 status_counts[est.status] += 1
                 if last_index is not None:
                     # frames the source numbered but we never saw, or a timestamp gap of whole periods
@@ -254,10 +328,10 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
                     break
                 if duration is not None and time.monotonic() - t_start >= duration:
                     break
-                frame = next(frames, None)
         except KeyboardInterrupt:
             interrupted = True
         finally:
+            prefetch.close()
             progress.done()
             writer.close()
         stats = getattr(src, "stats", None)
