@@ -147,7 +147,11 @@ class ColorModel:
         without samples beyond 3σ (shadowed edges, background). The covariance
         is widened by COV_FLOOR_RG² per axis: marker colours drift during a session
         (shading, tilt, motion blur) beyond what one calibration frame shows;
-        ``min_brightness`` is 40 % of the markers' 10th-percentile brightness.
+        then shrunk, where needed, so that neutral grey and the image's median
+        chromaticity lie at Mahalanobis distance ≥ ``d_max`` + BACKGROUND_MARGIN
+        (a grey or bluish-grey table must not score, however blurred the
+        marker edges were); ``min_brightness`` is 40 % of the markers'
+        10th-percentile brightness.
         """
         prior = prior or cls()
         rgb = np.asarray(rgb)
@@ -177,6 +181,19 @@ class ColorModel:
             mean = chroma[inl].mean(axis=0)
             cov = np.cov(chroma[inl].T)
         cov = cov + np.eye(2) * COV_FLOOR_RG ** 2
+        # Marker edges blend with skin and table, which can stretch the fit towards grey. The
+        # model must give no score to neutral surfaces or to the scene's dominant colour:
+        # shrink the covariance until both lie beyond d_max (+ BACKGROUND_MARGIN).
+        flat = rgb.reshape(-1, 3)[:: max(1, (h * w) // 20000)].astype(float)
+        flat = flat[flat.sum(axis=1) > 15.0]
+        refs = [np.array([1.0 / 3.0, 1.0 / 3.0])]
+        if len(flat):
+            refs.append(np.median(flat[:, :2] / flat.sum(axis=1, keepdims=True), axis=0))
+        icov = np.linalg.inv(cov)
+        d_ref = min(float(np.sqrt((r - mean) @ icov @ (r - mean))) for r in refs)
+        d_need = prior.d_max + BACKGROUND_MARGIN
+        if d_ref < d_need:
+            cov = cov * (d_ref / d_need) ** 2
         brightness = samples.mean(axis=1)
         min_brightness = float(np.clip(0.4 * np.percentile(brightness, 10), 8.0, 200.0))
         return cls(mean_rg=(float(mean[0]), float(mean[1])),
@@ -260,6 +277,7 @@ _SUB_DY = np.array([0, 0, 1, 1], dtype=np.int32)
 # the 8 neighbours (dx, dy) of a pixel
 _RING_DX = np.array([-1, 0, 1, -1, 1, -1, 0, 1], dtype=np.int32)
 _RING_DY = np.array([-1, -1, -1, 0, 0, 1, 1, 1], dtype=np.int32)
+BACKGROUND_MARGIN = 0.5         # Mahalanobis units beyond d_max kept between the model and grey/background
 MAX_CANDIDATE_SHARE = 0.2       # above this share of the image, candidates need the seed threshold
 MIN_SEED_PX = 3                 # a blob needs this many pixels scoring >= threshold
 SPLIT_SADDLE_RATIO = 0.72       # split where the neck is thinner than this share of the smaller disc

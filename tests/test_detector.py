@@ -305,3 +305,21 @@ def test_exact_score_matches_the_table_within_quantisation():
     table = model.score(img)
     assert exact.dtype == np.float32 and exact.min() >= 0 and exact.max() <= 1
     assert np.mean(np.abs(exact - table) < 0.25) > 0.97
+
+
+def test_learnt_model_gives_no_score_to_a_grey_table_despite_blurred_edges():
+    """Small, blurred markers on a grey table: a plain fit of the pixels around
+    the markers stretches towards grey; the learnt model must still leave the
+    table at zero score (else every frame floods with candidates)."""
+    import cv2
+    rng = np.random.default_rng(5)
+    centres = random_centres(21, rng)
+    table = np.empty((480, 640, 3))
+    table[:] = (148.0, 144.0, 136.0)
+    img = paint_discs(table, centres, 3.5)
+    img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.2).astype(float)
+    img = finish(img, rng)
+    model = ColorModel.learn(img, centres, radius_px=3.5)
+    assert float((model.score(img) > 0).mean()) < 0.02
+    det = detect_markers(img, color_model=model)
+    assert len(det) == 21 and match(det.centroids_px, centres).max() < 0.5
