@@ -15,7 +15,9 @@ Steps (:func:`calibrate_from_pixels`):
 
 The result is a :class:`Calibration`, saved as the versioned ``calibration.json``
 of §5 (:func:`save_calibration`, atomic) and loaded with full validation
-(:func:`load_calibration`, :class:`CalibrationError` naming the field).
+(:func:`load_calibration`, :class:`CalibrationError` naming the field), including
+that the derived fields (g_w0c, chains, pixels) agree with the file's own
+``markers.points_mm`` (:func:`check_consistency`).
 """
 
 from __future__ import annotations
@@ -34,11 +36,11 @@ import numpy as np
 
 from drivers.base import Frame, Intrinsics
 from handtrack import __version__
-from handtrack.conventions import (CHAIN_MARKERS, CHAIN_NAMES, LONG_FINGERS, MARKER_INDEX,
+from handtrack.conventions import (CHAIN_MARKERS, CHAIN_NAMES, JOINT_NAMES, LONG_FINGERS, MARKER_INDEX,
                                    MARKER_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS)
 from handtrack.detector import ColorModel, default_area_limits_px, detect_markers
 from handtrack.errors import CalibrationError, InputFileError
-from handtrack.geometry import HandGeometry, RigidTransform
+from handtrack.geometry import HandGeometry, RigidTransform, w0_from_points
 
 FORMAT_NAME = "handtrack-calibration"
 FORMAT_VERSION = 1
@@ -57,6 +59,15 @@ HUMAN_LINK_RANGE_MM: dict[str, tuple[tuple[float, float], ...]] = {
 HARD_LINK_RANGE_MM = (3.0, 150.0)
 PALM_PLANE_TOLERANCE_MM = 15.0
 IK_RMS_WARN_MM = 6.0
+
+# Loading: the derived fields must agree with the file's own marker points. handtrack writes full float
+# precision (differences ~1e-12); these tolerances are far below the sensor's resolution (1 mm, ~1°) yet
+# let a file whose numbers were rounded to 3 decimals load, while any edit that changes the model fails.
+CONSISTENCY_MM = 0.01          # g_w0c.T_mm, chains.*.base_T_mm, chains.*.link_lengths_mm
+CONSISTENCY_ROT = 1e-4         # entries of g_w0c.R, chains.*.base_R (≈ 0.006°)
+CONSISTENCY_PX = 0.05          # markers.pixels vs. the projection of markers.points_mm
+PIXEL_MARGIN_PX = 1.0          # markers.pixels may lie this far beyond the image border
+PRINCIPAL_POINT_WARN = 0.1     # |cx − W/2| > 0.1 W (or cy, H) gives a warning on loading
 
 
 @dataclass(frozen=True, eq=False)
@@ -437,7 +448,7 @@ def _array(value: Any, shape: tuple[int, ...], field: str) -> np.ndarray:
         raise CalibrationError(f"{field}: expected shape {shape}, got {arr.shape}")
     bad = np.argwhere(~np.isfinite(arr))
     if len(bad):
-        raise CalibrationError(f"{field}{list(bad[0])}: not a finite number")
+        raise CalibrationError(f"{field}[{', '.join(str(int(i)) for i in bad[0])}]: not a finite number")
     return arr
 
 
@@ -448,6 +459,89 @@ def _get(data: Mapping[str, Any], key: str, parent: str = "") -> Any:
     if key not in data:
         raise CalibrationError(f"{name}: missing")
     return data[key]
+
+
+def _fmt(values: np.ndarray) -> str:
+    return "[" + ", ".join(f"{v:.6g}" for v in np.ravel(values)) + "]"
+
+
+def check_consistency(image_size: tuple[int, int], intrinsics: Intrinsics, pixels: np.ndarray,
+                      points_mm: np.ndarray, g_w0c: RigidTransform, geometry: HandGeometry,
+                      initial_angles_deg: np.ndarray) -> list[str]:
+    """Check that a calibration's fields agree with each other; returns soft warnings.
+
+    Everything is re-derived from the file's own data and compared (raises
+    :class:`CalibrationError` naming the field):
+
+    - principal point inside the image (``−0.5 ≤ cx ≤ W − 0.5``, same for cy);
+      more than 10 % of the image from its centre (§2: cx = W/2) is a warning;
+    - ``markers.pixels[i]`` inside the image (± ``PIXEL_MARGIN_PX``) and equal
+      to the projection ``u = fx X/Z + cx``, ``v = fy Y/Z + cy`` of
+      ``markers.points_mm[i]`` (within ``CONSISTENCY_PX``);
+    - ``g_w0c`` = W0 built from ``markers.points_mm`` (§2; ``T_mm`` = WRIST);
+    - ``chains.<c>.base_R``, ``base_T_mm``, ``link_lengths_mm`` =
+      :meth:`HandGeometry.from_points_w0` of the points mapped into W0 by ``g_w0c``;
+    - ``initial_angles_deg`` within −180…180° (IK wraps them there).
+    """
+    w, h = image_size
+    warn: list[str] = []
+    for key, c, extent in (("cx", intrinsics.cx, w), ("cy", intrinsics.cy, h)):
+        if not -0.5 <= c <= extent - 0.5:
+            raise CalibrationError(f"intrinsics.{key}: principal point {c:g} px lies outside the "
+                                   f"{w}x{h} image (expected about {extent / 2:g})")
+        if abs(c - extent / 2) > PRINCIPAL_POINT_WARN * extent:
+            warn.append(f"intrinsics.{key} is {c:g} px, far from the image centre {extent / 2:g} px "
+                        "(conventions §2): were the intrinsics edited?")
+    lo = -0.5 - PIXEL_MARGIN_PX
+    outside = (pixels < lo) | (pixels > np.array([w, h]) - 0.5 + PIXEL_MARGIN_PX)
+    if np.any(outside):
+        i = int(np.flatnonzero(outside.any(axis=1))[0])
+        raise CalibrationError(f"markers.pixels[{i}] ({MARKER_NAMES[i]}): ({pixels[i, 0]:g}, {pixels[i, 1]:g}) "
+                               f"lies outside the {w}x{h} image")
+    P = points_mm
+    uv = np.stack([intrinsics.fx * P[:, 0] / P[:, 2] + intrinsics.cx,
+                   intrinsics.fy * P[:, 1] / P[:, 2] + intrinsics.cy], axis=1)
+    off = np.linalg.norm(uv - pixels, axis=1)
+    if np.any(off > CONSISTENCY_PX):
+        i = int(np.argmax(off > CONSISTENCY_PX))
+        n = int(np.sum(off > CONSISTENCY_PX))
+        raise CalibrationError(
+            f"markers.points_mm[{i}] ({MARKER_NAMES[i]}): projects to ({uv[i, 0]:.2f}, {uv[i, 1]:.2f}) px with "
+            f"the intrinsics, not to markers.pixels[{i}] ({pixels[i, 0]:.2f}, {pixels[i, 1]:.2f})"
+            + (f" (so do {n - 1} other markers: check the intrinsics)" if n > 1 else ""))
+    try:
+        w0 = w0_from_points(P)
+        derived = HandGeometry.from_points_w0(g_w0c.inverse().apply(P), geometry.handedness)
+    except CalibrationError as exc:
+        raise CalibrationError(f"markers.points_mm: {exc}".replace("marker points: ", "")) from None
+    if np.abs(g_w0c.T_mm - w0.T_mm).max() > CONSISTENCY_MM:
+        raise CalibrationError(f"g_w0c.T_mm: {_fmt(g_w0c.T_mm)} is not the WRIST point of markers.points_mm "
+                               f"{_fmt(w0.T_mm)}")
+    dR = float(np.abs(g_w0c.R - w0.R).max())
+    if dR > CONSISTENCY_ROT:
+        raise CalibrationError(f"g_w0c.R: does not match the wrist frame W0 built from markers.points_mm "
+                               f"(conventions §2; entries differ by up to {dR:.3g}; "
+                               f"expected {w0.R.round(6).tolist()})")
+    for c, chain in enumerate(CHAIN_NAMES):
+        name = f"chains.{chain}"
+        dR = float(np.abs(geometry.base_R[c] - derived.base_R[c]).max())
+        if dR > CONSISTENCY_ROT:
+            raise CalibrationError(f"{name}.base_R: does not match the marker points (markers.points_mm in W0 give "
+                                   f"{derived.base_R[c].round(6).tolist()}: columns x0, y0, z0 with z0 = W0's Z, "
+                                   f"conventions §3; entries differ by up to {dR:.3g})")
+        if np.abs(geometry.base_T_mm[c] - derived.base_T_mm[c]).max() > CONSISTENCY_MM:
+            raise CalibrationError(f"{name}.base_T_mm: {_fmt(geometry.base_T_mm[c])} does not match the marker "
+                                   f"points: {MARKER_NAMES[CHAIN_MARKERS[chain][0]]} of markers.points_mm is at "
+                                   f"{_fmt(derived.base_T_mm[c])} in W0")
+        if np.abs(geometry.link_lengths_mm[c] - derived.link_lengths_mm[c]).max() > CONSISTENCY_MM:
+            raise CalibrationError(f"{name}.link_lengths_mm: {_fmt(geometry.link_lengths_mm[c])} does not match "
+                                   f"the marker points, which are {_fmt(derived.link_lengths_mm[c])} mm apart")
+    wild = np.abs(initial_angles_deg) > 180.0 + 1e-9
+    if np.any(wild):
+        k = int(np.argmax(wild))
+        raise CalibrationError(f"initial_angles_deg[{k}] ({JOINT_NAMES[k]}): {initial_angles_deg[k]:g}° is "
+                               "outside −180…180°")
+    return warn
 
 
 def calibration_from_dict(data: Any) -> Calibration:
@@ -490,10 +584,13 @@ def calibration_from_dict(data: Any) -> Calibration:
         i = int(np.argmax(points[:, 2] <= 0))
         raise CalibrationError(f"markers.points_mm[{i}]: {MARKER_NAMES[i]} is not in front of the camera (z ≤ 0)")
     g_w0c = RigidTransform.from_dict(_get(data, "g_w0c"), "g_w0c")
-    if not np.allclose(g_w0c.T_mm, points[0], atol=1e-3):
-        raise CalibrationError("g_w0c.T_mm: does not equal the WRIST point of markers.points_mm")
     geometry = HandGeometry.from_dict(_get(data, "chains"), handedness)
     angles = _array(_get(data, "initial_angles_deg"), (N_JOINTS,), "initial_angles_deg")
+    for extent in ("width", "height"):
+        if extent in intr and intr[extent] != size[extent == "height"]:
+            raise CalibrationError(f"intrinsics.{extent}: {intr[extent]!r} differs from image_size {size}")
+    consistency_warnings = check_consistency((size[0], size[1]), intrinsics, pixels, points, g_w0c,
+                                             geometry, angles)
     det = _get(data, "detector")
     if not isinstance(det, Mapping):
         raise CalibrationError("detector: expected an object")
@@ -505,6 +602,7 @@ def calibration_from_dict(data: Any) -> Calibration:
     warnings = data.get("warnings", [])
     if not isinstance(warnings, list) or not all(isinstance(s, str) for s in warnings):
         raise CalibrationError("warnings: expected a list of strings")
+    warnings = warnings + [w for w in consistency_warnings if w not in warnings]
     rms = data.get("ik_rms_mm", float("nan"))
     if isinstance(rms, bool) or not isinstance(rms, (int, float)):
         raise CalibrationError(f"ik_rms_mm: expected a number, got {rms!r}")

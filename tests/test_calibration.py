@@ -265,3 +265,156 @@ def test_depth_ignores_a_minority_of_outliers_and_holes(z, outliers, n_holes, se
         r, c = window[idx]
         depth[r, c] = 0 if k >= len(outliers) else z + 100 * outliers[k]
     assert marker_depths_mm(depth, np.array([[4.3, 3.8]]))[0] == z
+
+
+# ---------------------------------------------------------------------------
+# Loading checks that the file agrees with itself: every derived field is recomputed from markers.points_mm.
+
+
+@pytest.fixture(scope="module")
+def good_doc() -> dict:
+    sc = hand_scene(seed=4)
+    cal = calibrate_from_pixels(sc.frame, sc.pixels, sc.intrinsics, handedness="right", source="clip.oni")
+    return json.loads(cal.to_json())
+
+
+def _flip_z0(R) -> list:
+    """The same frame turned 180° about x0: a rotation (det +1) whose z0 is −Z."""
+    return (np.asarray(R) @ np.diag([1.0, -1.0, -1.0])).tolist()
+
+
+def _scaled_point(doc, i, factor) -> list:
+    """markers.points_mm with point i moved along its viewing ray (its pixel stays right)."""
+    p = np.asarray(doc["markers"]["points_mm"], float)
+    p[i] *= factor
+    return p.tolist()
+
+
+def _reprojected(doc, **intr) -> dict:
+    """doc with new intrinsics and the pixels recomputed from the points (a consistent file)."""
+    d = json.loads(json.dumps(doc))
+    d["intrinsics"].update(intr)
+    K = d["intrinsics"]
+    p = np.asarray(d["markers"]["points_mm"], float)
+    d["markers"]["pixels"] = np.stack([K["fx"] * p[:, 0] / p[:, 2] + K["cx"],
+                                       K["fy"] * p[:, 1] / p[:, 2] + K["cy"]], 1).tolist()
+    return d
+
+
+# (field path, new value or function of the document, expected message regex)
+INCONSISTENT = [
+    (("chains", "index", "base_T_mm"), [0.0, 0.0, 99.0],
+     r"chains\.index\.base_T_mm: \[0, 0, 99\] does not match the marker points: INDEX_MCP"),
+    (("chains", "index", "base_R"), lambda d: _flip_z0(d["chains"]["index"]["base_R"]),
+     r"chains\.index\.base_R: does not match the marker points .*z0 = W0's Z"),
+    (("chains", "ring", "link_lengths_mm"), lambda d: (np.asarray(d["chains"]["ring"]["link_lengths_mm"]) * 1.1
+                                                       ).tolist(),
+     r"chains\.ring\.link_lengths_mm: .* does not match the marker points"),
+    (("markers", "pixels"), lambda d: d["markers"]["pixels"][:2] + [[1e6, 5.0]] + d["markers"]["pixels"][3:],
+     r"markers\.pixels\[2\] \(THUMB_MCP\): \(1e\+06, 5\) lies outside the 640x480 image"),
+    (("markers", "pixels"), lambda d: d["markers"]["pixels"][:20] + [[320.0, 481.0]],
+     r"markers\.pixels\[20\] \(LITTLE_TIP\).*outside"),
+    (("markers", "pixels"), lambda d: d["markers"]["pixels"][:7] + [(np.asarray(d["markers"]["pixels"][7]) + 3
+                                                                     ).tolist()] + d["markers"]["pixels"][8:],
+     r"markers\.points_mm\[7\] \(INDEX_DIP\): projects to .* not to markers\.pixels\[7\]"),
+    (("intrinsics", "fx"), lambda d: d["intrinsics"]["fx"] * 1.05, r"markers\.points_mm\[\d+\].*check the intrinsics"),
+    (("intrinsics", "cx"), 700.0, r"intrinsics\.cx: principal point 700 px lies outside the 640x480 image"),
+    (("intrinsics", "cy"), float("nan"), r"intrinsics\.cy: expected a finite number"),
+    (("intrinsics", "cy"), 0, r"intrinsics\.cy: must be positive"),
+    (("intrinsics", "width"), 320, r"intrinsics\.width: 320 differs from image_size"),
+    (("markers", "points_mm"), lambda d: _scaled_point(d, 8, 1.02),
+     r"chains\.index\.link_lengths_mm: .* does not match the marker points"),
+    (("markers", "points_mm"), lambda d: _scaled_point(d, 0, 1.01), r"g_w0c\.T_mm: .* is not the WRIST point"),
+    (("g_w0c", "R"), lambda d: _flip_z0(d["g_w0c"]["R"]),
+     r"g_w0c\.R: does not match the wrist frame W0 built from markers\.points_mm"),
+    (("g_w0c", "T_mm"), lambda d: (np.asarray(d["g_w0c"]["T_mm"]) + [0, 0, 5]).tolist(), r"g_w0c\.T_mm"),
+    (("initial_angles_deg",), lambda d: d["initial_angles_deg"][:3] + [400.0] + d["initial_angles_deg"][4:],
+     r"initial_angles_deg\[3\] \(thumb_mcp_flex\): 400° is outside"),
+    (("initial_angles_deg",), lambda d: d["initial_angles_deg"] + [0.0], r"initial_angles_deg: expected shape \(17,\)"),
+    (("initial_angles_deg",), lambda d: d["initial_angles_deg"][:16] + [float("inf")],
+     r"initial_angles_deg\[16\]: not a finite number"),
+]
+
+
+def _mutated(doc: dict, keys, value) -> dict:
+    bad = json.loads(json.dumps(doc))
+    node = bad
+    for k in keys[:-1]:
+        node = node[k]
+    node[keys[-1]] = value(bad) if callable(value) else value
+    return bad
+
+
+@pytest.mark.parametrize("keys,value,message", INCONSISTENT, ids=[".".join(c[0]) + f"-{i}"
+                                                                   for i, c in enumerate(INCONSISTENT)])
+def test_inconsistent_files_are_refused_naming_the_field(good_doc, tmp_path, keys, value, message):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(_mutated(good_doc, keys, value)))
+    with pytest.raises(CalibrationError, match=f"^{path}: {message}"):
+        load_calibration(path)
+
+
+def test_consistent_files_load_also_when_rounded(good_doc, tmp_path):
+    """A file written by us loads; so does one whose mm and px numbers were rounded to 3 decimals."""
+    calibration_from_dict(good_doc)
+    d = json.loads(json.dumps(good_doc))
+    d["markers"]["points_mm"] = np.round(d["markers"]["points_mm"], 3).tolist()
+    d["markers"]["pixels"] = np.round(d["markers"]["pixels"], 3).tolist()
+    for block in d["chains"].values():
+        block["base_T_mm"] = np.round(block["base_T_mm"], 3).tolist()
+        block["link_lengths_mm"] = np.round(block["link_lengths_mm"], 3).tolist()
+    d["g_w0c"]["T_mm"] = d["markers"]["points_mm"][0]
+    assert calibration_from_dict(d).warnings == ()
+
+
+def test_off_centre_principal_point_is_a_warning_once(good_doc, tmp_path):
+    d = _reprojected(good_doc, cx=good_doc["intrinsics"]["cx"] + 80.0)
+    cal = calibration_from_dict(d)
+    assert [w for w in cal.warnings if "intrinsics.cx" in w and "far from the image centre" in w], cal.warnings
+    path = tmp_path / "c.json"
+    save_calibration(cal, path)
+    assert load_calibration(path).warnings == cal.warnings           # not added again on every load
+    assert calibration_from_dict(_reprojected(good_doc, cx=good_doc["intrinsics"]["cx"] + 20.0)).warnings == ()
+
+
+@pytest.mark.parametrize("handedness,seed", [("right", 1), ("left", 2)])
+def test_true_synthetic_calibrations_are_consistent(handedness, seed):
+    from handtrack.synth.clip import SceneConfig, SyntheticClip
+    from handtrack.synth.truth import calibration_dict
+    from handtrack.synth.variety import randomize_scene
+    for config in (SceneConfig(motion="grasp", seconds=0.2, handedness=handedness, seed=seed),
+                   randomize_scene(seed + 10, seconds=0.2)):
+        cal = calibration_from_dict(calibration_dict(SyntheticClip(config), "clip.oni"))
+        assert cal.warnings == ()
+
+
+from pathlib import Path  # noqa: E402
+
+SAMPLE_TRUTH = Path(__file__).resolve().parents[1] / "recordings" / "sample_grasp.truth.calibration.json"
+
+
+@pytest.mark.skipif(not SAMPLE_TRUTH.exists(), reason="sample recording not in the checkout")
+def test_sample_recording_truth_calibration_loads():
+    cal = load_calibration(SAMPLE_TRUTH)
+    assert cal.handedness in ("right", "left") and cal.warnings == ()
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.sampled_from(["thumb", "index", "middle", "ring", "little"]),
+       st.sampled_from(["base_R", "base_T_mm", "link_lengths_mm"]),
+       arrays(np.float64, 3, elements=st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 0.1),
+       st.floats(0.02, 50.0))
+def test_any_visible_change_of_a_chain_is_named(good_doc, chain, key, direction, size):
+    """Moving a chain's base by ≥ 0.02 mm, turning it by ≥ 0.02 rad or changing a link by ≥ 0.02 mm
+    (both directions) is refused, naming chains.<chain>.<key>."""
+    block = good_doc["chains"][chain]
+    u = direction / np.linalg.norm(direction)
+    if key == "base_R":
+        from scipy.spatial.transform import Rotation
+        value = (Rotation.from_rotvec(u * min(size, 3.0)).as_matrix() @ np.asarray(block["base_R"])).tolist()
+    elif key == "base_T_mm":
+        value = (np.asarray(block["base_T_mm"]) + u * size).tolist()
+    else:
+        value = np.maximum(np.asarray(block["link_lengths_mm"]) + u * size, 0.5).tolist()
+    with pytest.raises(CalibrationError, match=rf"^chains\.{chain}\.{key}: "):
+        calibration_from_dict(_mutated(good_doc, ("chains", chain, key), value))

@@ -227,3 +227,41 @@ def test_device_frame_is_grabbed_and_checked(cli, tmp_path):
     assert r.returncode == 1, r.stderr
     assert "Error: found 0 marker-like blobs" in r.stderr and "Traceback" not in r.stderr
     assert "Warning:" in r.stderr and not out.exists()
+
+
+@pytest.fixture(scope="module")
+def good_calibration(recording, tmp_path_factory) -> Path:
+    from conftest import run_cli
+    sc, oni, truth = recording
+    out = tmp_path_factory.mktemp("good") / "good.json"
+    r = run_cli("calibrate", "--replay", oni, "--points", truth, "-o", out)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+from test_calibration import INCONSISTENT as CLI_INCONSISTENT  # noqa: E402  (every consistency check)
+
+
+@pytest.mark.parametrize("keys,value,message", CLI_INCONSISTENT,
+                         ids=[".".join(c[0]) + f"-{i}" for i, c in enumerate(CLI_INCONSISTENT)])
+def test_check_refuses_an_inconsistent_file_in_one_line(cli, good_calibration, tmp_path, keys, value, message):
+    """``calibrate --check bad.json``: exit 1 and a single ``Error:`` line naming the file and the field."""
+    from test_calibration import _mutated
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(_mutated(json.loads(good_calibration.read_text()), keys, value)))
+    r = cli("calibrate", "--check", bad)
+    assert r.returncode == 1, r.stdout
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and re.match(rf"Error: {re.escape(str(bad))}: {message}", lines[0]), r.stderr
+    assert r.stdout == ""
+
+
+def test_check_accepts_true_calibrations(cli, tmp_path):
+    """The truth calibration ``handtrack synth`` writes (and the sample recording's) passes --check."""
+    oni = tmp_path / "clip.oni"
+    r = cli("synth", "-o", oni, "--seconds", "0.2", "--left", "--seed", "3", "--clutter", "2")
+    assert r.returncode == 0, r.stderr
+    sample = Path(__file__).resolve().parents[1] / "recordings" / "sample_grasp.truth.calibration.json"
+    for path in [tmp_path / "clip.truth.calibration.json"] + ([sample] if sample.exists() else []):
+        r = cli("calibrate", "--check", path)
+        assert r.returncode == 0 and "Checked" in r.stdout and r.stderr == "", (path, r.stderr)
