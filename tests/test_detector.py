@@ -227,7 +227,9 @@ def test_foreshortened_thin_markers_found_within_half_pixel():
        st.floats(0, np.pi), st.integers(0, 10_000))
 def test_single_ellipse_subpixel(cu, cv, a, ratio, ang, seed):
     rng = np.random.default_rng(seed)
-    b = max(1.2, a * ratio)
+    # at least the default minimum blob area (12 px at 640 wide) plus a margin: smaller
+    # blobs are rejected as specks by design
+    b = max(1.2, a * ratio, 14.0 / (np.pi * a))
     img = finish(paint_ellipses(textured_background(480, 640, rng), [[cu, cv]], [[a, b]], [ang]), rng)
     det = detect_markers(img)
     assert len(det) == 1
