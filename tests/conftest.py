@@ -8,6 +8,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# CI (CI=true) runs the property tests with a fixed seed so that a red run can be reproduced
+# exactly; locally hypothesis explores new examples on every run.
+settings.register_profile("ci", derandomize=True, database=None, deadline=None)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 REPO = Path(__file__).resolve().parents[1]
 HANDTRACK = Path(sys.executable).parent / "handtrack"
