@@ -12,6 +12,8 @@ the detector runs once, the calibration comes from the true pixels of frame 0
     2d         joint association, 2D only (the paper's measurement model)
     smooth     the default followed by the unscented RTS smoother
     nocarry    the default without the occlusion carry-over (hidden joints do not keep their velocity)
+    nomap      the default without the static clutter map and the per-finger reset (whole-hand
+               resets only): the tracker before they were added
     ik         per-frame least-squares IK on the blobs with the TRUE association
                (3D from the depth image): the floor the measurements allow
 
@@ -217,6 +219,7 @@ def main() -> None:
         "2d": lambda c: run_tracker(c, TrackerConfig(filter=HandFilterConfig(use_depth=False))),
         "smooth": lambda c: run_tracker(c, base, smooth=True),
         "nocarry": lambda c: run_tracker(c, TrackerConfig(occlusion_carry=False)),
+        "nomap": lambda c: run_tracker(c, TrackerConfig(static_clutter=False, finger_reset=False)),
         "ik": run_ik,
     }
     cols = ("mean", "worst", "unobs", "hold", "hold_est", "wrist_mm", "euler", "rom", "prec", "rec", "tracked")
@@ -240,7 +243,8 @@ def main() -> None:
     print("holding the tracker's own last observable estimate there; wrist_mm = WRIST")
     print("position RMSE, euler = wrist Euler RMSE (deg), both over frames with >= 3 palm markers visible; rom = ROM error over observable frames (deg);")
     print("prec/rec = association precision/recall; tracked = share of frames with status ok;")
-    print("nocarry = the default without the occlusion carry-over (hidden joints only follow the noise coupling).")
+    print("nocarry = the default without the occlusion carry-over (hidden joints only follow the noise coupling);")
+    print("nomap = the default without the static clutter map and the per-finger reset.")
 
     def line(label: str, tracker: str, vals: dict) -> str:
         return f"{label:<18} {tracker:<7} " + " ".join(

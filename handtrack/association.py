@@ -163,7 +163,8 @@ def _depth_log_ratio(depth_mm: np.ndarray | None, prediction: MarkerPrediction, 
 def label_log_weights(measurements_px: np.ndarray, prediction: MarkerPrediction, *, image_area_px2: float,
                       p_clutter: float, measurement_depth_mm: np.ndarray | None = None,
                       depth_range_mm: float = 3500.0, depth_outlier_prob: float = 0.1,
-                      marker_weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      marker_weights: np.ndarray | None = None,
+                      clutter_log_ratio: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(M, 22) unnormalised log posteriors (column 0 clutter) and (M, 21) Mahalanobis².
 
     Marker priors: (1 − p_clutter) shared equally by the in-view markers; markers
@@ -171,6 +172,8 @@ def label_log_weights(measurements_px: np.ndarray, prediction: MarkerPrediction,
     reading) and predicted depths in ``prediction``, the depth likelihood ratio
     of :func:`_depth_log_ratio` multiplies the marker terms. ``marker_weights`` (21,) ≥ 0 share the
     marker mass unequally instead (∝ weight among the in-view markers; e.g. detection probabilities).
+    ``clutter_log_ratio`` (M,) ≥ 0 log of the clutter density at each blob relative to the uniform
+    1 / area (a non-uniform clutter map, e.g. blue objects that stay put on the table).
     """
     M = len(measurements_px)
     loglik, m2 = log_likelihoods(measurements_px, prediction)
@@ -185,6 +188,8 @@ def label_log_weights(measurements_px: np.ndarray, prediction: MarkerPrediction,
                                         -np.inf)
     logw = np.empty((M, N_MARKERS + 1))
     logw[:, 0] = np.log(p_clutter) - np.log(image_area_px2)
+    if clutter_log_ratio is not None:
+        logw[:, 0] += np.asarray(clutter_log_ratio, dtype=float)
     logw[:, 1:] = np.where(np.isfinite(loglik), loglik + log_prior_marker[None, :], -np.inf)
     return logw, m2
 
@@ -208,14 +213,16 @@ def associate(measurements_px: np.ndarray, prediction: MarkerPrediction, *, imag
               config: AssociationConfig = AssociationConfig(),
               gate_chi2: float | np.ndarray | None = None,
               measurement_depth_mm: np.ndarray | None = None,
-              marker_weights: np.ndarray | None = None) -> Association:
+              marker_weights: np.ndarray | None = None,
+              clutter_log_ratio: np.ndarray | None = None) -> Association:
     """Label the (M, 2) blob centroids of one frame (see the module docstring for the rules).
 
     ``gate_chi2`` overrides ``config.gate_chi2``: a scalar or one gate per marker (21,) (the
     tracker widens it while re-acquiring, and for markers that were not seen in the last frame).
     ``measurement_depth_mm`` (M,) depth at each blob (NaN = none) makes the likelihoods
     depth-aware when ``prediction`` carries predicted depths (joint and MAP rules).
-    ``marker_weights`` (21,) relative prior weights of the markers (:func:`label_log_weights`).
+    ``marker_weights`` (21,) relative prior weights of the markers, ``clutter_log_ratio`` (M,) the
+    clutter density at each blob relative to uniform (:func:`label_log_weights`).
     """
     Y = np.asarray(measurements_px, dtype=float).reshape(-1, 2)
     M = len(Y)
@@ -228,7 +235,8 @@ def associate(measurements_px: np.ndarray, prediction: MarkerPrediction, *, imag
     logw, m2 = label_log_weights(Y, prediction, image_area_px2=image_area_px2, p_clutter=config.p_clutter,
                                  measurement_depth_mm=measurement_depth_mm,
                                  depth_range_mm=config.depth_range_mm,
-                                 depth_outlier_prob=config.depth_outlier_prob, marker_weights=marker_weights)
+                                 depth_outlier_prob=config.depth_outlier_prob, marker_weights=marker_weights,
+                                 clutter_log_ratio=clutter_log_ratio)
     post = _normalise(logw)
     if config.method == "map":
         labels = np.argmax(logw, axis=1).astype(np.int64)

@@ -120,6 +120,14 @@ class TrackerConfig:
     link_tol_rel: float = 0.3
     hand_reinit_tol_mm: float = 10.0
     hand_reinit_max_blobs: int = 30
+    static_clutter: bool = True
+    static_radius_px: float = 3.0
+    static_sigma_px: float = 2.0
+    static_min_frames: int = 5
+    static_prior_frames: float = 10.0
+    static_forget_frames: int = 60
+    static_max_items: int = 200
+    finger_reset: bool = True
 
 
 @dataclass(frozen=True)
@@ -164,6 +172,9 @@ class _StepHistory:
     segment_start: list[bool] = field(default_factory=list)
 
 JOINT_SEEN_BY = MARKER_DEPENDS   # (17, 21): a joint is seen when a marker it moves is associated
+# palm, then the non-palm markers of each finger (thumb … little), for the per-finger divergence test
+_CHAIN_GROUPS: tuple[np.ndarray, ...] = (np.array(PALM_MARKERS),) + tuple(
+    np.array([m for m in CHAIN_MARKERS[c] if m not in PALM_MARKERS]) for c in CHAIN_NAMES)
 
 
 def _velocity_acceleration(hist) -> tuple[np.ndarray, np.ndarray]:
@@ -308,6 +319,12 @@ class Tracker:
         self._carry_decel = np.zeros(N_JOINTS)
         self._clutter_rate = config.clutter_rate_init
         self._assoc_prev = np.ones(N_MARKERS, dtype=bool)
+        self._chain_inputs: tuple = (np.zeros(0, np.int64), None, None, None)
+        self._bad_chain_sum = np.zeros(6)           # summed over the current run of bad-NIS frames
+        self._bad_chain_n = np.zeros(6)
+        self._static_px = np.zeros((0, 2))          # static clutter map: positions (S, 2) px,
+        self._static_n = np.zeros(0)                # frames certified as clutter, and
+        self._static_miss = np.zeros(0)             # frames since a blob was last there
         L = geometry.link_lengths_mm
         chains = [CHAIN_MARKERS[c] for c in CHAIN_NAMES]     # the row order of link_lengths_mm
         self._link_pairs = (np.array([c[k] for c in chains for k in range(3)]),
@@ -351,6 +368,7 @@ class Tracker:
         n_assoc = n_depth = dof = n_link_dropped = 0
         nis = 0.0
         in_view = None
+        assoc = None
         if ((self._reacquiring or self._few_run >= cfg.reinit_after_frames) and cfg.palm_reinit
                 and cfg.filter.use_depth and depth_mm is not None and self._good_run == 0 and len(Y) >= 4):
             self._palm_reinit(Y, depth_mm)
@@ -364,9 +382,10 @@ class Tracker:
             if depth_mm is not None and cfg.filter.use_depth:
                 blob_depth = sample_depth(depth_mm, Y, window_px=cfg.filter.depth_window_px,
                                           edge_mm=cfg.filter.depth_edge_mm)
+            clutter_ratio = self._static_clutter_log_ratio(Y)
             assoc = associate(Y, pm.markers, image_area_px2=self.image_area_px2,
                               config=acfg, gate_chi2=gate, measurement_depth_mm=blob_depth,
-                              marker_weights=weights)
+                              marker_weights=weights, clutter_log_ratio=clutter_ratio)
             labels = assoc.labels
             idx = assoc.associated_markers
             meas_idx = assoc.marker_to_measurement[idx]
@@ -397,7 +416,7 @@ class Tracker:
                             self.filter.ukf.x, self.filter.ukf.P = x_prior, P_prior
                     if ok_palm:
                         labels, n_assoc, n_depth, nis, dof = self._refine_fingers(
-                            Y, blob_depth, acfg, gate, idx[palm], info, weights)
+                            Y, blob_depth, acfg, gate, idx[palm], info, weights, clutter_ratio)
                         for j in np.flatnonzero(labels > 0):
                             observed[labels[j] - 1] = Y[j]
                     else:
@@ -427,6 +446,13 @@ class Tracker:
         self._time_s += dt
         self._assoc_prev = np.all(np.isfinite(observed), axis=1)
         self._update_carry(dt, self._assoc_prev, in_view)
+        # inputs of the per-finger divergence test (computed only on a bad-NIS frame)
+        self._chain_inputs = (labels, assoc, blob_depth if assoc is not None else None,
+                              pm.markers if assoc is not None else None)
+        if cfg.static_clutter and status != STATUS_NUMERICAL and assoc is not None:
+            self._update_static_clutter(Y, labels, assoc.mahalanobis2,
+                                        gate if gate is not None else acfg.gate_chi2, in_view,
+                                        certify=status == STATUS_OK and not self._reacquiring)
         if status == STATUS_OK and not self._reacquiring:
             # blobs dropped by the chain check are doubtful, not evidence of clutter
             n_cl = len(Y) - n_assoc - n_link_dropped
@@ -437,6 +463,98 @@ class Tracker:
         self._n_steps += 1
         return self._estimate(frame_index, timestamp_us, status, observed, labels, n_assoc, len(Y) - n_assoc,
                               n_depth, nis, dof)
+
+    def _chain_scores(self, labels: np.ndarray, assoc, blob_depth: np.ndarray | None, markers) -> np.ndarray:
+        """(6,) normalised innovation per dof (prior Mahalanobis² in 2D, plus the depth term
+        (z − ẑ)² / σ² where a reading exists) of the associated markers of the palm and of each
+        finger (the non-palm markers of its chain); NaN where none was associated."""
+        out = np.full(6, np.nan)
+        if assoc is None or not np.any(labels > 0):
+            return out
+        i = np.flatnonzero(labels > 0)
+        j = labels[i] - 1
+        num = np.zeros(N_MARKERS)
+        dof = np.zeros(N_MARKERS)
+        num[j], dof[j] = assoc.mahalanobis2[i, j], 2.0
+        if blob_depth is not None and markers.z_mm is not None and markers.z_var_mm2 is not None:
+            z = blob_depth[i]
+            ok = np.isfinite(z)
+            dz2 = (z[ok] - markers.z_mm[j[ok]]) ** 2 / np.maximum(markers.z_var_mm2[j[ok]], 1e-6)
+            num[j[ok]] += dz2
+            dof[j[ok]] += 1.0
+        for g, members in enumerate(_CHAIN_GROUPS):
+            if np.any(dof[members] > 0):
+                out[g] = float(num[members].sum() / dof[members].sum())
+        return out
+
+    def _static_clutter_log_ratio(self, Y: np.ndarray) -> np.ndarray | None:
+        """(M,) log of the clutter density at each blob relative to uniform clutter (1 / area).
+
+        Clutter is uniform plus the static items of the map (blue objects lying on the table):
+        item s with q_s = n_s / (n_s + ``static_prior_frames``) — the share of frames it was certified
+        as clutter — spreads N(c_s, σ² I) around its position, so the density ratio is
+        1 + A Σ_s q_s N(y; c_s, σ² I). Items certified in fewer than ``static_min_frames`` frames
+        are ignored. A marker that passes over such an item needs its depth to match to win it.
+        """
+        cfg = self.config
+        if not cfg.static_clutter or len(Y) == 0 or len(self._static_n) == 0:
+            return None
+        use = self._static_n >= cfg.static_min_frames
+        if not np.any(use):
+            return None
+        c, n = self._static_px[use], self._static_n[use]
+        q = n / (n + cfg.static_prior_frames)
+        var = cfg.static_sigma_px ** 2
+        d2 = np.sum((Y[:, None, :] - c[None]) ** 2, axis=2)
+        dens = np.exp(-0.5 * d2 / var) / (2.0 * np.pi * var) @ q
+        return np.log1p(self.image_area_px2 * dens)
+
+    def _update_static_clutter(self, Y: np.ndarray, labels: np.ndarray, m2: np.ndarray | None,
+                               gate: float | np.ndarray, in_view: np.ndarray, *, certify: bool) -> None:
+        """Learn the static clutter map (physically: the table and what lies on it do not move).
+
+        A blob is *certified* clutter when it was labelled clutter and every in-view marker whose gate
+        it falls in took another blob (so it cannot be a hidden marker) — always true of the extra blobs
+        of the calibration frame. A certified blob within ``static_radius_px`` of an item counts one more
+        frame for it (its position follows slowly), else starts an item; an item with no blob at all
+        within the radius for ``static_forget_frames`` frames is dropped (it was moved or was not static).
+        """
+        cfg = self.config
+        r2 = cfg.static_radius_px ** 2
+        S = len(self._static_n)
+        near = np.zeros((len(Y), S), dtype=bool)
+        if S and len(Y):
+            d2 = np.sum((Y[:, None, :] - self._static_px[None]) ** 2, axis=2)
+            near = d2 <= r2
+        self._static_miss = np.where(np.any(near, axis=0), 0.0, self._static_miss + 1)
+        if certify and len(Y) and m2 is not None:
+            taken = np.zeros(N_MARKERS, dtype=bool)
+            taken[labels[labels > 0] - 1] = True
+            could_be = (m2 <= gate) & in_view[None, :] & ~taken[None, :]      # NaN m² (nn rule): False
+            cert = (labels == 0) & ~np.any(could_be, axis=1)
+            if S:
+                d2c = np.where(near, d2, np.inf)
+                nearest = np.argmin(d2c, axis=1)
+                has = near[np.arange(len(Y)), nearest] & cert
+                i, s_ = np.flatnonzero(has), nearest[has]
+                np.add.at(self._static_n, s_, 1.0)
+                np.add.at(self._static_px, s_, 0.2 * (Y[i] - self._static_px[s_]))
+                new = cert & ~np.any(near, axis=1)
+            else:
+                new = cert
+            if np.any(new):
+                self._static_px = np.concatenate([self._static_px, Y[new]])
+                self._static_n = np.concatenate([self._static_n, np.ones(int(new.sum()))])
+                self._static_miss = np.concatenate([self._static_miss, np.zeros(int(new.sum()))])
+        # forgotten: no blob there for static_forget_frames; a candidate not yet established that
+        # flickers (absent 3 frames) is not static; at most static_max_items, the best-established kept
+        keep = (self._static_miss <= cfg.static_forget_frames) & (
+            (self._static_n >= cfg.static_min_frames) | (self._static_miss < 3))
+        if np.count_nonzero(keep) > cfg.static_max_items:
+            keep &= self._static_n >= np.sort(self._static_n[keep])[-cfg.static_max_items]
+        if not np.all(keep):
+            self._static_px, self._static_n, self._static_miss = (
+                self._static_px[keep], self._static_n[keep], self._static_miss[keep])
 
     def _link_consistent(self, Y: np.ndarray, blob_depth: np.ndarray, idx: np.ndarray, meas_idx: np.ndarray,
                          m2: np.ndarray) -> np.ndarray:
@@ -489,7 +607,7 @@ class Tracker:
 
     def _refine_fingers(self, Y: np.ndarray, blob_depth: np.ndarray | None, acfg: AssociationConfig,
                         gate: float | None, palm_idx: np.ndarray, palm_info,
-                        weights: np.ndarray | None = None) -> tuple:
+                        weights: np.ndarray | None = None, clutter_ratio: np.ndarray | None = None) -> tuple:
         """After a palm-only correction: redraw the sigma points, associate again, and correct
         chain by chain, keeping only the chains whose own NIS is plausible."""
         cfg = self.config
@@ -498,7 +616,8 @@ class Tracker:
         ukf.redraw_sigma_points()
         pm = f.predict_measurements()
         assoc = associate(Y, pm.markers, image_area_px2=self.image_area_px2, config=acfg, gate_chi2=gate,
-                          measurement_depth_mm=blob_depth, marker_weights=weights)
+                          measurement_depth_mm=blob_depth, marker_weights=weights,
+                          clutter_log_ratio=clutter_ratio)
         labels = np.zeros(len(Y), dtype=np.int64)
         for j in palm_idx:
             i = assoc.marker_to_measurement[j]
@@ -577,8 +696,17 @@ class Tracker:
         cfg = self.config
         few = n_assoc < cfg.min_associated
         self._few_run = self._few_run + 1 if few else 0
-        bad_nis = dof > 0 and nis / dof > self.nis_threshold()
+        thr = self.nis_threshold()
+        bad_nis = dof > 0 and nis / dof > thr
         self._bad_nis_run = self._bad_nis_run + 1 if bad_nis else 0
+        if bad_nis:
+            score = self._chain_scores(*self._chain_inputs)
+            ok = np.isfinite(score)
+            self._bad_chain_sum += np.where(ok, score, 0.0)
+            self._bad_chain_n += ok
+        else:
+            self._bad_chain_sum[:] = 0.0
+            self._bad_chain_n[:] = 0
         if dof > 0 and not bad_nis and not self._reacquiring:
             self._nis_history.append(nis / dof)
         if self._reacquiring:
@@ -593,7 +721,8 @@ class Tracker:
                 return STATUS_RESET
             return status
         if self._bad_nis_run >= cfg.nis_frames:
-            self.reacquire(neutral_fingers=True)
+            if not (cfg.finger_reset and self._reset_diverged_fingers(thr)):
+                self.reacquire(neutral_fingers=True)
             return STATUS_RESET
         if self._few_run >= cfg.lost_frames:
             self.reacquire(neutral_fingers=False)
@@ -639,6 +768,37 @@ class Tracker:
         self._segment_start = True
         return True
 
+    def _reset_diverged_fingers(self, thr: float) -> bool:
+        """Per-finger divergence: over the run of bad-NIS frames, the fingers whose own markers' mean
+        Mahalanobis² per dof exceeds ``thr`` while the palm's does not go back to the calibration pose
+        with the re-acquisition covariance; the wrist and the other fingers keep their estimate.
+        Returns False (the caller resets the whole hand) when the palm itself is inconsistent or
+        no single finger is to blame."""
+        cfg = self.config
+        with np.errstate(invalid="ignore", divide="ignore"):
+            score = self._bad_chain_sum / self._bad_chain_n
+        palm_bad = not np.isfinite(score[0]) or score[0] > thr
+        bad_fingers = [c for g, c in enumerate(CHAIN_NAMES, start=1) if np.isfinite(score[g]) and score[g] > thr]
+        self._bad_chain_sum[:] = 0.0
+        self._bad_chain_n[:] = 0
+        if palm_bad or not bad_fingers:
+            return False
+        f = self.filter
+        joints = np.array([j for c in bad_fingers for j in CHAIN_JOINTS[c]])
+        rows = np.arange(SLICE_THETA.start, SLICE_THETA.stop)[joints]
+        x, P = f.x.copy(), f.P.copy()
+        x[rows] = f.initial_angles_rad[joints]
+        P[rows, :] = 0.0
+        P[:, rows] = 0.0
+        P[rows, rows] = np.deg2rad(cfg.reacquire_theta_sigma_deg) ** 2
+        u = f.theta_input_rad_s.copy()
+        u[joints] = 0.0
+        f.ukf.x, f.ukf.P = f.constrain(x[None])[0], P
+        f.theta_input_rad_s = u
+        self._bad_nis_run = 0
+        self._segment_start = True
+        return True
+
     def nis_threshold(self) -> float:
         """NIS per dof above which a frame counts as inconsistent: ``nis_adapt_factor`` × the median
         of the recent good frames, within [``nis_ratio_min``, ``nis_ratio_max``] (adapts to the
@@ -670,6 +830,8 @@ class Tracker:
         self._good_run = 0
         self._bad_nis_run = 0
         self._few_run = 0
+        self._bad_chain_sum[:] = 0.0
+        self._bad_chain_n[:] = 0
         self._segment_start = True
 
     def _estimate(self, frame_index: int, timestamp_us: int | None, status: int, observed: np.ndarray,

@@ -174,3 +174,21 @@ def test_marker_weights_make_a_long_hidden_marker_less_eager_for_clutter():
     np.testing.assert_array_equal(low.labels[:-1], seen + 1)
     close = np.vstack([pred.y_px[seen], pred.y_px[3] + [3.0, 0.0]])
     assert associate(close, pred, image_area_px2=AREA, config=cfg, marker_weights=w).labels[-1] == 4
+
+
+def test_clutter_map_keeps_a_static_blob_off_a_hidden_marker():
+    """A blob 1 σ from a marker's prediction is taken for it under uniform clutter; where the clutter
+    map says a blue object lies (log density ratio) it is clutter. A zero ratio changes nothing."""
+    pred = _grid_prediction(sigma_px=4.0)
+    seen = np.delete(np.arange(21), 3)
+    meas = np.vstack([pred.y_px[seen], pred.y_px[3] + [4.0, 0.0]])
+    cfg = AssociationConfig(p_clutter=0.2)
+    plain = associate(meas, pred, image_area_px2=AREA, config=cfg)
+    assert plain.labels[-1] == 4
+    same = associate(meas, pred, image_area_px2=AREA, config=cfg, clutter_log_ratio=np.zeros(len(meas)))
+    np.testing.assert_array_equal(same.labels, plain.labels)
+    ratio = np.zeros(len(meas))
+    ratio[-1] = np.log1p(AREA * 0.5 / (2 * np.pi * 2.0 ** 2))      # q = 0.5, σ = 2 px, at the item
+    mapped = associate(meas, pred, image_area_px2=AREA, config=cfg, clutter_log_ratio=ratio)
+    assert mapped.labels[-1] == 0
+    np.testing.assert_array_equal(mapped.labels[:-1], seen + 1)

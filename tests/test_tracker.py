@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -459,3 +461,58 @@ def test_chain_check_drops_a_blob_that_is_not_a_link_length_away():
     keep = tr._link_consistent(Y, z_bad, idx, idx, m2 + 5.0 * (np.arange(21) == 8)[None, :])
     assert not keep[8] and keep.sum() == 20
     assert np.all(tr._link_consistent(Y, np.where(np.arange(21) == 8, np.nan, z_bad), idx, idx, m2))
+
+
+def _with_static_blob(meas, xy):
+    return [np.vstack([m, np.asarray(xy, float)[None]]) for m in meas]
+
+
+def test_static_clutter_map_keeps_a_blob_on_the_table_off_a_hidden_fingertip():
+    """A blue bit lies still next to where INDEX_TIP will be while it is hidden (2D only, so depth
+    cannot tell): it was certified clutter while the tip was visible elsewhere, so the map keeps it
+    off the tip; without the map it is taken for the tip."""
+    clip = make_fk_clip(45, amount=0.8, period_s=3.0, wrist_amp=0.0, with_depth=False)
+    hidden = range(20, 45)
+    meas = _hide(clip, [8], hidden)
+    meas = _with_static_blob(meas, clip.pixels[30, 8] + [3.0, 2.0])
+    cfg = TrackerConfig(filter=HandFilterConfig(use_depth=False))
+    wrong = {}
+    for static in (False, True):
+        _, est = _track(clip, replace(cfg, static_clutter=static), measurements=meas)
+        wrong[static] = sum(int(np.any(e.labels[-1:] > 0)) for e in est[20:])
+        assert all(np.all(np.isfinite(e.angles_deg)) for e in est)
+    assert wrong[False] > 0 and wrong[True] == 0, wrong
+
+
+def test_static_clutter_map_learns_only_unambiguous_clutter_and_forgets_moved_items():
+    clip = make_fk_clip(3, amount=0.0, wrist_amp=0.0)
+    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
+                 config=TrackerConfig(static_forget_frames=2))
+    far = np.array([600.0, 40.0])
+    for k in range(3):
+        tr.step(np.vstack([clip.measurements[k], far]), depth_mm=clip.depth[k])
+    assert len(tr._static_n) == 1 and tr._static_n[0] == 3
+    np.testing.assert_allclose(tr._static_px[0], far)
+    for k in range(3):                                  # the object was taken away
+        tr.step(clip.measurements[k], depth_mm=clip.depth[k])
+    assert len(tr._static_n) == 0
+
+
+def test_divergence_of_one_finger_resets_only_that_finger():
+    clip = make_fk_clip(3, amount=0.5, wrist_amp=0.0)
+    tr, _ = _track(clip)
+    x0 = tr.filter.x.copy()
+    tr._bad_chain_sum[:] = [0.5, 0.5, 30.0, 0.5, 0.5, 0.5]      # palm, thumb, index … little
+    tr._bad_chain_n[:] = 3
+    assert tr._reset_diverged_fingers(2.0)
+    x = tr.filter.x
+    index = [9 + j for j in (5, 6, 7)]
+    np.testing.assert_allclose(x[index], tr.filter.initial_angles_rad[[5, 6, 7]])
+    others = np.setdiff1d(np.arange(26), index)
+    np.testing.assert_allclose(x[others], x0[others])
+    P = tr.filter.P
+    assert np.allclose(P[index][:, others], 0.0) and np.all(np.diag(P)[index] > np.deg2rad(20) ** 2)
+    assert not tr.reacquiring
+    tr._bad_chain_sum[:] = [30.0, 0.5, 30.0, 0.5, 0.5, 0.5]     # the palm too: the whole hand
+    tr._bad_chain_n[:] = 3
+    assert not tr._reset_diverged_fingers(2.0)
