@@ -354,7 +354,11 @@ def test_track_command_calibrates_automatically(rendered, tmp_path, cli):
     assert r.returncode == 0, r.stderr
     saved = tmp_path / "auto.calibration.json"
     assert saved.exists() and "Calibrated automatically" in r.stderr
-    assert load_calibration(saved).handedness == "right"
+    cal = load_calibration(saved)
+    assert cal.handedness == "right"
+    assert cal.depth_frames == 10     # marker depths averaged over the first frames, as `calibrate` does
+    from handtrack.trackio import read_track
+    assert list(read_track(out).frame_index) == list(range(10))   # the look-ahead frames are tracked too
 
 
 @pytest.mark.slow

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import sys
@@ -50,13 +51,20 @@ def _check_frame(frame, where: str) -> None:
         raise TrackingError(f"{where}: frame {frame.index} lacks {'colour' if frame.rgb is None else 'depth'}")
 
 
-def _auto_calibrate(frame, intrinsics, *, source: str):
+# Frames whose depth is averaged for the automatic calibration (as `calibrate --depth-frames`):
+# one frame of sensor depth noise tilts g_w0c by up to ~3 deg, ten bring it under 1 deg.
+AUTO_CALIBRATION_DEPTH_FRAMES = 10
+
+
+def _auto_calibrate(frame, following: list, intrinsics, *, source: str):
+    """``calibrate --auto`` on ``frame``, marker depths averaged over it and the ``following`` frames."""
     from handtrack.autolabel import auto_label
     from handtrack.calibration import calibrate_from_pixels
     from handtrack.detector import detect_markers
 
     pixels, handedness = auto_label(detect_markers(frame.rgb), frame.depth, intrinsics)
-    return calibrate_from_pixels(frame, np.asarray(pixels), intrinsics, handedness=handedness, source=source)
+    return calibrate_from_pixels(frame, np.asarray(pixels), intrinsics, handedness=handedness, source=source,
+                                 extra_depths=[f.depth for f in following if f.depth is not None])
 
 
 class _Prefetch:
@@ -259,7 +267,9 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
             raise InputFileError(f"{where}: no frame to track")
         _check_frame(first, where)
         if cal is None:
-            cal = _auto_calibrate(first, src.intrinsics, source=source)
+            following = list(itertools.islice(frames, AUTO_CALIBRATION_DEPTH_FRAMES - 1))
+            frames = itertools.chain(following, frames)   # they are tracked as well
+            cal = _auto_calibrate(first, following, src.intrinsics, source=source)
             save_calibration(cal, auto_cal_path)
             click.echo(f"Calibrated automatically on frame {first.index} ({cal.handedness} hand); "
                        f"saved {auto_cal_path}", err=True)
