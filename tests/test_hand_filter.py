@@ -22,7 +22,7 @@ from handtrack.conventions import JOINT_INDEX, SLICE_EULER, SLICE_T, SLICE_THETA
 from handtrack.geometry import HandGeometry, RigidTransform
 from handtrack.hand_filter import HandFilter, HandFilterConfig, depth_sigma_mm, sample_depth, state_mean
 from handtrack.kinematics import joint_limits_deg, markers_in_camera, named_pose_deg, project, synthetic_calibration_points
-from handtrack.rotations import euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp
+from handtrack.rotations import euler_zyx_to_matrix, so3_exp
 
 
 @dataclass(frozen=True)
