@@ -18,11 +18,12 @@ from handtrack.synth.scene import CALIBRATION_POSE_DEG, WRIST_CENTRE_W0_MM, make
 FPS = 30.0
 
 
-@pytest.mark.parametrize("name", list(MOTIONS))
-@pytest.mark.parametrize("handedness", ["right", "left"])
-def test_motion_within_joint_limits_and_starting_still_in_calibration_pose(name, handedness):
+def _check_limits_and_still_start(name: str, handedness: str, **kw):
+    """Sample ``name`` over twice its default length; assert it stays within the joint limits and
+    holds the calibration pose (wrist neutral, arm still) for the first HOLD_S. Returns the motion
+    sample, its angles (deg, (n, 17)) and the calibration pose (deg)."""
     t = np.arange(0.0, 2 * default_seconds(name), 1 / FPS)
-    m = sample_motion(name, t, handedness=handedness)
+    m = sample_motion(name, t, handedness=handedness, **kw)
     deg = np.rad2deg(m.theta_rad)
     lim = joint_limits_deg(handedness)
     assert np.all(deg >= lim[:, 0] - 1e-9) and np.all(deg <= lim[:, 1] + 1e-9)
@@ -31,6 +32,13 @@ def test_motion_within_joint_limits_and_starting_still_in_calibration_pose(name,
     np.testing.assert_allclose(deg[hold], np.broadcast_to(calib, deg[hold].shape), atol=1e-9)
     np.testing.assert_allclose(m.euler_rad[hold], 0.0, atol=1e-12)
     np.testing.assert_allclose(m.arm_mm[hold], 0.0, atol=1e-12)
+    return m, deg, calib
+
+
+@pytest.mark.parametrize("name", list(MOTIONS))
+@pytest.mark.parametrize("handedness", ["right", "left"])
+def test_motion_within_joint_limits_and_starting_still_in_calibration_pose(name, handedness):
+    m, deg, calib = _check_limits_and_still_start(name, handedness)
     # the calibration posture: thumb adducted (tm_abd < 0 for a right hand), fingers extended
     assert (calib[JOINT_INDEX["thumb_tm_abd"]] < 0) == (handedness == "right")
     assert np.all(np.abs(calib[[6, 7, 9, 10, 12, 13, 15, 16]]) <= 10.0)
@@ -115,16 +123,7 @@ MAX_JOINT_SPEED = {"tapping": 800.0}
 @pytest.mark.parametrize("handedness", ["right", "left"])
 @pytest.mark.parametrize("seed", [0, 7])
 def test_new_motions_within_limits_and_starting_still_in_calibration_pose(name, handedness, seed):
-    t = np.arange(0.0, 2 * default_seconds(name), 1 / FPS)
-    m = sample_motion(name, t, handedness=handedness, seed=seed)
-    deg = np.rad2deg(m.theta_rad)
-    lim = joint_limits_deg(handedness)
-    assert np.all(deg >= lim[:, 0] - 1e-9) and np.all(deg <= lim[:, 1] + 1e-9)
-    calib = CALIBRATION_POSE_DEG if handedness == "right" else make_hand(1.0, "left").calibration_deg
-    hold = t < HOLD_S
-    np.testing.assert_allclose(deg[hold], np.broadcast_to(calib, deg[hold].shape), atol=1e-9)
-    np.testing.assert_allclose(m.euler_rad[hold], 0.0, atol=1e-12)
-    np.testing.assert_allclose(m.arm_mm[hold], 0.0, atol=1e-12)
+    _, deg, _ = _check_limits_and_still_start(name, handedness, seed=seed)
     assert np.ptp(deg, axis=0).max() > 30.0
 
 
