@@ -3,8 +3,9 @@
 For every motion, clean and hard (clutter 8, dropout 15 %, occluder, faster
 motion; more variants with --full: leaving the view, small and large hands),
 the clip is rendered by ``handtrack.synth`` (colour + depth with sensor noise),
-the detector runs once, the calibration comes from the true pixels of frame 0
-(as ``calibrate --points points.csv``), and these trackers run side by side:
+the calibration comes from the true pixels of frame 0
+(as ``calibrate --points points.csv``), and these trackers run side by side, each
+searching its frames' blobs where ``handtrack track`` would (the box around the tracked hand):
 
     joint      joint (Hungarian) association, 2D + depth, filter  [the default]
     map        the paper's per-measurement MAP rule, 2D + depth
@@ -14,6 +15,8 @@ the detector runs once, the calibration comes from the true pixels of frame 0
     nocarry    the default without the occlusion carry-over (hidden joints do not keep their velocity)
     nomap      the default without the static clutter map and the per-finger reset (whole-hand
                resets only): the tracker before they were added
+    fullimg    the default searching the whole image every frame instead of the box around the
+               tracked hand (``Tracker.search_roi``; ``handtrack track`` searches the box)
     ik         per-frame least-squares IK on the blobs with the TRUE association
                (3D from the depth image): the floor the measurements allow
 
@@ -96,32 +99,42 @@ def render_scene(name: str, scene: SceneConfig) -> Clip:
     f0 = frames[0]
     cal = calibrate_from_pixels(Frame(0, f0.timestamp_us, f0.rgb, f0.depth), tr.pixels[0], clip.intrinsics,
                                 handedness=scene.handedness, source=f"synth:{name}")
-    cm = cal.color_model
-    dets = [detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
-            for f in frames]
-    labels = []
-    for k, d in enumerate(dets):
-        lab = np.zeros(len(d), np.int64)
-        if len(d):
-            dist = np.linalg.norm(d.centroids_px[:, None] - tr.pixels[k][None], axis=2)
-            dist[:, ~tr.visible[k]] = np.inf
-            j = np.argmin(dist, axis=1)
-            ok = dist[np.arange(len(d)), j] <= MATCH_PX
-            lab[ok] = j[ok] + 1
-        labels.append(lab)
-    return Clip(name, frames, tr, cal, dets, labels)
+    dets = [detect(cal, f.rgb) for f in frames]
+    return Clip(name, frames, tr, cal, dets, [true_labels(d, tr, k) for k, d in enumerate(dets)])
+
+
+def detect(cal, rgb: np.ndarray, roi=None):
+    return detect_markers(rgb, color_model=cal.color_model, min_area_px=cal.min_area_px,
+                          max_area_px=cal.max_area_px, roi=roi)
+
+
+def true_labels(d, tr, k: int) -> np.ndarray:
+    """(M,) 0 clutter / j+1: the visible true marker within MATCH_PX of each blob of frame k."""
+    lab = np.zeros(len(d), np.int64)
+    if len(d):
+        dist = np.linalg.norm(d.centroids_px[:, None] - tr.pixels[k][None], axis=2)
+        dist[:, ~tr.visible[k]] = np.inf
+        j = np.argmin(dist, axis=1)
+        ok = dist[np.arange(len(d)), j] <= MATCH_PX
+        lab[ok] = j[ok] + 1
+    return lab
 
 
 def run_tracker(clip: Clip, config: TrackerConfig, smooth: bool = False):
+    """Track the clip as ``handtrack track`` does: each frame's blobs searched in the tracker's box."""
     t = Tracker.from_calibration(clip.cal, config)
-    est = [t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, frame_index=k)
-           for k, (d, f) in enumerate(zip(clip.dets, clip.frames))]
+    est, truth = [], []
+    for k, (d_full, f) in enumerate(zip(clip.dets, clip.frames)):
+        roi = t.search_roi()
+        d = d_full if roi is None else detect(clip.cal, f.rgb, roi)
+        est.append(t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, frame_index=k, roi=roi))
+        truth.append(clip.true_labels[k] if roi is None else true_labels(d, clip.truth, k))
     xs = np.array([e.x for e in est])
     if smooth:
         xs, _ = t.smoothed_states()
     labels = [e.labels for e in est]
     ok = np.array([e.status == STATUS_OK for e in est])
-    return xs, labels, ok
+    return xs, labels, ok, truth
 
 
 def run_ik(clip: Clip):
@@ -144,10 +157,10 @@ def run_ik(clip: Clip):
         except Exception:  # too few points: hold the last solution
             pass
         xs[k, SLICE_THETA], xs[k, SLICE_T], xs[k, SLICE_EULER] = theta, T, e
-    return xs, clip.true_labels, np.ones(n, bool)
+    return xs, clip.true_labels, np.ones(n, bool), clip.true_labels
 
 
-def metrics(clip: Clip, xs: np.ndarray, labels, ok) -> dict[str, float]:
+def metrics(clip: Clip, xs: np.ndarray, labels, ok, truth_labels) -> dict[str, float]:
     tr = clip.truth
     est = np.rad2deg(xs[:, SLICE_THETA])
     truth = np.rad2deg(tr.theta_rad)
@@ -179,7 +192,7 @@ def metrics(clip: Clip, xs: np.ndarray, labels, ok) -> dict[str, float]:
     eul = np.rad2deg(xs[:, SLICE_EULER] - tr.euler_rad)
     eul = ((eul + 180) % 360 - 180)[palm_seen]
     tp = fp = n_true = 0
-    for lab, tl in zip(labels, clip.true_labels):
+    for lab, tl in zip(labels, truth_labels):
         tp += np.sum((lab > 0) & (lab == tl))
         fp += np.sum((lab > 0) & (lab != tl))
         n_true += np.sum(tl > 0)
@@ -220,6 +233,7 @@ def main() -> None:
         "smooth": lambda c: run_tracker(c, base, smooth=True),
         "nocarry": lambda c: run_tracker(c, TrackerConfig(occlusion_carry=False)),
         "nomap": lambda c: run_tracker(c, TrackerConfig(static_clutter=False, finger_reset=False)),
+        "fullimg": lambda c: run_tracker(c, TrackerConfig(roi_search=False)),
         "ik": run_ik,
     }
     cols = ("mean", "worst", "unobs", "hold", "hold_est", "wrist_mm", "euler", "rom", "prec", "rec", "tracked")
@@ -244,7 +258,8 @@ def main() -> None:
     print("position RMSE, euler = wrist Euler RMSE (deg), both over frames with >= 3 palm markers visible; rom = ROM error over observable frames (deg);")
     print("prec/rec = association precision/recall; tracked = share of frames with status ok;")
     print("nocarry = the default without the occlusion carry-over (hidden joints only follow the noise coupling);")
-    print("nomap = the default without the static clutter map and the per-finger reset.")
+    print("nomap = the default without the static clutter map and the per-finger reset;")
+    print("fullimg = the default searching the whole image every frame (not the box around the tracked hand).")
 
     def line(label: str, tracker: str, vals: dict) -> str:
         return f"{label:<18} {tracker:<7} " + " ".join(

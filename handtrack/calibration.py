@@ -46,6 +46,9 @@ FORMAT_NAME = "handtrack-calibration"
 FORMAT_VERSION = 1
 DEFAULT_DEPTH_WINDOW_PX = 2
 DEPTH_INLIER_MM = 6.0
+# A marker in a hole of the depth image (a reflection, the edge of the projector's shadow) takes
+# the depth of the skin around it, from a window this wide (px), with a warning.
+WIDE_DEPTH_WINDOW_PX = 6
 MOVING_SPREAD_MM = 4.0
 MARKER_DIAMETER_MM = 9.0       # blue paper markers (method.md)
 
@@ -380,15 +383,22 @@ def calibrate_from_pixels(frame: Frame, pixels: np.ndarray, intrinsics: Intrinsi
     pix = check_pixels(pixels, (w, h))
     depths = [frame.depth, *extra_depths]
     z, spread = marker_depths_multi_mm(depths, pix, window_px=depth_window_px)
+    hole = np.flatnonzero(~np.isfinite(z))
+    wide = max(WIDE_DEPTH_WINDOW_PX, depth_window_px)
+    if len(hole) and wide > depth_window_px:
+        z[hole], spread[hole] = marker_depths_multi_mm(depths, pix[hole], window_px=wide)
     missing = np.flatnonzero(~np.isfinite(z))
     if len(missing):
         where = ", ".join(f"{MARKER_NAMES[i]} at ({pix[i, 0]:.0f}, {pix[i, 1]:.0f})" for i in missing)
-        raise CalibrationError(f"no depth reading within {depth_window_px} px of marker "
+        raise CalibrationError(f"no depth reading within {wide} px of marker "
                                f"{where}: choose a frame where the depth camera sees every marker")
     points = backproject(pix, z, intrinsics)
     geometry, g_w0c = HandGeometry.from_points(points, handedness)
     _check_hard_lengths(geometry)
     warn = sanity_warnings(points, geometry, g_w0c, handedness)
+    if len(hole):
+        warn.append(f"no depth reading within {depth_window_px} px of {', '.join(MARKER_NAMES[i] for i in hole)}: "
+                    f"took the depth around it (within {wide} px); check that marker in the calibration")
     moving = np.flatnonzero(spread > MOVING_SPREAD_MM)
     if len(moving):
         warn.append(f"the depth of {', '.join(MARKER_NAMES[i] for i in moving)} changed over the "

@@ -209,6 +209,39 @@ def _forward(geometry: HandGeometry, theta_rad: np.ndarray, want_frames: bool
     return R, p
 
 
+# per DH row: no α rotation / no translation in any chain (the loop skips them)
+_ROW_ALPHA_ZERO = np.all(np.abs(_SIN_ALPHA) < 1e-15, axis=0)
+_E_MINUS_I_ALPHA = [(_COS_ALPHA[:, r] - 1j * _SIN_ALPHA[:, r])[:, None] for r in range(_N_ROWS)]
+
+
+def _forward_origins(geometry: HandGeometry, theta_rad: np.ndarray) -> np.ndarray:
+    """The origins ``p (K, 5, 6, 3)`` of :func:`_forward`, with each frame's (x, y) columns held as one
+    complex vector ``w = x + i y``: ``Rz(θ)`` is ``w ← e^{−iθ} w`` (x' = Re w, y° = Im w) and ``Rx(α)``
+    is ``y' + i z' = e^{−iα} (y° + i z)`` — a third of the real-arithmetic array operations."""
+    theta = _as_theta(theta_rad)
+    K = theta.shape[0]
+    th = (theta @ _THETA_MAP).reshape(K, 5, _N_ROWS, 1)
+    e = np.cos(th) - 1j * np.sin(th)
+    L = np.asarray(geometry.link_lengths_mm)
+    a = np.where(_LINK_INDEX >= 0, np.take_along_axis(L, np.maximum(_LINK_INDEX, 0), axis=1), 0.0)
+    base = np.asarray(geometry.base_R)
+    w = base[:, :, 0] + 1j * base[:, :, 1]
+    z = base[:, :, 2]
+    p = np.empty((K, 5, _N_ROWS + 1, 3))
+    p[:, :, 0] = geometry.base_T_mm
+    for r in range(_N_ROWS):
+        w = e[:, :, r] * w
+        if np.any(a[:, r]):
+            p[:, :, r + 1] = p[:, :, r] + a[:, r, None] * w.real
+        else:
+            p[:, :, r + 1] = p[:, :, r]
+        if r < _N_ROWS - 1 and not _ROW_ALPHA_ZERO[r]:
+            q = _E_MINUS_I_ALPHA[r] * (w.imag + 1j * z)
+            w = w.real + 1j * q.real
+            z = q.imag
+    return p
+
+
 def chain_frames(geometry: HandGeometry, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """All DH frames of the five chains in W0.
 
@@ -223,7 +256,7 @@ def chain_frames(geometry: HandGeometry, theta_rad: np.ndarray) -> tuple[np.ndar
 
 def markers_in_w0(geometry: HandGeometry, theta_rad: np.ndarray) -> np.ndarray:
     """``p_i(Θ)``: the 21 markers in W0 with ``g = identity``; ``theta_rad (K, 17)`` → ``(K, 21, 3)`` mm."""
-    _, p = _forward(geometry, theta_rad, want_frames=False)
+    p = _forward_origins(geometry, theta_rad)
     out = np.zeros((p.shape[0], N_MARKERS, 3))          # WRIST = W0 origin
     out[:, _MARKER_SLOT] = p[:, _MARKER_CHAIN, _MARKER_FRAME]
     return out

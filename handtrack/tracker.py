@@ -118,6 +118,8 @@ class TrackerConfig:
     link_check: bool = True
     link_tol_mm: float = 12.0
     link_tol_rel: float = 0.3
+    palm_check: bool = True
+    palm_link_tol_mm: float = 12.0
     hand_reinit_tol_mm: float = 10.0
     hand_reinit_max_blobs: int = 30
     static_clutter: bool = True
@@ -128,6 +130,11 @@ class TrackerConfig:
     static_forget_frames: int = 60
     static_max_items: int = 200
     finger_reset: bool = True
+    roi_search: bool = True
+    roi_margin_px: float = 40.0
+    roi_sigmas: float = 4.0
+    roi_full_every: int = 30
+    roi_max_share: float = 0.6
 
 
 @dataclass(frozen=True)
@@ -325,11 +332,16 @@ class Tracker:
         self._static_px = np.zeros((0, 2))          # static clutter map: positions (S, 2) px,
         self._static_n = np.zeros(0)                # frames certified as clutter, and
         self._static_miss = np.zeros(0)             # frames since a blob was last there
+        self._roi_basis: tuple[np.ndarray, float, float] | None = None   # for search_roi: (21, 2) px, σ, motion px
         L = geometry.link_lengths_mm
         chains = [CHAIN_MARKERS[c] for c in CHAIN_NAMES]     # the row order of link_lengths_mm
         self._link_pairs = (np.array([c[k] for c in chains for k in range(3)]),
                             np.array([c[k + 1] for c in chains for k in range(3)]),
                             np.array([L[i, k] for i in range(len(chains)) for k in range(3)]))
+        palm = geometry.palm_points_w0()                     # the rigid palm: all 15 pairs
+        pa, pb = np.triu_indices(len(PALM_MARKERS), k=1)
+        self._palm_pairs = (np.array(PALM_MARKERS)[pa], np.array(PALM_MARKERS)[pb],
+                            np.linalg.norm(palm[pa] - palm[pb], axis=1))
 
     @classmethod
     def from_calibration(cls, calibration: Any, config: TrackerConfig = TrackerConfig()) -> "Tracker":
@@ -354,9 +366,56 @@ class Tracker:
             self._last_ts = int(timestamp_us)
         return dt
 
+    def search_roi(self) -> tuple[float, float, float, float] | None:
+        """Where to look for the next frame's blobs: ``(u0, v0, u1, v1)`` px, or None for the whole image.
+
+        The box around the 21 markers projected from the current estimate (hidden ones included:
+        they may reappear), widened by ``roi_margin_px`` (at 640 px width) + ``roi_sigmas`` × the
+        largest predicted marker standard deviation of this frame + the image motion of the wrist
+        over one frame. None while re-acquiring or after a frame without a confident track, every
+        ``roi_full_every`` frames, and when the box would cover more than ``roi_max_share`` of the
+        image (then nothing is gained). Blobs outside the box cannot be markers of a tracked hand.
+        """
+        cfg = self.config
+        if (not cfg.roi_search or self._roi_basis is None or self._reacquiring
+                or (cfg.roi_full_every > 0 and self._n_steps % cfg.roi_full_every == 0)):
+            return None
+        uv, sigma_px, motion_px = self._roi_basis
+        W, H = float(self.intrinsics.width), float(self.intrinsics.height)
+        margin = cfg.roi_margin_px * W / 640.0 + cfg.roi_sigmas * sigma_px + motion_px
+        u0, v0 = np.nanmin(uv, axis=0) - margin
+        u1, v1 = np.nanmax(uv, axis=0) + margin
+        u0, v0, u1, v1 = max(u0, 0.0), max(v0, 0.0), min(u1, W), min(v1, H)
+        if not (u1 > u0 and v1 > v0) or (u1 - u0) * (v1 - v0) > cfg.roi_max_share * W * H:
+            return None
+        return float(u0), float(v0), float(u1), float(v1)
+
+    def _set_roi_basis(self, status: int, n_assoc: int, markers_cam_mm: np.ndarray, pm) -> None:
+        """Remember what :meth:`search_roi` needs (only after a confidently tracked frame)."""
+        self._roi_basis = None
+        if status != STATUS_OK or n_assoc < self.config.min_associated or pm is None:
+            return
+        P = markers_cam_mm
+        if not np.all(P[:, 2] > 1.0):
+            return
+        intr = self.intrinsics
+        uv = np.stack([intr.fx * P[:, 0] / P[:, 2] + intr.cx, intr.fy * P[:, 1] / P[:, 2] + intr.cy], axis=1)
+        S = pm.markers.S_px2
+        sigma = float(np.sqrt(np.max(S[:, 0, 0] + S[:, 1, 1])))
+        # the wrist's image motion over one frame (a fast hand moves further than its σ says)
+        v_cam = self.filter.g_w0c.R @ self.filter.x[SLICE_V]
+        z = float(np.min(P[:, 2]))
+        motion_px = float(np.hypot(v_cam[0], v_cam[1])) / self.config.fps * intr.fx / z
+        self._roi_basis = (uv, sigma, motion_px)
+
     def step(self, centroids_px: np.ndarray, *, depth_mm: np.ndarray | None = None,
-             timestamp_us: int | None = None, frame_index: int | None = None) -> FrameEstimate:
-        """Track one frame: ``centroids_px`` (M, 2) blob centroids (u, v), ``depth_mm`` (H, W) registered depth."""
+             timestamp_us: int | None = None, frame_index: int | None = None,
+             roi: tuple[float, float, float, float] | None = None) -> FrameEstimate:
+        """Track one frame: ``centroids_px`` (M, 2) blob centroids (u, v), ``depth_mm`` (H, W) registered depth.
+
+        ``roi`` the box (u0, v0, u1, v1) the blobs were searched in (None: the whole image), e.g.
+        :meth:`search_roi`; the static clutter map does not forget items outside it.
+        """
         cfg = self.config
         Y = np.asarray(centroids_px, dtype=float).reshape(-1, 2)
         Y = Y[np.all(np.isfinite(Y), axis=1)]
@@ -452,7 +511,7 @@ class Tracker:
         if cfg.static_clutter and status != STATUS_NUMERICAL and assoc is not None:
             self._update_static_clutter(Y, labels, assoc.mahalanobis2,
                                         gate if gate is not None else acfg.gate_chi2, in_view,
-                                        certify=status == STATUS_OK and not self._reacquiring)
+                                        certify=status == STATUS_OK and not self._reacquiring, roi=roi)
         if status == STATUS_OK and not self._reacquiring:
             # blobs dropped by the chain check are doubtful, not evidence of clutter
             n_cl = len(Y) - n_assoc - n_link_dropped
@@ -461,8 +520,10 @@ class Tracker:
         if status in (STATUS_OK, STATUS_REACQUIRING) and n_assoc >= cfg.min_associated:
             self._last_good = (self.filter.x.copy(), self.filter.P.copy())
         self._n_steps += 1
-        return self._estimate(frame_index, timestamp_us, status, observed, labels, n_assoc, len(Y) - n_assoc,
-                              n_depth, nis, dof)
+        est = self._estimate(frame_index, timestamp_us, status, observed, labels, n_assoc, len(Y) - n_assoc,
+                             n_depth, nis, dof)
+        self._set_roi_basis(status, n_assoc, est.markers_position_mm, pm if assoc is not None else None)
+        return est
 
     def _chain_scores(self, labels: np.ndarray, assoc, blob_depth: np.ndarray | None, markers) -> np.ndarray:
         """(6,) normalised innovation per dof (prior Mahalanobis² in 2D, plus the depth term
@@ -510,14 +571,16 @@ class Tracker:
         return np.log1p(self.image_area_px2 * dens)
 
     def _update_static_clutter(self, Y: np.ndarray, labels: np.ndarray, m2: np.ndarray | None,
-                               gate: float | np.ndarray, in_view: np.ndarray, *, certify: bool) -> None:
+                               gate: float | np.ndarray, in_view: np.ndarray, *, certify: bool,
+                               roi: tuple[float, float, float, float] | None = None) -> None:
         """Learn the static clutter map (physically: the table and what lies on it do not move).
 
         A blob is *certified* clutter when it was labelled clutter and every in-view marker whose gate
         it falls in took another blob (so it cannot be a hidden marker) — always true of the extra blobs
         of the calibration frame. A certified blob within ``static_radius_px`` of an item counts one more
         frame for it (its position follows slowly), else starts an item; an item with no blob at all
-        within the radius for ``static_forget_frames`` frames is dropped (it was moved or was not static).
+        within the radius for ``static_forget_frames`` frames in which its place was searched (``roi``)
+        is dropped (it was moved or was not static).
         """
         cfg = self.config
         r2 = cfg.static_radius_px ** 2
@@ -526,7 +589,12 @@ class Tracker:
         if S and len(Y):
             d2 = np.sum((Y[:, None, :] - self._static_px[None]) ** 2, axis=2)
             near = d2 <= r2
-        self._static_miss = np.where(np.any(near, axis=0), 0.0, self._static_miss + 1)
+        searched = np.ones(S, dtype=bool)
+        if roi is not None and S:
+            c = self._static_px
+            searched = (c[:, 0] >= roi[0]) & (c[:, 0] < roi[2]) & (c[:, 1] >= roi[1]) & (c[:, 1] < roi[3])
+        self._static_miss = np.where(np.any(near, axis=0) | ~searched, np.where(searched, 0.0, self._static_miss),
+                                     self._static_miss + 1)
         if certify and len(Y) and m2 is not None:
             taken = np.zeros(N_MARKERS, dtype=bool)
             taken[labels[labels > 0] - 1] = True
@@ -579,6 +647,20 @@ class Tracker:
             ia, ib = pos_of[a[bad]], pos_of[b[bad]]
             worse_a = m2[meas_idx[ia], a[bad]] >= m2[meas_idx[ib], b[bad]]
             keep[np.where(worse_a, ia, ib)] = False
+        if cfg.palm_check:
+            # the palm is rigid: a palm marker whose 3D distances to most of the other palm markers
+            # (at least two) disagree with the model is on the wrong blob (clutter at the wrist, a
+            # sleeve) — a vote, so one wrong marker cannot make its correct neighbours fail
+            a, b, L = self._palm_pairs
+            d = np.linalg.norm(pos[a] - pos[b], axis=1)
+            valid = np.isfinite(d)
+            with np.errstate(invalid="ignore"):
+                bad = valid & (np.abs(d - L) > cfg.palm_link_tol_mm)
+            n_bad = np.bincount(a[bad], minlength=N_MARKERS) + np.bincount(b[bad], minlength=N_MARKERS)
+            n_pairs = np.bincount(a[valid], minlength=N_MARKERS) + np.bincount(b[valid], minlength=N_MARKERS)
+            wrong = (n_bad >= 2) & (2 * n_bad > n_pairs)
+            if np.any(wrong):
+                keep &= ~wrong[idx]
         return keep
 
     def _association_config(self, in_view: np.ndarray) -> tuple[AssociationConfig, np.ndarray | None]:

@@ -150,10 +150,25 @@ def test_missing_depth_names_marker():
     sc = hand_scene(seed=1)
     depth = sc.frame.depth.copy()
     u, v = np.rint(sc.pixels[7]).astype(int)
-    depth[v - 4:v + 5, u - 4:u + 5] = 0
+    depth[v - 8:v + 9, u - 8:u + 9] = 0
     frame = Frame(0, 0, sc.frame.rgb, depth)
     with pytest.raises(CalibrationError, match="INDEX_DIP"):
         calibrate_from_pixels(frame, sc.pixels, sc.intrinsics, handedness="right", source="x")
+
+
+def test_small_depth_hole_at_a_marker_uses_the_skin_around_it():
+    """A hole 9 px wide over INDEX_DIP: its depth is read from the skin within 6 px (the finger is
+    wider than the marker), within a few mm of the depth without the hole, with a warning."""
+    sc = hand_scene(seed=1)
+    good = calibrate_from_pixels(sc.frame, sc.pixels, sc.intrinsics, handedness="right", source="x")
+    depth = sc.frame.depth.copy()
+    u, v = np.rint(sc.pixels[7]).astype(int)
+    depth[v - 4:v + 5, u - 4:u + 5] = 0
+    cal = calibrate_from_pixels(Frame(0, 0, sc.frame.rgb, depth), sc.pixels, sc.intrinsics,
+                                handedness="right", source="x")
+    assert any("INDEX_DIP" in w and "around it" in w for w in cal.warnings)
+    assert not any("INDEX_DIP" in w and "around it" in w for w in good.warnings)
+    assert abs(cal.points_mm[7, 2] - good.points_mm[7, 2]) < 6.0
 
 
 def test_swapped_labels_warn_and_coincident_labels_fail():

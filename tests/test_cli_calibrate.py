@@ -101,12 +101,30 @@ def test_missing_depth_under_a_marker_is_named(cli, recording, tmp_path):
     sc, _, truth = recording
     depth = sc.frame.depth.copy()
     u, v = np.rint(sc.pixels[16]).astype(int)
-    depth[v - 5:v + 6, u - 5:u + 6] = 0
+    depth[v - 8:v + 9, u - 8:u + 9] = 0
     oni = write_oni(tmp_path / "hole.oni", sc, n_frames=1, depth=depth)
     out = tmp_path / "c.json"
     r = cli("calibrate", "--replay", oni, "--points", truth, "-o", out)
     assert r.returncode == 1 and "no depth reading" in r.stderr and "RING_TIP" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_a_marker_in_a_small_depth_hole_takes_the_depth_around_it_with_a_warning(cli, recording, tmp_path):
+    """A depth hole just over one marker (a reflection): its depth comes from the skin around it
+    (within 6 px), the calibration is written, and a warning names the marker."""
+    sc, _, truth = recording
+    depth = sc.frame.depth.copy()
+    u, v = np.rint(sc.pixels[0]).astype(int)
+    depth[v - 4:v + 5, u - 4:u + 5] = 0
+    oni = write_oni(tmp_path / "hole.oni", sc, n_frames=1, depth=depth)
+    out = tmp_path / "c.json"
+    r = cli("calibrate", "--replay", oni, "--points", truth, "-o", out)
+    assert r.returncode == 0, r.stderr
+    assert "WRIST" in r.stderr and "took the depth around it" in r.stderr
+    data = json.loads(out.read_text())
+    assert any("WRIST" in w for w in data["warnings"])
+    z_true = float(sc.frame.depth[v, u])
+    assert abs(data["markers"]["points_mm"][0][2] - z_true) < 10.0
 
 
 def test_auto_refuses_a_frame_without_a_hand(cli, recording, tmp_path):

@@ -467,6 +467,57 @@ def test_chain_check_drops_a_blob_that_is_not_a_link_length_away():
     assert np.all(tr._link_consistent(Y, np.where(np.arange(21) == 8, np.nan, z_bad), idx, idx, m2))
 
 
+def test_palm_check_drops_a_wrist_blob_off_the_rigid_palm_by_vote():
+    """The six palm markers keep their 3D distances: a clutter blob taken for WRIST 25 mm off (at the
+    wrist's depth, so the finger chains cannot see it) fails against all five other palm markers and
+    is dropped; the five, each failing only the one pair with WRIST, stay."""
+    clip = make_fk_clip(2, amount=0.0)
+    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad)
+    intr = clip.intrinsics
+    Y = clip.pixels[0].copy()
+    z = clip.markers_cam_mm[0, :, 2].copy()
+    idx = np.arange(21)
+    m2 = np.ones((21, 21))
+    assert np.all(tr._link_consistent(Y, z, idx, idx, m2))
+    Y_bad = Y.copy()
+    Y_bad[0, 0] += 25.0 * intr.fx / z[0]                # WRIST blob 25 mm to the side
+    keep = tr._link_consistent(Y_bad, z, idx, idx, m2)
+    assert not keep[0] and keep.sum() == 20
+    no_palm = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
+                      config=TrackerConfig(palm_check=False))
+    assert no_palm._link_consistent(Y_bad, z, idx, idx, m2)[0]   # WRIST is in no finger chain's pair
+
+
+def test_search_roi_boxes_the_tracked_hand_and_falls_back_to_the_whole_image():
+    """After confident frames the box holds every marker's next position with room to spare and is
+    smaller than the image; it is None at the start, every roi_full_every frames and while
+    re-acquiring. Tracking with the box gives the same answer as searching the whole image."""
+    clip = make_fk_clip(20, amount=0.5, wrist_amp=0.3)
+    cfg = TrackerConfig(roi_full_every=8)
+    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
+                 config=cfg)
+    assert tr.search_roi() is None
+    W, H = clip.intrinsics.width, clip.intrinsics.height
+    boxes, est = [], []
+    for k in range(20):
+        roi = tr.search_roi()
+        boxes.append(roi)
+        meas = clip.measurements[k]
+        if roi is not None:
+            u0, v0, u1, v1 = roi
+            inside = (meas[:, 0] >= u0) & (meas[:, 0] < u1) & (meas[:, 1] >= v0) & (meas[:, 1] < v1)
+            assert np.all(inside), (k, roi)                            # no marker left outside
+            assert 0 <= u0 < u1 <= W and 0 <= v0 < v1 <= H
+            assert (u1 - u0) * (v1 - v0) < cfg.roi_max_share * W * H
+            meas = meas[inside]
+        est.append(tr.step(meas, depth_mm=clip.depth[k], timestamp_us=int(clip.timestamps_us[k]), roi=roi))
+    assert [k for k, b in enumerate(boxes) if b is None] == [0, 8, 16]
+    _, est_full = _track(clip, replace(cfg, roi_search=False))
+    np.testing.assert_allclose([e.angles_deg for e in est], [e.angles_deg for e in est_full], atol=1e-9)
+    tr.reacquire()
+    assert tr.search_roi() is None
+
+
 def _with_static_blob(meas, xy):
     return [np.vstack([m, np.asarray(xy, float)[None]]) for m in meas]
 
@@ -497,6 +548,10 @@ def test_static_clutter_map_learns_only_unambiguous_clutter_and_forgets_moved_it
         tr.step(np.vstack([clip.measurements[k], far]), depth_mm=clip.depth[k])
     assert len(tr._static_n) == 1 and tr._static_n[0] == 3
     np.testing.assert_allclose(tr._static_px[0], far)
+    box = (0.0, 100.0, 640.0, 480.0)                    # a search box that leaves it out: not forgotten
+    for k in range(3):
+        tr.step(clip.measurements[k], depth_mm=clip.depth[k], roi=box)
+    assert len(tr._static_n) == 1
     for k in range(3):                                  # the object was taken away
         tr.step(clip.measurements[k], depth_mm=clip.depth[k])
     assert len(tr._static_n) == 0

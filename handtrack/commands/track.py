@@ -68,28 +68,23 @@ def _auto_calibrate(frame, following: list, intrinsics, *, source: str):
 
 
 class _Prefetch:
-    """Read frames in a background thread and detect their blobs in a small thread pool, ahead of
-    the tracker, in order.
+    """Read frames in a background thread, ahead of the tracker, in order.
 
-    Decoding (JPEG/PNG, zlib) and blob detection are numpy/OpenCV work that mostly releases the
-    GIL, so they overlap with the filter and with each other on a multi-core machine. The queue
-    is bounded (``depth`` frames): memory stays flat and a live sensor's frames are not hoarded.
-    Iterating yields ``(frame, detection)``; an exception in the reader or a detector is
-    re-raised in the consumer; :meth:`close` stops the threads.
+    Decoding (JPEG, zlib, 16z) is numpy/OpenCV work that partly releases the GIL, so it overlaps
+    with the filter on a multi-core machine. The queue is bounded (``depth`` frames): memory
+    stays flat and a live sensor's frames are not hoarded. An exception in the reader is
+    re-raised in the consumer; :meth:`close` stops the thread.
     """
 
     _END = object()
 
-    def __init__(self, frames, detect, *, workers: int = 2, depth: int = 6) -> None:
+    def __init__(self, frames, *, depth: int = 6) -> None:
         import queue
         import threading
-        from concurrent.futures import ThreadPoolExecutor
 
         self._q: "queue.Queue" = queue.Queue(maxsize=depth)
         self._stop = threading.Event()
         self._frames = frames
-        self._detect = detect
-        self._pool = ThreadPoolExecutor(max_workers=max(int(workers), 1), thread_name_prefix="handtrack-detect")
         self._thread = threading.Thread(target=self._run, name="handtrack-reader", daemon=True)
         self._thread.start()
 
@@ -107,10 +102,7 @@ class _Prefetch:
     def _run(self) -> None:
         try:
             for frame in self._frames:
-                if self._stop.is_set():
-                    return
-                fut = self._pool.submit(self._detect, frame) if frame.rgb is not None else None
-                if not self._put((frame, fut)):
+                if self._stop.is_set() or not self._put(frame):
                     return
         except BaseException as exc:  # forwarded to the consumer
             self._put(exc)
@@ -124,13 +116,11 @@ class _Prefetch:
                 return
             if isinstance(item, BaseException):
                 raise item
-            frame, fut = item
-            yield frame, (None if fut is None else fut.result())
+            yield item
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5.0)
-        self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 class _Progress:
@@ -301,22 +291,22 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
         skipped = 0
         last_index = last_ts = None
         t_start = time.monotonic()
-        def detect(fr):
-            return detect_markers(fr.rgb, color_model=color_model, min_area_px=cal.min_area_px,
-                                  max_area_px=cal.max_area_px)
-
         def all_frames():
             yield first
             yield from frames
 
-        prefetch = _Prefetch(all_frames(), detect, workers=min(2, os.cpu_count() or 1))
+        prefetch = _Prefetch(all_frames())
         append = writer.append
         step = tracker.step
         try:
-            for frame, det in prefetch:
+            for frame in prefetch:
                 _check_frame(frame, where)
+                # search where the tracked hand can be (the whole image when it is not tracked)
+                roi = tracker.search_roi()
+                det = detect_markers(frame.rgb, color_model=color_model, min_area_px=cal.min_area_px,
+                                     max_area_px=cal.max_area_px, roi=roi)
                 est = step(det.centroids_px, depth_mm=frame.depth, timestamp_us=frame.timestamp_us,
-                           frame_index=frame.index)
+                           frame_index=frame.index, roi=roi)
                 append(**writer_values(est))
                 status_counts[est.status] += 1
                 if last_index is not None:
