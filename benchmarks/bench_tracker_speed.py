@@ -2,10 +2,11 @@
 
 Rows:
     tracker           association + augmented UKF per frame, blobs detected beforehand
-    detector+tracker  blob detection + association + UKF per frame
+    detector+tracker  blob detection (in the tracker's search box, as `handtrack track`) + association + UKF
     filterpy          the same hand model and associations run through filterpy's
                       UnscentedKalmanFilter (per-sigma-point fx/hx calls, additive noise)
-    replay only       reading the .oni (colour JPEG + depth decoding), no processing
+    replay only       reading the .oni (colour JPEG + depth decoding), no processing; in this process
+                      and in a worker process (drivers.prefetch.ProcessPrefetch, what `track` uses)
     track --replay    the whole command end to end (subprocess, includes start-up)
 
     .venv/bin/python benchmarks/bench_tracker_speed.py [--seconds 3] [--repeat 5]
@@ -49,9 +50,12 @@ def time_tracker(cal, dets, frames, repeat: int, with_detector: bool) -> tuple[f
         labels_out = []
         t0 = time.perf_counter()
         for d, f in zip(dets, frames):
-            if with_detector:
-                d = detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
-            e = t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us)
+            roi = None
+            if with_detector:   # as `handtrack track`: search the box around the tracked hand
+                roi = t.search_roi()
+                d = detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px,
+                                   roi=roi)
+            e = t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, roi=roi)
             labels_out.append((e.labels, d.centroids_px))
         best = min(best, time.perf_counter() - t0)
     return len(frames) / best, labels_out
@@ -150,6 +154,12 @@ def main() -> None:
                 pass
         fps_replay = n_oni / (time.perf_counter() - t0)
         rows.append(("replay only (.oni read)", fps_replay))
+        from drivers.prefetch import ProcessPrefetch
+        t0 = time.perf_counter()
+        with ProcessPrefetch(oni) as src:
+            for _ in src:
+                pass
+        rows.append(("replay only, decoded in a worker process", n_oni / (time.perf_counter() - t0)))
         calp = Path(tmp) / "cal.json"
         save_calibration(cal, calp)
         exe = Path(sys.executable).parent / "handtrack"

@@ -2,7 +2,8 @@
 
 ``open_replay(path, player="python")`` reads an ``.oni`` file with the
 pure-Python reader (:class:`drivers.oni.reader.OniFileReader`: random access,
-no OpenNI2 needed); ``player="openni2"`` plays it through OpenNI2's own
+no OpenNI2 needed); ``prefetch=True`` decodes it in a worker process
+(:class:`drivers.prefetch.ProcessPrefetch`); ``player="openni2"`` plays it through OpenNI2's own
 player (:class:`drivers.oni_replay.OniReplay`). ``open_device(uri)`` opens a
 live OpenNI2 device (:class:`drivers.openni2_device.OpenNI2Device`). Backends
 are imported when asked for, so importing this module needs no OpenNI2.
@@ -19,8 +20,17 @@ from drivers.errors import DriverError
 PLAYERS = ("python", "openni2")
 
 
-def open_replay(path: str | os.PathLike[str], *, player: str = "python", start: int = 0) -> FrameSource:
-    """A frame source over the recording ``path``, its first frame being ``start``."""
+def open_replay(path: str | os.PathLike[str], *, player: str = "python", start: int = 0,
+                prefetch: bool = False) -> FrameSource:
+    """A frame source over the recording ``path``, its first frame being ``start``.
+
+    ``prefetch`` (python player only): decode in a worker process ahead of the consumer
+    (:class:`drivers.prefetch.ProcessPrefetch`; iterate once), so decoding runs on another core.
+    """
+    if player == "python" and prefetch:
+        from drivers.prefetch import ProcessPrefetch
+
+        return ProcessPrefetch(path, start=start)
     if player == "python":
         from drivers.oni.reader import OniFileReader
 

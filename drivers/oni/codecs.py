@@ -66,17 +66,18 @@ _WINDOW4 = _frozen(np.array(
     [_compose(_compose(_TRANS[a], _TRANS[b]), _compose(_TRANS[c], _TRANS[d]))
      for a in range(4) for b in range(4) for c in range(4) for d in range(4)], dtype=np.uint8))
 
-# Per token byte: the values it makes in its two output slots (slot 0: the high nibble, a 0xFF
-# escape or a whole zero run; slot 1: the low nibble or a nibble byte's escape) and the nibble
-# differences, each table packing slot 0 in the low byte and slot 1 in the high byte of a u16;
-# escape values come from the payload.
+# Per token byte (escape values come from the payload): the number of values it makes (two for a
+# nibble byte, one when its low nibble is the end-of-stream 0xD; one for a 0xFF escape; 2k for a
+# zero run 0xE0 + k); the differences of its first and second value from the value before (int8
+# stored as uint8; 0 where the payload gives it or there is no second value); escape marker or not
+# (0xFF, or a nibble byte 0x?F whose second value is the escape).
 _BYTE = np.arange(256)
 _HI, _LO, _NIB = _BYTE >> 4, _BYTE & 0x0F, _BYTE < 0xE0
-_COUNTS = _frozen((np.where(_NIB | (_BYTE == 0xFF), 1, 2 * (_BYTE - 0xE0))
-                   | ((_NIB & (_LO != 0x0D)) << 8)).astype(np.uint16))
-_DELTAS = _frozen(((np.where(_NIB, 6 - _HI, 0) & 0xFF)
-                   | ((np.where(_NIB & (_LO != 0x0F) & (_LO != 0x0D), 6 - _LO, 0) & 0xFF) << 8)
-                   ).astype(np.uint16))
+_TOKEN_COUNTS = _frozen(np.where(_NIB, 1 + (_LO != 0x0D), np.where(_BYTE == 0xFF, 1, 2 * (_BYTE - 0xE0)))
+                        .astype(np.uint8))
+_DELTA0 = _frozen((np.where(_NIB, 6 - _HI, 0) & 0xFF).astype(np.uint8))
+_DELTA1 = _frozen((np.where(_NIB & (_LO != 0x0F) & (_LO != 0x0D), 6 - _LO, 0) & 0xFF).astype(np.uint8))
+_IS_ESCAPE = _frozen(((_BYTE == 0xFF) | (_NIB & (_LO == 0x0F))).astype(np.uint8))
 
 
 def _lut(values: np.ndarray, table: np.ndarray) -> np.ndarray:
@@ -188,10 +189,12 @@ def encode_16z(values: np.ndarray) -> bytes:
 def decode_16z(data: bytes | memoryview, n_values: int) -> np.ndarray:
     """Exactly ``n_values`` uint16 values from a 16z stream, or :class:`CodecError`.
 
-    Token starts come from :func:`_token_starts`; each token gives two output slots
-    (value count and difference from lookup tables, escapes from their payload); one
-    cumulative sum over the slots, re-anchored at absolute escapes, gives the values and
-    ``np.repeat`` expands the slots (zero runs, empty slots) to the output.
+    Token starts come from :func:`_token_starts`; lookup tables give each token's value
+    count (its output position is their cumulative sum) and the differences of its one or
+    two values from the value before; escapes (a few per cent of the tokens) take theirs
+    from the payload. The differences are scattered as int8 to their output positions
+    (zero runs stay zero) and one cumulative sum gives the values; absolute escapes
+    re-anchor it with a step function (a second cumulative sum) when there are any.
     """
     buf = np.frombuffer(data, dtype=np.uint8)
     if buf.size < 2:
@@ -207,42 +210,52 @@ def decode_16z(data: bytes | memoryview, n_values: int) -> np.ndarray:
     b, b_next = padded[:n], padded[1:n + 1]
     token = np.flatnonzero(_token_starts(b, b_next))
     byte = np.take(b, token)
-    after = np.take(b_next, token)                        # first payload byte of an escape
-    n_slots = 2 * token.size + 2                          # slots 0, 1: the head value
-    count = np.empty(n_slots, dtype=np.uint8)
-    count[:2] = (1, 0)
-    count[2:] = _lut(byte, _COUNTS).view(np.uint8)
-    total = int(count.sum(dtype=np.int64))
+    empty = byte == 0xE0                                  # a run of no values: nothing to place
+    if empty.any():
+        token, byte = token[~empty], byte[~empty]
+    start = np.empty(token.size + 1, dtype=np.intp)       # output position of each token's first value
+    start[0] = 1
+    np.cumsum(_lut(byte, _TOKEN_COUNTS), dtype=np.intp, out=start[1:])
+    start[1:] += 1
+    total = int(start[-1])
     if total != n_values:
         raise CodecError(f"16z stream holds {total} values, expected {n_values}")
-    packed = _lut(byte, _DELTAS)                          # int8 deltas of slots 0 and 1
-    escape = (byte & 0x0F) == 0x0F
-    escape &= byte != 0xEF
-    one_byte = after >= 0x80                              # payload d + 192, else big-endian value
-    med = escape & one_byte
-    is_ff = byte == 0xFF
-    med_ff = med & is_ff
-    med ^= med_ff
-    med_delta = np.subtract(np.uint8(192), after, dtype=np.uint8).astype(np.uint16)
-    packed += med_delta * med_ff                          # 0xFF escape: slot 0
-    med_delta <<= 8
-    packed += med_delta * med                             # 0x?F escape: slot 1
-    wide = n >= 1 << 23                                   # |running sum| < 2**31 below this
-    flat = np.empty(n_slots, dtype=np.int64 if wide else np.int32)
-    flat[:2] = (first, 0)
-    flat[2:] = packed.view(np.int8)
-    escape &= ~one_byte
-    absolute = np.flatnonzero(escape)
-    if absolute.size:                                     # re-anchor: slot delta = value - sum so far
-        slot = 2 * absolute + 2
-        slot += ~is_ff[absolute]
-        value = np.take(after, absolute).astype(np.int32) << 8
-        value |= np.take(padded, np.take(token, absolute) + 2)
-        anchor = value - np.cumsum(flat, dtype=flat.dtype)[slot]
-        anchor[1:] -= anchor[:-1].copy()
-        flat[slot] = anchor
-    values = np.cumsum(flat, dtype=flat.dtype).astype(np.uint16)   # modulo 2**16, as the player
-    return np.repeat(values, count)
+    delta0 = _lut(byte, _DELTA0).view(np.int8)            # first value's difference to the one before
+    delta1 = _lut(byte, _DELTA1).view(np.int8)            # second value's (0 when there is none)
+    esc = np.flatnonzero(_lut(byte, _IS_ESCAPE).view(bool))
+    anchor_at = None
+    if esc.size:
+        at = np.take(token, esc)
+        after = np.take(b_next, at)                       # first payload byte
+        second = np.take(byte, esc) != 0xFF               # 0x?F: the escape is the token's second value
+        one_byte = after >= 0x80                          # d + 192, else the big-endian value itself
+        medium = np.subtract(np.uint8(192), after, dtype=np.uint8).view(np.int8)
+        pick = one_byte & second
+        delta1[esc[pick]] = medium[pick]
+        pick = one_byte & ~second
+        delta0[esc[pick]] = medium[pick]
+        absolute = ~one_byte
+        if absolute.any():
+            anchor_at = np.take(start, esc[absolute]) + second[absolute]
+            value = after[absolute].astype(np.int32) << 8
+            value |= np.take(padded, at[absolute] + 2)
+    dtype = np.int64 if n_values >= 1 << 23 else np.int32  # |running sum| < 2**31 below this
+    diff = np.zeros(n_values + 1, dtype=np.int8)          # each value minus the one before
+    pos = start[:-1]
+    diff[1:][pos] = delta1                                # a one-value token's 0 is overwritten next
+    diff[pos] = delta0
+    values = np.cumsum(diff[:n_values], dtype=dtype)      # value - first, absolute escapes left out
+    if anchor_at is None:
+        values += first
+    else:                                                 # the step function first | value_j - sum_j
+        offset = value - values[anchor_at]
+        step = np.zeros(n_values, dtype=dtype)
+        step[0] = first
+        step[anchor_at] = offset
+        step[anchor_at[1:]] -= offset[:-1]
+        step[anchor_at[0]] -= first
+        values += np.cumsum(step, dtype=dtype, out=step)
+    return values.astype(np.uint16)                       # modulo 2**16, as the player
 
 
 def encode_16zt(values: np.ndarray, max_value: int) -> bytes:
@@ -267,11 +280,11 @@ def decode_16zt(data: bytes | memoryview, n_values: int) -> np.ndarray:
     end = 2 + 2 * n_table
     if buf.size < end + 2:
         raise CodecError(f"16zT stream of {buf.size} bytes is shorter than its {n_table}-entry table")
-    table = buf[2:end].view("<u2")
+    table = buf[2:end].view("<u2").astype(np.uint16)
     index = decode_16z(buf[end:], n_values)
     if n_values and int(index.max()) >= n_table:
         raise CodecError(f"16zT index {int(index.max())} outside its {n_table}-entry table")
-    return np.take(table, index).astype(np.uint16)
+    return np.take(table, index)
 
 
 # --------------------------------------------------------------------------- JPEG
@@ -285,18 +298,27 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
     return out.tobytes()
 
 
+_IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", None)     # OpenCV >= 4.10
+
+
 def decode_jpeg(data: bytes | memoryview, width: int, height: int) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of a baseline JPEG payload, or :class:`CodecError`."""
     buf = np.frombuffer(data, dtype=np.uint8)
     if buf.size < 4 or buf[0] != 0xFF or buf[1] != 0xD8:
         raise CodecError("JPEG payload does not start with a JPEG marker")
     if buf[-2] != 0xFF or buf[-1] != 0xD9:
         raise CodecError("JPEG payload does not end with an end-of-image marker (cut short)")
-    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-    if bgr is None:
+    if _IMREAD_RGB is not None:                           # libjpeg writes RGB: no channel swap
+        rgb = cv2.imdecode(buf, _IMREAD_RGB)
+    else:
+        rgb = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        if rgb is not None:
+            rgb = cv2.cvtColor(rgb, cv2.COLOR_BGR2RGB)
+    if rgb is None:
         raise CodecError("JPEG payload does not decode")
-    if bgr.shape != (height, width, 3):
-        raise CodecError(f"JPEG image is {bgr.shape[1]}x{bgr.shape[0]}, expected {width}x{height}")
-    return np.ascontiguousarray(bgr[..., ::-1])
+    if rgb.shape != (height, width, 3):
+        raise CodecError(f"JPEG image is {rgb.shape[1]}x{rgb.shape[0]}, expected {width}x{height}")
+    return rgb
 
 
 # --------------------------------------------------------------------------- dispatch

@@ -123,6 +123,21 @@ class _Prefetch:
         self._thread.join(timeout=5.0)
 
 
+class _Direct:
+    """The frames as they come (for a source that already reads ahead), with :class:`_Prefetch`'s interface."""
+
+    def __init__(self, frames) -> None:
+        self._frames = frames
+
+    def __iter__(self):
+        return iter(self._frames)
+
+    def close(self) -> None:
+        close = getattr(self._frames, "close", None)
+        if close is not None:
+            close()
+
+
 class _Progress:
     """A one-line progress report on stderr: frames, frames/s, share of markers associated."""
 
@@ -229,7 +244,8 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
         if not replay.exists():
             raise InputFileError(f"{replay}: recording not found")
         from drivers.sources import open_replay
-        src = open_replay(str(replay), player=player, start=start)
+        # the built-in reader decodes in a worker process: decoding then runs on the other core
+        src = open_replay(str(replay), player=player, start=start, prefetch=player == "python")
         where, source = str(replay), str(replay)
     else:
         from drivers.sources import open_device
@@ -295,7 +311,9 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
             yield first
             yield from frames
 
-        prefetch = _Prefetch(all_frames())
+        # frames a worker process decodes arrive ready; others are read ahead in a thread
+        from drivers.prefetch import ProcessPrefetch
+        prefetch = _Direct(all_frames()) if isinstance(src, ProcessPrefetch) else _Prefetch(all_frames())
         append = writer.append
         step = tracker.step
         try:
