@@ -7,9 +7,10 @@ Rows:
                       UnscentedKalmanFilter (per-sigma-point fx/hx calls, additive noise)
     replay only       reading the .oni (colour JPEG + depth decoding), no processing; in this process
                       and in a worker process (drivers.prefetch.ProcessPrefetch, what `track` uses)
-    track --replay    the whole command end to end (subprocess, includes start-up)
+    track --replay    the whole command end to end on a 30 s recording (--e2e-frames 900; subprocess,
+                      includes the ~1 s start-up, which is also shown on its own)
 
-    .venv/bin/python benchmarks/bench_tracker_speed.py [--seconds 3] [--repeat 5]
+    .venv/bin/python benchmarks/bench_tracker_speed.py [--seconds 3] [--repeat 5] [--e2e-frames 900]
 """
 
 from __future__ import annotations
@@ -112,6 +113,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--motion", default="grasp")
+    ap.add_argument("--e2e-frames", type=int, default=900,
+                    help="length of the recording for the end-to-end rows (900 = a 30 s session)")
     args = ap.parse_args()
     clip = SyntheticClip(SceneConfig(motion=args.motion, seconds=args.seconds, n_clutter=4, seed=2))
     frames = list(clip)
@@ -141,7 +144,7 @@ def main() -> None:
 
         oni = Path(tmp) / "bench.oni"
         cam = clip.camera
-        reps = max(1, int(np.ceil(300 / n)))
+        reps = max(1, int(np.ceil(args.e2e_frames / n)))
         with OniWriter(oni, width=cam.width, height=cam.height, fps=30.0, hfov_rad=cam.hfov_rad,
                        vfov_rad=cam.vfov_rad) as w:
             for r in range(reps):

@@ -25,11 +25,12 @@ Contract:
   removed as soon as the worker has mapped the segment, so a killed process
   leaks nothing.
 
-The worker is forked by default (10-40 ms from the call to the first 640x480
-frame; it only reads files and calls numpy and ``cv2.imdecode``, never
-OpenNI2, and ignores SIGINT so that Ctrl-C is handled by the consumer).
-``start_method="spawn"`` or ``"forkserver"`` start a fresh interpreter instead
-(about 0.25 s).
+The worker is a fresh interpreter by default (``spawn``: about 0.25 s to the
+first 640x480 frame; it only reads files and calls numpy and ``cv2.imdecode``,
+never OpenNI2, and ignores SIGINT so that Ctrl-C is handled by the consumer).
+``start_method="fork"`` starts in 10-40 ms but is only safe when no other
+thread of the parent holds a lock at that moment: a worker forked after OpenCV
+had run its thread pool in the parent hung on a futex in the speed benchmark.
 """
 
 from __future__ import annotations
@@ -218,7 +219,7 @@ class ProcessPrefetch:
         self.start_index = int(start)
         self.slots = int(slots)
         if start_method is None:
-            start_method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+            start_method = "spawn"
         ctx = mp.get_context(start_method)
         self._iterated = False
         self._closed = False

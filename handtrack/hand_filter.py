@@ -100,7 +100,7 @@ class HandFilterConfig:
     sigma_px: float = 1.5
     accel_mm_s2: float = 3000.0
     omega_rad_s: float = 3.0
-    flex_rad_s: float = 3.0
+    flex_rad_s: float = 2.0
     abd_rad_s: float = 1.0
     use_depth: bool = True
     depth_sigma0_mm: float = 2.0

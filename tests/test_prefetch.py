@@ -255,8 +255,8 @@ def test_opening_errors_are_the_readers_and_raised_at_construction(tmp_path):
 
 
 @pytest.mark.filterwarnings("ignore::drivers.openni2_device.DriverWarning")
-def test_forking_while_an_openni2_device_streams_in_this_process(sample):
-    """The default start method forks: it must work with OpenNI2 loaded and its threads running."""
+def test_worker_starts_while_an_openni2_device_streams_in_this_process(sample):
+    """The default start method must work with OpenNI2 loaded and its threads running."""
     from drivers.sources import open_device
 
     with open_device("Dummy") as cam:
