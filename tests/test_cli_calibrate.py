@@ -97,14 +97,19 @@ def test_bad_inputs_give_one_line_errors(cli, recording, tmp_path):
     assert r.returncode != 0 and "exactly one of --replay" in r.stderr
 
 
-def test_missing_depth_under_a_marker_is_named(cli, recording, tmp_path):
+def _calibrate_with_depth_hole(cli, recording, tmp_path, marker: int, half_px: int):
+    """`calibrate --points` on a one-frame recording whose depth is 0 within half_px of a marker."""
     sc, _, truth = recording
     depth = sc.frame.depth.copy()
-    u, v = np.rint(sc.pixels[16]).astype(int)
-    depth[v - 8:v + 9, u - 8:u + 9] = 0
+    u, v = np.rint(sc.pixels[marker]).astype(int)
+    depth[v - half_px:v + half_px + 1, u - half_px:u + half_px + 1] = 0
     oni = write_oni(tmp_path / "hole.oni", sc, n_frames=1, depth=depth)
     out = tmp_path / "c.json"
-    r = cli("calibrate", "--replay", oni, "--points", truth, "-o", out)
+    return cli("calibrate", "--replay", oni, "--points", truth, "-o", out), out, float(sc.frame.depth[v, u])
+
+
+def test_missing_depth_under_a_marker_is_named(cli, recording, tmp_path):
+    r, out, _ = _calibrate_with_depth_hole(cli, recording, tmp_path, 16, 8)
     assert r.returncode == 1 and "no depth reading" in r.stderr and "RING_TIP" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
 
@@ -112,18 +117,11 @@ def test_missing_depth_under_a_marker_is_named(cli, recording, tmp_path):
 def test_a_marker_in_a_small_depth_hole_takes_the_depth_around_it_with_a_warning(cli, recording, tmp_path):
     """A depth hole just over one marker (a reflection): its depth comes from the skin around it
     (within 6 px), the calibration is written, and a warning names the marker."""
-    sc, _, truth = recording
-    depth = sc.frame.depth.copy()
-    u, v = np.rint(sc.pixels[0]).astype(int)
-    depth[v - 4:v + 5, u - 4:u + 5] = 0
-    oni = write_oni(tmp_path / "hole.oni", sc, n_frames=1, depth=depth)
-    out = tmp_path / "c.json"
-    r = cli("calibrate", "--replay", oni, "--points", truth, "-o", out)
+    r, out, z_true = _calibrate_with_depth_hole(cli, recording, tmp_path, 0, 4)
     assert r.returncode == 0, r.stderr
     assert "WRIST" in r.stderr and "took the depth around it" in r.stderr
     data = json.loads(out.read_text())
     assert any("WRIST" in w for w in data["warnings"])
-    z_true = float(sc.frame.depth[v, u])
     assert abs(data["markers"]["points_mm"][0][2] - z_true) < 10.0
 
 

@@ -450,16 +450,22 @@ def test_hidden_resting_finger_does_not_drift_with_the_carry_over():
     assert np.all(np.abs(np.rad2deg(x[-1, [15, 16]] - clip.theta_rad[-1, [6, 7]])) < 3.0)
 
 
+def _true_blobs(config=TrackerConfig()):
+    """A tracker and the true blobs of a flat hand: (tracker, clip, Y (21, 2), z (21,), idx, m²);
+    on them the link checks keep every marker."""
+    clip = make_fk_clip(2, amount=0.0)
+    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
+                 config=config)
+    Y, z = clip.pixels[0].copy(), clip.markers_cam_mm[0, :, 2].copy()
+    idx, m2 = np.arange(21), np.ones((21, 21))
+    assert np.all(tr._link_consistent(Y, z, idx, idx, m2))
+    return tr, clip, Y, z, idx, m2
+
+
 def test_chain_check_drops_a_blob_that_is_not_a_link_length_away():
     """Consecutive markers of a finger are a link length apart in 3D: a blob on the table taken for
     INDEX_TIP (its depth 80 mm behind the finger) is dropped; the true blobs all pass."""
-    clip = make_fk_clip(2, amount=0.0)
-    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad)
-    Y = clip.pixels[0].copy()
-    z = clip.markers_cam_mm[0, :, 2].copy()
-    idx = np.arange(21)
-    m2 = np.ones((21, 21))
-    assert np.all(tr._link_consistent(Y, z, idx, idx, m2))
+    tr, _, Y, z, idx, m2 = _true_blobs()
     z_bad = z.copy()
     z_bad[8] += 80.0
     keep = tr._link_consistent(Y, z_bad, idx, idx, m2 + 5.0 * (np.arange(21) == 8)[None, :])
@@ -471,20 +477,12 @@ def test_palm_check_drops_a_wrist_blob_off_the_rigid_palm_by_vote():
     """The six palm markers keep their 3D distances: a clutter blob taken for WRIST 25 mm off (at the
     wrist's depth, so the finger chains cannot see it) fails against all five other palm markers and
     is dropped; the five, each failing only the one pair with WRIST, stay."""
-    clip = make_fk_clip(2, amount=0.0)
-    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad)
-    intr = clip.intrinsics
-    Y = clip.pixels[0].copy()
-    z = clip.markers_cam_mm[0, :, 2].copy()
-    idx = np.arange(21)
-    m2 = np.ones((21, 21))
-    assert np.all(tr._link_consistent(Y, z, idx, idx, m2))
+    tr, clip, Y, z, idx, m2 = _true_blobs()
     Y_bad = Y.copy()
-    Y_bad[0, 0] += 25.0 * intr.fx / z[0]                # WRIST blob 25 mm to the side
+    Y_bad[0, 0] += 25.0 * clip.intrinsics.fx / z[0]     # WRIST blob 25 mm to the side
     keep = tr._link_consistent(Y_bad, z, idx, idx, m2)
     assert not keep[0] and keep.sum() == 20
-    no_palm = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
-                      config=TrackerConfig(palm_check=False))
+    no_palm = _true_blobs(TrackerConfig(palm_check=False))[0]
     assert no_palm._link_consistent(Y_bad, z, idx, idx, m2)[0]   # WRIST is in no finger chain's pair
 
 
