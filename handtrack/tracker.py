@@ -338,6 +338,10 @@ class Tracker:
         self._link_pairs = (np.array([c[k] for c in chains for k in range(3)]),
                             np.array([c[k + 1] for c in chains for k in range(3)]),
                             np.array([L[i, k] for i in range(len(chains)) for k in range(3)]))
+        # markers two or three apart along a chain are at most the links between them apart (reach)
+        reach = [(c[i], c[j], float(L[n, i:j].sum())) for n, c in enumerate(chains)
+                 for i in range(4) for j in range(i + 2, 4)]
+        self._reach_pairs = tuple(np.array(v) for v in zip(*reach))
         palm = geometry.palm_points_w0()                     # the rigid palm: all 15 pairs
         pa, pb = np.triu_indices(len(PALM_MARKERS), k=1)
         self._palm_pairs = (np.array(PALM_MARKERS)[pa], np.array(PALM_MARKERS)[pb],
@@ -638,8 +642,12 @@ class Tracker:
         pos[idx] = np.stack([(uv[:, 0] - intr.cx) * z / intr.fx, (uv[:, 1] - intr.cy) * z / intr.fy, z], axis=1)
         a, b, L = self._link_pairs
         d = np.linalg.norm(pos[a] - pos[b], axis=1)
+        ra, rb, R = self._reach_pairs
+        d_r = np.linalg.norm(pos[ra] - pos[rb], axis=1)
         with np.errstate(invalid="ignore"):
             bad = np.abs(d - L) > np.maximum(cfg.link_tol_mm, cfg.link_tol_rel * L)    # NaN → False
+            bad_r = d_r > R + cfg.link_tol_mm                  # e.g. clutter taken for a hidden fingertip
+        a, b, bad = np.r_[a, ra], np.r_[b, rb], np.r_[bad, bad_r]
         keep = np.ones(len(idx), dtype=bool)
         if np.any(bad):
             pos_of = np.full(N_MARKERS, -1)

@@ -473,6 +473,24 @@ def test_chain_check_drops_a_blob_that_is_not_a_link_length_away():
     assert np.all(tr._link_consistent(Y, np.where(np.arange(21) == 8, np.nan, z_bad), idx, idx, m2))
 
 
+def test_reach_check_drops_a_fingertip_out_of_reach_of_its_finger():
+    """INDEX_DIP hidden (a fist): a blob taken for INDEX_TIP 60 mm from INDEX_PIP — farther than
+    the middle and distal phalanx together can reach — is dropped; one within reach is kept."""
+    tr, clip, Y, z, idx, m2 = _true_blobs()
+    sel = idx != 7                                           # INDEX_DIP not associated
+    L_reach = clip.geometry.link_lengths_mm[1, 1:].sum()
+    P = clip.markers_cam_mm[0]
+    intr = clip.intrinsics
+    for extra_mm, kept in ((L_reach + 20.0, False), (0.0, True)):
+        tip = P[6] + (P[8] - P[6]) / np.linalg.norm(P[8] - P[6]) * (np.linalg.norm(P[8] - P[6]) + extra_mm)
+        Y_t, z_t = Y.copy(), z.copy()
+        Y_t[8] = tip[:2] / tip[2] * [intr.fx, intr.fy] + [intr.cx, intr.cy]
+        z_t[8] = tip[2]
+        m2_t = m2 + 5.0 * (np.arange(21) == 8)[None, :]       # the tip fits its prediction worse
+        keep = tr._link_consistent(Y_t, z_t, idx[sel], idx[sel], m2_t)
+        assert keep[list(idx[sel]).index(8)] == kept and keep.sum() == sel.sum() - (not kept)
+
+
 def test_palm_check_drops_a_wrist_blob_off_the_rigid_palm_by_vote():
     """The six palm markers keep their 3D distances: a clutter blob taken for WRIST 25 mm off (at the
     wrist's depth, so the finger chains cannot see it) fails against all five other palm markers and
