@@ -5,6 +5,8 @@ Rows:
     detector+tracker  blob detection (in the tracker's search box, as `handtrack track`) + association + UKF
     filterpy          the same hand model and associations run through filterpy's
                       UnscentedKalmanFilter (per-sigma-point fx/hx calls, additive noise)
+    our filter        handtrack's HandFilter doing exactly that work (predict + 2D update with the
+                      same associations): the like-for-like ratio
     replay only       reading the .oni (colour JPEG + depth decoding), no processing; in this process
                       and in a worker process (drivers.prefetch.ProcessPrefetch, what `track` uses)
     track --replay    the whole command end to end on a 30 s recording (--e2e-frames 900; subprocess,
@@ -108,6 +110,25 @@ def time_filterpy(cal, labels, frames, repeat: int) -> float:
     return len(labels) / best
 
 
+def time_filter(cal, labels, repeat: int) -> float:
+    """Our HandFilter on exactly the filterpy row's work: predict, then the 2D update with the given
+    associations (no association, depth, checks or outputs) — the like-for-like filter comparison."""
+    from handtrack.hand_filter import HandFilterConfig
+
+    best = np.inf
+    for _ in range(repeat):
+        hf = Tracker.from_calibration(cal, TrackerConfig(filter=HandFilterConfig(use_depth=False))).filter
+        t0 = time.perf_counter()
+        for lab, cents in labels:
+            hf.predict(1.0 / 30.0)
+            pm = hf.predict_measurements()
+            sel = np.flatnonzero(lab > 0)
+            if len(sel) >= 3:
+                hf.update(pm, lab[sel] - 1, cents[sel])
+        best = min(best, time.perf_counter() - t0)
+    return len(labels) / best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=3.0)
@@ -137,6 +158,8 @@ def main() -> None:
                  n / (time.perf_counter() - t0)))
     fps_fp = time_filterpy(cal, labels, frames, max(1, args.repeat // 3))
     rows.append(("filterpy UKF, same model", fps_fp))
+    fps_filter = time_filter(cal, labels, args.repeat)
+    rows.append(("our filter on the same work (predict + 2D update)", fps_filter))
 
     with tempfile.TemporaryDirectory() as tmp:
         from drivers.oni.reader import OniFileReader
@@ -197,7 +220,8 @@ def main() -> None:
             print(name)
         else:
             print(f"{name:<48} {fps:10.1f} {1e3 / fps:9.2f} {fps / 30.0:12.2f}")
-    print(f"{'ratio tracker / filterpy':<44} {fps_tracker / fps_fp:10.1f}")
+    print(f"{'ratio our filter / filterpy (same work)':<48} {fps_filter / fps_fp:10.1f}")
+    print(f"{'ratio whole tracker / filterpy filter alone':<48} {fps_tracker / fps_fp:10.1f}")
 
 
 if __name__ == "__main__":
