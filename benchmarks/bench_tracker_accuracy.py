@@ -12,7 +12,7 @@ searching its frames' blobs where ``handtrack track`` would (the box around the 
     nn         nearest-neighbour association, 2D + depth
     2d         joint association, 2D only (the paper's measurement model)
     smooth     the default followed by the unscented RTS smoother
-    nocarry    the default without the occlusion carry-over (hidden joints do not keep their velocity)
+    carry      the default with the occlusion carry-over on (a hidden joint keeps its last velocity, decaying)
     nomap      the default without the static clutter map and the per-finger reset (whole-hand
                resets only): the tracker before they were added
     fullimg    the default searching the whole image every frame instead of the box around the
@@ -231,7 +231,7 @@ def main() -> None:
         "nn": lambda c: run_tracker(c, TrackerConfig(association=AssociationConfig(method="nn"))),
         "2d": lambda c: run_tracker(c, TrackerConfig(filter=HandFilterConfig(use_depth=False))),
         "smooth": lambda c: run_tracker(c, base, smooth=True),
-        "nocarry": lambda c: run_tracker(c, TrackerConfig(occlusion_carry=False)),
+        "carry": lambda c: run_tracker(c, TrackerConfig(occlusion_carry=True)),
         "nomap": lambda c: run_tracker(c, TrackerConfig(static_clutter=False, finger_reset=False)),
         "fullimg": lambda c: run_tracker(c, TrackerConfig(roi_search=False)),
         "ik": run_ik,
@@ -257,7 +257,7 @@ def main() -> None:
     print("holding the tracker's own last observable estimate there; wrist_mm = WRIST")
     print("position RMSE, euler = wrist Euler RMSE (deg), both over frames with >= 3 palm markers visible; rom = ROM error over observable frames (deg);")
     print("prec/rec = association precision/recall; tracked = share of frames with status ok;")
-    print("nocarry = the default without the occlusion carry-over (hidden joints only follow the noise coupling);")
+    print("carry = the default with the occlusion carry-over (a hidden joint keeps its last velocity, decaying);")
     print("nomap = the default without the static clutter map and the per-finger reset;")
     print("fullimg = the default searching the whole image every frame (not the box around the tracked hand).")
 

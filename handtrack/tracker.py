@@ -104,7 +104,7 @@ class TrackerConfig:
     reacquire_T_sigma_mm: float = 30.0
     reacquire_euler_sigma_deg: float = 15.0
     keep_history: bool = False
-    occlusion_carry: bool = True
+    occlusion_carry: bool = False
     carry_tau_s: float = 0.25
     carry_deadzone_deg_s: float = 15.0
     carry_fit_frames: int = 6

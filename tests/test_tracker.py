@@ -445,9 +445,10 @@ def test_hidden_resting_finger_does_not_drift_with_the_carry_over():
     """A finger at rest that disappears must not start moving: jitter is inside the dead zone."""
     clip = make_fk_clip(40, amount=0.0, wrist_amp=0.3)
     meas = _hide(clip, [6, 7, 8], range(10, 40))
-    _, est = _track(clip, measurements=meas)
-    x = np.array([e.x for e in est])
-    assert np.all(np.abs(np.rad2deg(x[-1, [15, 16]] - clip.theta_rad[-1, [6, 7]])) < 3.0)
+    for carry in (False, True):
+        _, est = _track(clip, TrackerConfig(occlusion_carry=carry), measurements=meas)
+        x = np.array([e.x for e in est])
+        assert np.all(np.abs(np.rad2deg(x[-1, [15, 16]] - clip.theta_rad[-1, [6, 7]])) < 3.0), carry
 
 
 def _true_blobs(config=TrackerConfig()):
