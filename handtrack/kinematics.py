@@ -176,8 +176,13 @@ def _as_theta(theta_rad: np.ndarray) -> np.ndarray:
     return theta
 
 
-def _forward(geometry: HandGeometry, theta_rad: np.ndarray, want_frames: bool
-             ) -> tuple[np.ndarray | None, np.ndarray]:
+def _row_link_lengths_mm(geometry: HandGeometry) -> np.ndarray:
+    """``a`` of every DH row, ``(5, 5)`` mm: the chain's link length, 0 for rows without one."""
+    L = np.asarray(geometry.link_lengths_mm)
+    return np.where(_LINK_INDEX >= 0, np.take_along_axis(L, np.maximum(_LINK_INDEX, 0), axis=1), 0.0)
+
+
+def _forward_frames(geometry: HandGeometry, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Column form of ``R_r = R_{r-1} Rz(θ) Rx(α)``, ``p_r = p_{r-1} + a · R_{r-1} Rz(θ) e_x``.
 
     With R's columns (x, y, z): ``x' = cθ x + sθ y``, ``y° = −sθ x + cθ y``,
@@ -188,8 +193,7 @@ def _forward(geometry: HandGeometry, theta_rad: np.ndarray, want_frames: bool
     K = theta.shape[0]
     th = (theta @ _THETA_MAP).reshape(K, 5, _N_ROWS, 1)
     ct, st = np.cos(th), np.sin(th)
-    L = np.asarray(geometry.link_lengths_mm)
-    a = np.where(_LINK_INDEX >= 0, np.take_along_axis(L, np.maximum(_LINK_INDEX, 0), axis=1), 0.0)[..., None]
+    a = _row_link_lengths_mm(geometry)[..., None]
     ca, sa = _COS_ALPHA[..., None], _SIN_ALPHA[..., None]
     base = np.asarray(geometry.base_R)
     x = np.broadcast_to(base[:, :, 0], (K, 5, 3))
@@ -197,16 +201,14 @@ def _forward(geometry: HandGeometry, theta_rad: np.ndarray, want_frames: bool
     z = np.broadcast_to(base[:, :, 2], (K, 5, 3))
     p = np.empty((K, 5, _N_ROWS + 1, 3))
     p[:, :, 0] = geometry.base_T_mm
-    frames = [np.stack([x, y, z], axis=-1)] if want_frames else None
+    frames = [np.stack([x, y, z], axis=-1)]
     for r in range(_N_ROWS):
         c, s_ = ct[:, :, r], st[:, :, r]
         x, y_t = c * x + s_ * y, c * y - s_ * x
         p[:, :, r + 1] = p[:, :, r] + a[:, r] * x
         y, z = ca[:, r] * y_t + sa[:, r] * z, ca[:, r] * z - sa[:, r] * y_t
-        if want_frames:
-            frames.append(np.stack([x, y, z], axis=-1))
-    R = np.stack(frames, axis=2) if want_frames else None
-    return R, p
+        frames.append(np.stack([x, y, z], axis=-1))
+    return np.stack(frames, axis=2), p
 
 
 # per DH row: no α rotation / no translation in any chain (the loop skips them)
@@ -215,15 +217,14 @@ _E_MINUS_I_ALPHA = [(_COS_ALPHA[:, r] - 1j * _SIN_ALPHA[:, r])[:, None] for r in
 
 
 def _forward_origins(geometry: HandGeometry, theta_rad: np.ndarray) -> np.ndarray:
-    """The origins ``p (K, 5, 6, 3)`` of :func:`_forward`, with each frame's (x, y) columns held as one
+    """The origins ``p (K, 5, 6, 3)`` of :func:`_forward_frames`, with each frame's (x, y) columns held as one
     complex vector ``w = x + i y``: ``Rz(θ)`` is ``w ← e^{−iθ} w`` (x' = Re w, y° = Im w) and ``Rx(α)``
     is ``y' + i z' = e^{−iα} (y° + i z)`` — a third of the real-arithmetic array operations."""
     theta = _as_theta(theta_rad)
     K = theta.shape[0]
     th = (theta @ _THETA_MAP).reshape(K, 5, _N_ROWS, 1)
     e = np.cos(th) - 1j * np.sin(th)
-    L = np.asarray(geometry.link_lengths_mm)
-    a = np.where(_LINK_INDEX >= 0, np.take_along_axis(L, np.maximum(_LINK_INDEX, 0), axis=1), 0.0)
+    a = _row_link_lengths_mm(geometry)
     base = np.asarray(geometry.base_R)
     w = base[:, :, 0] + 1j * base[:, :, 1]
     z = base[:, :, 2]
@@ -250,8 +251,7 @@ def chain_frames(geometry: HandGeometry, theta_rad: np.ndarray) -> tuple[np.ndar
     an identity pad row). ``R_r = R_{r-1} Rz(θ_r) Rx(α_r)``,
     ``p_r = p_{r-1} + R_{r-1} (a_r cθ_r, a_r sθ_r, 0)``.
     """
-    R, p = _forward(geometry, theta_rad, want_frames=True)
-    return R, p
+    return _forward_frames(geometry, theta_rad)
 
 
 def markers_in_w0(geometry: HandGeometry, theta_rad: np.ndarray) -> np.ndarray:

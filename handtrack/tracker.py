@@ -61,7 +61,7 @@ import numpy as np
 from handtrack.association import AssociationConfig, associate
 from handtrack.conventions import CHAIN_JOINTS, CHAIN_MARKERS, CHAIN_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
 from handtrack.hand_filter import MARKER_DEPENDS, HandFilter, HandFilterConfig, sample_depth, state_residual
-from handtrack.kinematics import dip_from_pip, markers_in_w0
+from handtrack.kinematics import dip_from_pip, markers_in_w0, project
 from handtrack.rotations import matrix_to_euler_zyx
 from handtrack.smoother import rts_smooth
 from handtrack.ukf import FilterNumericalError, PredictRecord
@@ -403,7 +403,7 @@ class Tracker:
         if not np.all(P[:, 2] > 1.0):
             return
         intr = self.intrinsics
-        uv = np.stack([intr.fx * P[:, 0] / P[:, 2] + intr.cx, intr.fy * P[:, 1] / P[:, 2] + intr.cy], axis=1)
+        uv = project(P, intr)
         S = pm.markers.S_px2
         sigma = float(np.sqrt(np.max(S[:, 0, 0] + S[:, 1, 1])))
         # the wrist's image motion over one frame (a fast hand moves further than its σ says)

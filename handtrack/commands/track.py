@@ -245,10 +245,12 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
             raise InputFileError(f"{replay}: recording not found")
         from drivers.sources import open_replay
         # the built-in reader decodes in a worker process: decoding then runs on the other core
-        src = open_replay(str(replay), player=player, start=start, prefetch=player == "python")
+        decoded_ahead = player == "python"
+        src = open_replay(str(replay), player=player, start=start, prefetch=decoded_ahead)
         where, source = str(replay), str(replay)
     else:
         from drivers.sources import open_device
+        decoded_ahead = False
         src = open_device(None if device == "first" else device)
         where, source = f"device {device}", f"device:{device}"
 
@@ -312,8 +314,7 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
             yield from frames
 
         # frames a worker process decodes arrive ready; others are read ahead in a thread
-        from drivers.prefetch import ProcessPrefetch
-        prefetch = _Direct(all_frames()) if isinstance(src, ProcessPrefetch) else _Prefetch(all_frames())
+        prefetch = _Direct(all_frames()) if decoded_ahead else _Prefetch(all_frames())
         append = writer.append
         step = tracker.step
         try:
