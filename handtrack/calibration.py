@@ -632,15 +632,20 @@ def calibration_from_dict(data: Any) -> Calibration:
                        extra={k: v for k, v in data.items() if k not in known})
 
 
+def _read_text(path: Path, what: str) -> str:
+    """The UTF-8 text of ``path``, or :class:`InputFileError` saying "<path>: <what> not found" / cannot be read."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputFileError(f"{path}: {what} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(f"{path}: cannot read the {what} ({exc})") from None
+
+
 def load_calibration(path: str | os.PathLike) -> Calibration:
     """Read and validate ``calibration.json``; errors name the file and the offending field."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputFileError(f"{path}: calibration file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputFileError(f"{path}: cannot read the calibration file ({exc})") from None
+    text = _read_text(path, "calibration file")
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -693,13 +698,7 @@ def parse_points_csv(text: str, *, name: str = "points file") -> np.ndarray:
 def read_points_csv(path: str | os.PathLike) -> np.ndarray:
     """Read the §5 points CSV → (21, 2) px in §1 order."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputFileError(f"{path}: points file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputFileError(f"{path}: cannot read the points file ({exc})") from None
-    return parse_points_csv(text, name=str(path))
+    return parse_points_csv(_read_text(path, "points file"), name=str(path))
 
 
 def points_csv_text(pixels: np.ndarray) -> str:
