@@ -4,6 +4,11 @@ the hysteresis/half-resolution rewrite), plus automatic labelling and the calibr
 
 Run: .venv/bin/python benchmarks/bench_detector.py [--repeat N] [--frames K] [--suites clean,hard,...]
 
+Search-box block (first): ms per frame on a rendered grasp clip (90 frames, 4 clutter blobs) as
+``handtrack track`` calls the detector, in the tracker's search box (``roi=``), and on the whole
+image; best and median of the passes over the clip (each frame once per pass, so the image is not
+in the CPU cache, as in a live run). Run with OMP_NUM_THREADS=1 for one-core numbers.
+
 Recall block: scenes of ``handtrack.synth.variety.benchmark_suite`` (clean, hard, stress, held_out),
 K frames each after the calibration hold. The colour model and blob limits are the tracker's:
 ``calibration.detector_settings`` on frame 0 with the true marker pixels (the ``prior`` rows use the
@@ -190,6 +195,43 @@ def recall_block(args) -> None:
           + ", ".join(f"{k} {v[1]}/{v[0]}" for k, v in low))
 
 
+def search_box_block(passes: int) -> None:
+    from drivers.base import Frame
+    from handtrack.synth.clip import SyntheticClip
+    from handtrack.synth.scene import SceneConfig
+    from handtrack.tracker import Tracker, TrackerConfig
+
+    clip = SyntheticClip(SceneConfig(motion="grasp", seconds=3, n_clutter=4, seed=2))
+    frames = list(clip)
+    f0 = frames[0]
+    cal = calibrate_from_pixels(Frame(0, f0.timestamp_us, f0.rgb, f0.depth), clip.truth.pixels[0], clip.intrinsics,
+                                handedness="right", source="bench")
+    kw = dict(color_model=cal.color_model, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
+    tracker = Tracker.from_calibration(cal, TrackerConfig())
+    rois, n_blobs = [], []
+    for f in frames:
+        roi = tracker.search_roi()
+        det = detect_markers(f.rgb, roi=roi, **kw)
+        tracker.step(det.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, roi=roi)
+        rois.append(roi)
+        n_blobs.append(len(det))
+    boxed = [r for r in rois if r is not None]
+    share = np.mean([(min(r[2], 640) - max(r[0], 0)) * (min(r[3], 480) - max(r[1], 0)) / (640 * 480) for r in boxed])
+    print(f"Search box: grasp clip, {len(frames)} frames, 4 clutter blobs; the tracker searched a box in "
+          f"{len(boxed)} frames (mean {share:.0%} of the image), {np.mean(n_blobs):.1f} blobs/frame")
+    per_pass = {"search box": [], "full image": []}
+    for _ in range(passes):                        # the two alternate, so that both see the same load
+        for name, use in (("search box", True), ("full image", False)):
+            t0 = time.perf_counter()
+            for f, roi in zip(frames, rois):
+                detect_markers(f.rgb, roi=roi if use else None, **kw)
+            per_pass[name].append((time.perf_counter() - t0) / len(frames) * 1e3)
+    print(f"{'where':>12} {'best ms/frame':>14} {'median':>8}")
+    for name, times in per_pass.items():
+        print(f"{name:>12} {min(times):14.3f} {np.median(times):8.3f}")
+    print()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=200)
@@ -197,6 +239,7 @@ def main() -> None:
     ap.add_argument("--suites", default="clean,hard,stress,held_out")
     ap.add_argument("--no-recall", action="store_true")
     args = ap.parse_args()
+    search_box_block(max(3, args.repeat // 10))
     print("Speed on painted frames (21 markers + 5 clutter blobs, textured noisy background)")
     print(f"{'size':>9} {'model':>7} {'before ms':>10} {'after ms':>9} {'p95':>6} {'blobs':>6}")
     for w, h in ((640, 480), (320, 240)):

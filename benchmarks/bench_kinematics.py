@@ -1,4 +1,5 @@
-"""Timing of the hand model: batched FK + projection (K = 53 sigma points, K = 1000) and IK per solve.
+"""Timing of the hand model: batched FK + projection (K = 53 sigma points, K = 1000), IK per solve, and
+the filter core of one tracker frame (HandFilter predict / predict_measurements / update, association).
 
 Run: .venv/bin/python benchmarks/bench_kinematics.py   (prints a table; numbers depend on the machine)
 """
@@ -10,9 +11,13 @@ import time
 import numpy as np
 
 from drivers.base import Intrinsics
+from handtrack.association import associate
 from handtrack.geometry import HandGeometry, RigidTransform
+from handtrack.hand_filter import HandFilter, sample_depth
 from handtrack.ik import solve_ik
-from handtrack.kinematics import JOINT_LIMITS_DEG, markers_in_camera, markers_in_w0, project, synthetic_calibration_points
+from handtrack.kinematics import (
+    JOINT_LIMITS_DEG, markers_in_camera, markers_in_w0, named_pose_deg, project, synthetic_calibration_points,
+)
 from handtrack.rotations import so3_exp
 
 
@@ -25,6 +30,42 @@ def best_of(fn, repeats: int, rounds: int = 5) -> float:
             fn()
         best = min(best, (time.perf_counter() - t0) / repeats)
     return best
+
+
+def filter_core_rows(geometry: HandGeometry, g: RigidTransform, intr: Intrinsics,
+                     rng: np.random.Generator) -> list[tuple[str, float]]:
+    """One frame's filter work on a synthetic hand: 21 markers seen (1 px noise), 4 clutter blobs, depth."""
+    f = HandFilter(geometry, g, intr, initial_angles_rad=np.deg2rad(named_pose_deg("calibration")))
+    x0, P0 = f.ukf.x.copy(), f.ukf.P.copy()
+    f.predict(1 / 30)
+    pm = f.predict_measurements()
+    blobs = np.vstack([pm.markers.y_px + rng.normal(scale=1.0, size=(21, 2)),
+                       rng.uniform([0, 0], [640, 480], size=(4, 2))])
+    depth = np.full((480, 640), 900, np.uint16)
+    for (u, v), z in zip(np.rint(pm.markers.y_px).astype(int), pm.z_pred_mm):
+        depth[max(v - 4, 0):v + 5, max(u - 4, 0):u + 5] = int(round(z))
+    blob_z = sample_depth(depth, blobs)
+    assoc = associate(blobs, pm.markers, image_area_px2=640 * 480, measurement_depth_mm=blob_z)
+    idx = assoc.associated_markers
+    meas = assoc.marker_to_measurement[idx]
+    x1, P1 = f.ukf.x.copy(), f.ukf.P.copy()
+
+    def predict() -> None:
+        f.ukf.x, f.ukf.P = x0.copy(), P0.copy()
+        f.predict(1 / 30)
+
+    def update() -> None:
+        f.ukf.x, f.ukf.P = x1.copy(), P1.copy()
+        f.update(pm, idx, blobs[meas], blob_z[meas])
+
+    return [
+        ("HandFilter.predict (K = 59)", best_of(predict, 300)),
+        ("HandFilter.predict_measurements (K = 53)", best_of(f.predict_measurements, 300)),
+        ("sample_depth, 25 blobs", best_of(lambda: sample_depth(depth, blobs), 300)),
+        ("associate (joint), 25 blobs", best_of(lambda: associate(blobs, pm.markers, image_area_px2=640 * 480,
+                                                                  measurement_depth_mm=blob_z), 300)),
+        (f"HandFilter.update ({len(idx)} markers + depth)", best_of(update, 300)),
+    ]
 
 
 def main() -> None:
@@ -44,6 +85,7 @@ def main() -> None:
         t_cam = best_of(lambda: project(markers_in_camera(geometry, g, theta, T, e), intr), reps)
         rows.append((f"markers_in_w0, K={K}", t_w0))
         rows.append((f"markers_in_camera + project, K={K}", t_cam))
+    rows += filter_core_rows(geometry, g, intr, rng)
     cases = []
     for _ in range(100):
         theta = rng.uniform(lim[:, 0], lim[:, 1])

@@ -13,6 +13,7 @@ searching its frames' blobs where ``handtrack track`` would (the box around the 
     2d         joint association, 2D only (the paper's measurement model)
     smooth     the default followed by the unscented RTS smoother
     carry      the default with the occlusion carry-over on (a hidden joint keeps its last velocity, decaying)
+    fixedq     the default with fixed joint process noise (no adaptive joint noise)
     nomap      the default without the static clutter map and the per-finger reset (whole-hand
                resets only): the tracker before they were added
     fullimg    the default searching the whole image every frame instead of the box around the
@@ -232,6 +233,7 @@ def main() -> None:
         "2d": lambda c: run_tracker(c, TrackerConfig(filter=HandFilterConfig(use_depth=False))),
         "smooth": lambda c: run_tracker(c, base, smooth=True),
         "carry": lambda c: run_tracker(c, TrackerConfig(occlusion_carry=True)),
+        "fixedq": lambda c: run_tracker(c, TrackerConfig(adaptive_joint_noise=False)),
         "nomap": lambda c: run_tracker(c, TrackerConfig(static_clutter=False, finger_reset=False)),
         "fullimg": lambda c: run_tracker(c, TrackerConfig(roi_search=False)),
         "ik": run_ik,
@@ -258,6 +260,7 @@ def main() -> None:
     print("position RMSE, euler = wrist Euler RMSE (deg), both over frames with >= 3 palm markers visible; rom = ROM error over observable frames (deg);")
     print("prec/rec = association precision/recall; tracked = share of frames with status ok;")
     print("carry = the default with the occlusion carry-over (a hidden joint keeps its last velocity, decaying);")
+    print("fixedq = the default with a fixed joint process noise (the adaptive joint noise off);")
     print("nomap = the default without the static clutter map and the per-finger reset;")
     print("fullimg = the default searching the whole image every frame (not the box around the tracked hand).")
 

@@ -121,12 +121,19 @@ def predict_markers(sigmas_h_px: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, R_p
     depths (markers behind the camera are not in view).
     """
     Y = np.asarray(sigmas_h_px, dtype=float)
+    K, J = Y.shape[:2]
     y = np.einsum("k,kjd->jd", Wm, Y)
     d = Y - y
-    S = np.einsum("k,kjd,kje->jde", Wc, d, d)
-    S = S + (np.eye(2) * R_px2 if np.ndim(R_px2) == 0 else np.asarray(R_px2))
-    in_view = (y[:, 0] >= -0.5) & (y[:, 0] <= width - 0.5) & (y[:, 1] >= -0.5) & (y[:, 1] <= height - 0.5)
-    in_view &= np.all(np.isfinite(y), axis=1)
+    du, dv = d[..., 0], d[..., 1]
+    prods = np.empty((K, J, 3))                      # the three distinct products of the symmetric S
+    np.multiply(du, du, out=prods[..., 0])
+    np.multiply(du, dv, out=prods[..., 1])
+    np.multiply(dv, dv, out=prods[..., 2])
+    s = (Wc @ prods.reshape(K, 3 * J)).reshape(J, 3)
+    S = s[:, [0, 1, 1, 2]].reshape(J, 2, 2)          # [[uu, uv], [uv, vv]]
+    S += np.eye(2) * R_px2 if np.ndim(R_px2) == 0 else np.asarray(R_px2)
+    # inside the image (NaN and ±inf compare False, so the test also requires finite projections)
+    in_view = ((y >= -0.5) & (y <= np.array([width - 0.5, height - 0.5]))).all(axis=1)
     if sigmas_z_mm is not None:
         in_view &= (Wm @ np.asarray(sigmas_z_mm)) > 0
     return MarkerPrediction(y_px=y, S_px2=S, in_view=in_view)
@@ -138,10 +145,22 @@ def log_likelihoods(measurements_px: np.ndarray, prediction: MarkerPrediction) -
     a, b, c, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 0], S[:, 1, 1]
     det = a * d - b * c
     det = np.where(det > 0, det, np.nan)
-    diff = measurements_px[:, None, :] - prediction.y_px[None, :, :]
-    du, dv = diff[..., 0], diff[..., 1]
-    m2 = (d * du * du - (b + c) * du * dv + a * dv * dv) / det
-    loglik = -0.5 * m2 - LOG_2PI - 0.5 * np.log(det)
+    Y, y = measurements_px, prediction.y_px
+    du = Y[:, 0, None] - y[None, :, 0]                # (M, 21) contiguous
+    dv = Y[:, 1, None] - y[None, :, 1]
+    # m2 = (d du du − (b + c) du dv + a dv dv) / det, in that order, with in-place temporaries
+    m2 = d * du
+    m2 *= du
+    t = (b + c) * du
+    t *= dv
+    m2 -= t
+    np.multiply(a, dv, out=t)
+    t *= dv
+    m2 += t
+    m2 /= det
+    loglik = -0.5 * m2
+    loglik -= LOG_2PI
+    loglik -= 0.5 * np.log(det)
     return loglik, m2
 
 
@@ -154,10 +173,18 @@ def _depth_log_ratio(depth_mm: np.ndarray | None, prediction: MarkerPrediction, 
     if depth_mm is None or prediction.z_mm is None or prediction.z_var_mm2 is None:
         return 0.0
     z = np.asarray(depth_mm, dtype=float).reshape(-1, 1)
-    var = np.maximum(prediction.z_var_mm2, 1e-6)[None, :]
-    gauss = np.exp(-0.5 * (z - prediction.z_mm[None, :]) ** 2 / var) / np.sqrt(2.0 * np.pi * var)
-    ratio = np.log((1.0 - outlier_prob) * gauss * depth_range_mm + outlier_prob)
-    return np.where(np.isfinite(z), ratio, 0.0)
+    var = np.maximum(prediction.z_var_mm2, 1e-6)
+    r = z - prediction.z_mm[None, :]                  # (M, 21), then in place:
+    np.square(r, out=r)
+    r *= -0.5
+    r /= var
+    np.exp(r, out=r)
+    r /= np.sqrt(2.0 * np.pi * var)                   # gauss = N(z; ẑ, σ²)
+    r *= 1.0 - outlier_prob
+    r *= depth_range_mm
+    r += outlier_prob
+    np.log(r, out=r)                                  # log((1 − ε) gauss · range + ε)
+    return np.where(np.isfinite(z), r, 0.0)
 
 
 def label_log_weights(measurements_px: np.ndarray, prediction: MarkerPrediction, *, image_area_px2: float,
@@ -177,7 +204,7 @@ def label_log_weights(measurements_px: np.ndarray, prediction: MarkerPrediction,
     """
     M = len(measurements_px)
     loglik, m2 = log_likelihoods(measurements_px, prediction)
-    loglik = loglik + _depth_log_ratio(measurement_depth_mm, prediction, depth_range_mm, depth_outlier_prob)
+    loglik += _depth_log_ratio(measurement_depth_mm, prediction, depth_range_mm, depth_outlier_prob)
     with np.errstate(divide="ignore"):
         if marker_weights is None:
             n_in = max(int(np.count_nonzero(prediction.in_view)), 1)
@@ -197,9 +224,10 @@ def label_log_weights(measurements_px: np.ndarray, prediction: MarkerPrediction,
 def _normalise(logw: np.ndarray) -> np.ndarray:
     if logw.shape[0] == 0:
         return np.zeros_like(logw)
-    mx = np.max(logw, axis=1, keepdims=True)
-    w = np.exp(logw - mx)
-    return w / np.sum(w, axis=1, keepdims=True)
+    w = logw - logw.max(axis=1, keepdims=True)
+    np.exp(w, out=w)
+    w /= w.sum(axis=1, keepdims=True)
+    return w
 
 
 def _labels_to_markers(labels: np.ndarray) -> np.ndarray:
@@ -251,9 +279,9 @@ def associate(measurements_px: np.ndarray, prediction: MarkerPrediction, *, imag
         labels[order] = lab_sorted
     else:
         cost = np.full((M, N_MARKERS + M), np.inf)
-        marker_cost = -logw[:, 1:]
+        marker_cost = cost[:, :N_MARKERS]
+        np.negative(logw[:, 1:], out=marker_cost)
         marker_cost[~(m2 <= gate)] = np.inf           # gate: scalar or (21,) per marker
-        cost[:, :N_MARKERS] = marker_cost
         cost[np.arange(M), N_MARKERS + np.arange(M)] = -logw[:, 0]
         rows, cols = linear_sum_assignment(cost)
         labels = np.zeros(M, dtype=np.int64)

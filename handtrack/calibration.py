@@ -29,6 +29,7 @@ import math
 import os
 import tempfile
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -100,8 +101,9 @@ class Calibration:
     depth_frames: int = 1
     extra: Mapping[str, Any] = field(default_factory=dict)
 
-    @property
+    @cached_property
     def color_model(self) -> ColorModel:
+        # built once: it holds the detector's lookup tables
         return ColorModel.from_dict(self.detector["color_model"], field_name="detector.color_model")
 
     @property

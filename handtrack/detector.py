@@ -16,12 +16,13 @@ of the room light. A pixel's marker score is
 and 0 where the brightness ``(R + G + B) / 3`` is below ``min_brightness``
 (chromaticity is noise in the dark).
 
-Speed: an upper bound of the score is first looked up (a 32 KB table over RGB
-cells of 8 levels per channel) on the image averaged over 2×2 pixels, which
-finds candidate regions;
-only there is the exact score of the full-resolution pixels computed and are
-blobs labelled (about 1–1.5 ms for a 640×480 frame, see
-``benchmarks/bench_detector.py``). ``roi`` restricts the search to a box.
+Speed: an upper bound of the score is first looked up (a table over RGB
+cells of 8 levels per channel, built once per colour model and indexed by the
+pixel's packed bytes) on the image averaged over 2×2 pixels, which finds
+candidate regions; only there is the exact score of the full-resolution pixels
+computed, and blobs are labelled in the candidates' bounding box with the empty
+rows and columns between candidates squeezed out (which keeps 8-neighbourhoods).
+``roi`` restricts the search to a box. Timings: ``benchmarks/bench_detector.py``.
 
 Recall: seeds are pixels with s ≥ ``threshold``; a blob is a set of seeds
 grown by one pixel into s ≥ ``low_threshold`` (hysteresis limited to one pixel,
@@ -75,6 +76,8 @@ class ColorModel:
     _lut: np.ndarray = field(init=False, repr=False, compare=False)
     _icov: np.ndarray = field(init=False, repr=False, compare=False)
     _coarse_lut: np.ndarray = field(init=False, repr=False, compare=False)
+    _coarse_table: np.ndarray = field(init=False, repr=False, compare=False)
+    _score_consts: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         mean = np.asarray(self.mean_rg, dtype=float)
@@ -91,11 +94,20 @@ class ColorModel:
             raise ValueError(f"min_brightness must be in [0, 255), got {self.min_brightness!r}")
         object.__setattr__(self, "_lut", self._build_lut(mean, cov))
         object.__setattr__(self, "_icov", np.linalg.inv(cov).astype(np.float32))
+        ic = self._icov
+        object.__setattr__(self, "_score_consts", (
+            np.float32(self.mean_rg[0]), np.float32(self.mean_rg[1]), ic[0, 0], ic[0, 1] + ic[1, 0], ic[1, 1],
+            np.float32(self.d_max), np.float32(1.0 / (self.d_max - self.d_core))))
         # 5 bits per channel, the maximum of the 6-bit table's 2x2x2 cells, in 1/255: a small
         # (cache-resident) table for the lenient candidate search
         n6 = 1 << _LUT_BITS
         cells = self._lut.reshape(n6 // 2, 2, n6 // 2, 2, n6 // 2, 2).max(axis=(1, 3, 5))
         object.__setattr__(self, "_coarse_lut", np.ceil(cells.ravel() * 255.0).astype(np.uint8))
+        # the same, indexed by r5 | g5 << 8 | b5 << 16 (see coarse_score_u8): 2 MB, mostly unused
+        r5, g5, b5 = np.meshgrid(np.arange(32), np.arange(32), np.arange(32), indexing="ij")
+        table = np.zeros(0x1F1F1F + 1, np.uint8)
+        table[(r5 | g5 << 8 | b5 << 16).ravel()] = self._coarse_lut
+        object.__setattr__(self, "_coarse_table", table)
 
     def _build_lut(self, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
         levels = 1 << _LUT_BITS
@@ -121,20 +133,45 @@ class ColorModel:
 
     def coarse_score_u8(self, rgb: np.ndarray) -> np.ndarray:
         """Upper bound of the score (in 1/255, uint8) over RGB cells of 8 levels per channel."""
-        q = np.asarray(rgb) >> 3
+        rgb = np.asarray(rgb)
+        if rgb.ndim == 3 and rgb.shape[2] == 3 and rgb.dtype == np.uint8 and rgb.size:
+            # one pass of OpenCV packs each pixel into a little-endian uint32 R | G << 8 | B << 16 | A << 24;
+            # the table is indexed by the 5 high bits of each channel in place
+            packed = cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA).view("<u4")[..., 0]
+            index = np.right_shift(packed, 3)
+            np.bitwise_and(index, 0x1F1F1F, out=index)
+            return np.take(self._coarse_table, index)
+        q = rgb >> 3
         index = (q[..., 0].astype(np.uint16) << 10) | (q[..., 1].astype(np.uint16) << 5) | q[..., 2]
         return self._coarse_lut[index]
 
     def score_values(self, rgb_values: np.ndarray) -> np.ndarray:
         """Exact (unquantised) score of (n, 3) RGB values → (n,) float32; same formula as the table."""
         x = np.asarray(rgb_values, dtype=np.float32).reshape(-1, 3)
-        total = x.sum(axis=1)
-        inv = 1.0 / np.maximum(total, 1e-6)
-        dr = x[:, 0] * inv - np.float32(self.mean_rg[0])
-        dg = x[:, 1] * inv - np.float32(self.mean_rg[1])
-        ic = self._icov
-        d = np.sqrt(ic[0, 0] * dr * dr + (ic[0, 1] + ic[1, 0]) * dr * dg + ic[1, 1] * dg * dg)
-        score = np.clip((np.float32(self.d_max) - d) * np.float32(1.0 / (self.d_max - self.d_core)), 0.0, 1.0)
+        mean_r, mean_g, c_rr, c_rg, c_gg, d_max, inv_span = self._score_consts
+        r, g = x[:, 0], x[:, 1]
+        total = r + g
+        total += x[:, 2]
+        inv = np.maximum(total, 1e-6)
+        np.divide(1.0, inv, out=inv)
+        dr = r * inv
+        dr -= mean_r
+        dg = g * inv
+        dg -= mean_g
+        # d = sqrt(c_rr dr² + c_rg dr dg + c_gg dg²), in float32, in place
+        d = dr * c_rr
+        d *= dr
+        term = np.multiply(dr, c_rg, out=inv)
+        term *= dg
+        d += term
+        np.multiply(dg, c_gg, out=term)
+        term *= dg
+        d += term
+        np.sqrt(d, out=d)
+        score = np.subtract(d_max, d, out=d)
+        score *= inv_span
+        np.maximum(score, 0.0, out=score)
+        np.minimum(score, 1.0, out=score)
         score[total < 3.0 * self.min_brightness] = 0.0
         return score
 
@@ -274,14 +311,32 @@ _KERNEL_3X3 = np.ones((3, 3), np.uint8)
 # the 2x2 full-resolution pixels (dx, dy) under one pixel of the half-resolution image
 _SUB_DX = np.array([0, 1, 0, 1], dtype=np.int32)
 _SUB_DY = np.array([0, 0, 1, 1], dtype=np.int32)
-# the 8 neighbours (dx, dy) of a pixel
-_RING_DX = np.array([-1, 0, 1, -1, 1, -1, 0, 1], dtype=np.int32)
-_RING_DY = np.array([-1, -1, -1, 0, 0, 1, 1, 1], dtype=np.int32)
 BACKGROUND_MARGIN = 0.5         # Mahalanobis units beyond d_max kept between the model and grey/background
 MAX_CANDIDATE_SHARE = 0.2       # above this share of the image, candidates need the seed threshold
 MIN_SEED_PX = 3                 # a blob needs this many pixels scoring >= threshold
 SPLIT_SADDLE_RATIO = 0.72       # split where the neck is thinner than this share of the smaller disc
 MIN_SPLIT_RADIUS_PX = 2.5       # each part of a split blob must be at least this thick (distance transform)
+
+
+def _min_split_seeds() -> int:
+    """Fewest pixels of a blob in which :func:`_split_parts` can find two cores: two pixels, not
+    neighbours, each with all pixels nearer than MIN_SPLIT_RADIUS_PX (in the distance transform's
+    metric) inside the blob."""
+    r = int(math.ceil(MIN_SPLIT_RADIUS_PX)) + 1
+    probe = np.ones((4 * r + 1, 4 * r + 1), np.uint8)
+    probe[2 * r, 2 * r] = 0
+    disc = cv2.distanceTransform(probe, cv2.DIST_L2, 5)[r:3 * r + 1, r:3 * r + 1] < MIN_SPLIT_RADIUS_PX
+    dy, dx = np.nonzero(disc)
+    best = int(disc.sum()) * 2
+    for sy in range(-2 * r, 2 * r + 1):
+        for sx in range(-2 * r, 2 * r + 1):
+            if max(abs(sx), abs(sy)) >= 2:
+                both = np.union1d((dy * 10 * r + dx), (dy + sy) * 10 * r + dx + sx)
+                best = min(best, len(both))
+    return best
+
+
+_MIN_SPLIT_SEEDS = _min_split_seeds()
 
 
 def _clip_roi(roi: tuple[float, float, float, float], w: int, h: int) -> tuple[int, int, int, int]:
@@ -291,14 +346,14 @@ def _clip_roi(roi: tuple[float, float, float, float], w: int, h: int) -> tuple[i
         raise ValueError(f"roi must be (u0, v0, u1, v1) pixel bounds, got {roi!r}") from None
     if not all(math.isfinite(x) for x in (u0, v0, u1, v1)):
         raise ValueError(f"roi must be finite, got {roi!r}")
-    return (int(np.clip(math.floor(u0), 0, w)), int(np.clip(math.floor(v0), 0, h)),
-            int(np.clip(math.ceil(u1), 0, w)), int(np.clip(math.ceil(v1), 0, h)))
+    return (min(max(math.floor(u0), 0), w), min(max(math.floor(v0), 0), h),
+            min(max(math.ceil(u1), 0), w), min(max(math.ceil(v1), 0), h))
 
 
 def _shape_stats(lab: np.ndarray, x: np.ndarray, y: np.ndarray, n: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per label 0..n-1: pixel count, centre (n, 2), elongation √(λ₁/λ₂) and fill
-    = count / (4π√det C) of the pixels' second-moment ellipse (1 for a filled ellipse)."""
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per label 0..n-1: pixel count, elongation √(λ₁/λ₂) and fill = count / (4π√det C)
+    of the pixels' second-moment ellipse (1 for a filled ellipse)."""
     count = np.bincount(lab, minlength=n).astype(np.float64)
     c = np.maximum(count, 1.0)
     mx = np.bincount(lab, x, n) / c
@@ -311,7 +366,17 @@ def _shape_stats(lab: np.ndarray, x: np.ndarray, y: np.ndarray, n: int
     root = np.sqrt(np.maximum(half_tr * half_tr - det, 0.0))
     aspect = np.sqrt((half_tr + root) / np.maximum(half_tr - root, 1e-12))
     fill = count / (4.0 * math.pi * np.sqrt(det))
-    return count, np.stack([mx, my], axis=1), aspect, fill
+    return count, aspect, fill
+
+
+def _gather_rgb(rgb: np.ndarray, x: np.ndarray, y: np.ndarray, u_off: int, v_off: int) -> np.ndarray:
+    """``rgb[y + v_off, x + u_off]`` (n, 3) of an (H, W, 3) uint8 image (one np.take if C-contiguous)."""
+    if rgb.flags.c_contiguous:
+        index = y * rgb.shape[1] + x
+        if u_off or v_off:
+            index += v_off * rgb.shape[1] + u_off
+        return np.take(rgb.reshape(-1, 3), index, axis=0)
+    return rgb[y + v_off, x + u_off]
 
 
 def _split_parts(blob: np.ndarray) -> list[tuple[float, float, float]]:
@@ -345,6 +410,60 @@ def _split_parts(blob: np.ndarray) -> list[tuple[float, float, float]]:
             at = np.flatnonzero((lab == k) & (d == best[k]))
             parts.append((float(xs[at].mean() - 1), float(ys[at].mean() - 1), float(best[k])))
     return parts if len(parts) >= 2 else []
+
+
+def _packed_index(k: np.ndarray, n: int) -> np.ndarray:
+    """For indices ``k`` in 0..n-1: their index once the unused values are dropped, except the
+    first of each run of unused values between used ones."""
+    used = np.zeros(n + 1, bool)
+    used[k] = True
+    keep = used.copy()
+    keep[1:] |= used[:-1]
+    return (np.cumsum(keep, dtype=np.int32) - 1)[k]
+
+
+def _split_blobs(todo: np.ndarray, n: int, lab: np.ndarray, member: np.ndarray, ok: np.ndarray,
+                 inner: np.ndarray, flat: np.ndarray, wb: int, xf: np.ndarray, yf: np.ndarray,
+                 x0: int, y0: int, labels: np.ndarray, seed_box: np.ndarray, min_area: float
+                 ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """Step 3 of :func:`detect_markers`: cut the ``todo`` blobs that are touching discs into parts.
+
+    Pixels (1-d arrays): ``lab`` blob label (0 off the blobs), ``member`` label of the centre
+    support, ``inner`` blob pixel, ``flat`` index in the box (row length ``wb``) whose
+    ``labels`` and ``seed_box`` images are given, (``xf``, ``yf``) position; (x0, y0) the least
+    candidate position.
+    A part becomes a new label n, n+1, ...; returns (n, lab, member, ok) updated.
+    """
+    pix = np.flatnonzero(inner & todo[lab])
+    pix = pix[np.argsort(lab[pix], kind="stable")]
+    todo_ids = np.flatnonzero(todo)
+    starts = np.searchsorted(lab[pix], todo_ids)
+    ends = np.append(starts[1:], len(pix))
+    xl, yl = flat[pix] % wb, flat[pix] // wb
+    for c, a, b in zip(todo_ids, starts, ends):
+        # the box has no gaps inside a blob's bounding box: the crop is that of the image
+        bx0, by0 = int(xl[a:b].min()), int(yl[a:b].min())
+        bx1, by1 = int(xl[a:b].max()) + 1, int(yl[a:b].max()) + 1
+        core = (labels[by0:by1, bx0:bx1] == c) & (seed_box[by0:by1, bx0:bx1] > 0)   # the seeds' shape
+        parts = _split_parts(core.view(np.uint8))
+        if not parts:
+            continue
+        # image position of the crop: x0 + (its offset from x0), summed as in the unpacked box
+        cx = np.array([p[0] for p in parts]) + (int(xf[pix[a:b]].min()) - x0) + x0
+        cy = np.array([p[1] for p in parts]) + (int(yf[pix[a:b]].min()) - y0) + y0
+        r2 = np.array([p[2] for p in parts]) ** 2
+        mine = np.flatnonzero(member == c)
+        d2 = (xf[mine, None] - cx) ** 2 + (yf[mine, None] - cy) ** 2 - r2     # power distance
+        part = np.argmin(d2, axis=1)
+        if np.any(np.bincount(part[inner[mine]], minlength=len(parts)) < np.maximum(min_area, 0.5 * math.pi * r2)):
+            continue                                # a part too small to be a marker: keep it whole
+        new = n + np.arange(len(parts))
+        member[mine] = new[part]
+        lab[mine[inner[mine]]] = member[mine[inner[mine]]]
+        n += len(parts)
+        ok[c] = False
+        ok = np.concatenate([ok, np.ones(len(parts), bool)])
+    return n, lab, member, ok
 
 
 def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
@@ -389,88 +508,80 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
     min_area = lo if min_area_px is None else float(min_area_px)
     max_area = hi if max_area_px is None else float(max_area_px)
     u_off = v_off = 0
+    crop = rgb
     if roi is not None:
         u0, v0, u1, v1 = _clip_roi(roi, w_img, h_img)
-        rgb, u_off, v_off = rgb[v0:v1, u0:u1], u0, v0
-    h2, w2 = rgb.shape[0] // 2, rgb.shape[1] // 2
+        crop, u_off, v_off = rgb[v0:v1, u0:u1], u0, v0
+    h2, w2 = crop.shape[0] // 2, crop.shape[1] // 2
     if h2 < 2 or w2 < 2:
         return Detections.empty()
 
     # 1. half-resolution candidates
-    small = cv2.resize(rgb[:2 * h2, :2 * w2], (w2, h2), interpolation=cv2.INTER_AREA)
+    small = cv2.resize(crop[:2 * h2, :2 * w2], (w2, h2), interpolation=cv2.INTER_AREA)
     small_score = model.coarse_score_u8(small)
     cand = small_score >= math.floor(127.5 * threshold)
-    if np.count_nonzero(cand) > MAX_CANDIDATE_SHARE * cand.size:
+    if cv2.countNonZero(cand.view(np.uint8)) > MAX_CANDIDATE_SHARE * cand.size:
         cand = small_score >= math.floor(255.0 * threshold)    # the background itself is marker-ish
-    cand = cv2.dilate(cand.view(np.uint8), _KERNEL_3X3)
-    pts = cv2.findNonZero(cand)
+    pts = cv2.findNonZero(cv2.dilate(cand.view(np.uint8), _KERNEL_3X3))
     if pts is None:
         return Detections.empty()
+    # full-resolution pixels (x, y) of the candidates (relative to the roi), in the order of the
+    # half-resolution pixels (row-major) and then (0, 0), (1, 0), (0, 1), (1, 1) under each
     pts = pts.reshape(-1, 2)
     x = (2 * pts[:, 0:1] + _SUB_DX).ravel()
     y = (2 * pts[:, 1:2] + _SUB_DY).ravel()
     # 2. exact score at full resolution; seeds grown by one pixel into s >= low_threshold
-    s = model.score_values(rgb[y, x])
-    x0, y0 = int(x.min()), int(y.min())
-    xl, yl = x - x0, y - y0
-    box = np.zeros((int(yl.max()) + 1, int(xl.max()) + 1), np.uint8)
+    s = model.score_values(_gather_rgb(rgb, x, y, u_off, v_off))
     seed = s >= threshold
-    if not np.any(seed):
+    if not seed.any():
         return Detections.empty()
-    box[yl[seed], xl[seed]] = 1
-    seed_box = box.copy()
-    near_seed = cv2.dilate(box, _KERNEL_3X3)[yl, xl] > 0
+    # the candidates' box (hb, wb), without the empty rows and columns between them (a gap of
+    # one half-resolution row or column is left: pixels are 8-neighbours there iff they are in the
+    # image); ``flat`` indexes it
+    x0, y0 = 2 * int(pts[:, 0].min()), 2 * int(pts[:, 1].min())
+    col = _packed_index(pts[:, 0], w2)
+    row = _packed_index(pts[:, 1], h2)
+    wb, hb = 2 * int(col.max()) + 2, 2 * int(row.max()) + 2
+    flat = ((2 * wb) * row + 2 * col)[:, None] + (_SUB_DY * wb + _SUB_DX)
+    flat = flat.ravel()
+    seed_box = np.zeros((hb, wb), np.uint8)
+    seed_box.reshape(-1)[flat[seed]] = 1
+    near_seed = np.take(cv2.dilate(seed_box, _KERNEL_3X3).reshape(-1), flat).view(bool)
     inner = (s >= low_threshold) & near_seed
-    box[yl[inner], xl[inner]] = 1
-    n, labels = cv2.connectedComponents(box, connectivity=8, ltype=cv2.CV_32S)
-    lab = labels[yl, xl].astype(np.int64)
-    # centre support: the seeds and the one-pixel ring around them (not the faint growth, which
-    # can reach into a bluish background on one side); a ring pixel takes its neighbours' label
-    member = np.where(inner, lab, 0)
-    ring = np.flatnonzero(near_seed & ~inner)
-    if len(ring):
-        hb, wb = labels.shape
-        ny = np.clip(yl[ring, None] + _RING_DY, 0, hb - 1)
-        nx = np.clip(xl[ring, None] + _RING_DX, 0, wb - 1)
-        member[ring] = labels[ny, nx].max(axis=1)
-    seeds = np.bincount(lab[s >= threshold], minlength=n)
-    xf, yf = x.astype(np.float64), y.astype(np.float64)
-    count, _, aspect, fill = _shape_stats(lab[inner], xf[inner], yf[inner], n)
+    # only the seeds and their one-pixel ring matter from here on (the order is kept, so that all
+    # sums below add the same numbers in the same order)
+    keep = np.flatnonzero(near_seed)
+    flat, s, seed, inner = flat[keep], s[keep], seed[keep], inner[keep]
+    box = seed_box.copy()
+    box.reshape(-1)[flat[inner]] = 1
+    # labels; a pixel of the ring around the seeds takes its neighbours' (largest) label, a blob
+    # pixel its own: the label image's 3x3 maximum
+    n_seed = int(np.count_nonzero(seed))
+    n, labels = cv2.connectedComponents(box, connectivity=8,
+                                        ltype=cv2.CV_16U if n_seed < 65535 else cv2.CV_32S)
+    if labels.dtype != np.uint16:
+        labels = labels.astype(np.float32)            # (exact below 2^24 labels) for cv2.dilate
+    member = np.take(cv2.dilate(labels, _KERNEL_3X3).reshape(-1), flat).astype(np.intp)
+    lab = np.where(inner | seed, member, 0)           # own label of the blob pixels, 0 on the ring
+    xf = (x[keep]).astype(np.float64)
+    yf = (y[keep]).astype(np.float64)
+    seeds = np.bincount(lab[seed], minlength=n)
+    count, aspect, fill = _shape_stats(lab[inner], xf[inner], yf[inner], n)
     ok = (seeds >= MIN_SEED_PX) & (count >= min_area) & (count <= max_area)
     ok[0] = False
 
     # 3. split touching markers
     if split_merged:
-        todo = ok & (count >= 2 * max(min_area, 8.0)) & ((aspect > 1.3) | (fill < 0.85))
-        pix = np.flatnonzero(inner & todo[lab])
-        pix = pix[np.argsort(lab[pix], kind="stable")]
-        starts = np.searchsorted(lab[pix], np.flatnonzero(todo))
-        ends = np.append(starts[1:], len(pix))
-        for c, a, b in zip(np.flatnonzero(todo), starts, ends):
-            bx0, by0 = int(xl[pix[a:b]].min()), int(yl[pix[a:b]].min())
-            bx1, by1 = int(xl[pix[a:b]].max()) + 1, int(yl[pix[a:b]].max()) + 1
-            core = (labels[by0:by1, bx0:bx1] == c) & (seed_box[by0:by1, bx0:bx1] > 0)   # the seeds' shape
-            parts = _split_parts(core.view(np.uint8))
-            if not parts:
-                continue
-            cx = np.array([p[0] for p in parts]) + bx0 + x0
-            cy = np.array([p[1] for p in parts]) + by0 + y0
-            r2 = np.array([p[2] for p in parts]) ** 2
-            mine = np.flatnonzero(member == c)
-            d2 = (xf[mine, None] - cx) ** 2 + (yf[mine, None] - cy) ** 2 - r2     # power distance
-            part = np.argmin(d2, axis=1)
-            if np.any(np.bincount(part[inner[mine]], minlength=len(parts)) < np.maximum(min_area, 0.5 * math.pi * r2)):
-                continue                                # a part too small to be a marker: keep it whole
-            new = n + np.arange(len(parts))
-            member[mine] = new[part]
-            lab[mine[inner[mine]]] = member[mine[inner[mine]]]
-            n += len(parts)
-            ok[c] = False
-            ok = np.concatenate([ok, np.ones(len(parts), bool)])
-        if n > len(seeds):
-            seeds = np.bincount(lab[s >= threshold], minlength=n)
-            count, _, aspect, fill = _shape_stats(lab[inner], xf[inner], yf[inner], n)
-            ok &= (seeds >= MIN_SEED_PX) & (count >= min_area) & (count <= max_area)
+        todo = (ok & (count >= 2 * max(min_area, 8.0)) & ((aspect > 1.3) | (fill < 0.85))
+                & (seeds >= _MIN_SPLIT_SEEDS))        # (fewer seeds: _split_parts would find no cut)
+        if todo.any():
+            n_before = n
+            n, lab, member, ok = _split_blobs(todo, n, lab, member, ok, inner, flat, wb, xf, yf, x0, y0,
+                                              labels, seed_box, min_area)
+            if n > n_before:
+                seeds = np.bincount(lab[seed], minlength=n)
+                count, aspect, fill = _shape_stats(lab[inner], xf[inner], yf[inner], n)
+                ok &= (seeds >= MIN_SEED_PX) & (count >= min_area) & (count <= max_area)
 
     # 4. size and shape limits
     ok &= (aspect <= max_aspect) & (fill >= min_fill)
@@ -480,13 +591,20 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
     # 5. centres: mean over the seeds grown by one pixel, weighted by the score above the blob's
     #    background level (lower quartile of its non-seed pixels; ~0 unless the table is bluish)
     w = s.astype(np.float64)
-    edge = np.flatnonzero((member > 0) & ~seed)
-    if len(edge):
-        order = edge[np.lexsort((s[edge], member[edge]))]
-        first = np.searchsorted(member[order], np.arange(n), side="left")
-        size = np.searchsorted(member[order], np.arange(n), side="right") - first
-        background = np.where(size > 0, s[order[np.minimum(first + size // 4, len(order) - 1)]], 0.0)
-        w = np.maximum(w - background[member], 0.0)
+    edge = ~seed
+    if edge.any():
+        m_edge = member[edge]
+        key = 2.0 * m_edge                           # sorted by label, then by score (s in [0, 1])
+        key += s[edge]
+        key.sort()
+        size = np.bincount(m_edge, minlength=n)
+        at = np.cumsum(size)
+        at -= size - size // 4
+        background = np.take(key, at, mode="clip")
+        background -= 2.0 * np.arange(n)
+        background[size == 0] = 0.0
+        w -= background[member]
+        np.maximum(w, 0.0, out=w)
     sw = np.bincount(member, w, n)
     su = np.bincount(member, w * xf, n)
     sv = np.bincount(member, w * yf, n)

@@ -49,7 +49,7 @@ marker depth (off the hand, holes, background).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -58,7 +58,7 @@ from handtrack.association import MarkerPrediction, predict_markers
 from handtrack.conventions import CHAIN_JOINTS, CHAIN_MARKERS, N_JOINTS, N_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V, STATE_DIM
 from handtrack.geometry import HandGeometry, RigidTransform
 from handtrack.kinematics import ABDUCTION_JOINTS, joint_limits_deg, markers_in_camera, project
-from handtrack.rotations import euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp, wrap_angle
+from handtrack.rotations import _wrap_in_place, euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp
 from handtrack.ukf import AugmentedUKF, MerweScaledSigmaPoints
 
 Augment = Literal["rotation", "all"]
@@ -78,6 +78,7 @@ def _marker_depends() -> np.ndarray:
 MARKER_DEPENDS = _marker_depends()
 _EULER_IDX = np.arange(6, 9)
 _WRAP_IDX = np.array([6, 8])    # aa, ps
+_WRAP = slice(6, 9, 2)          # the same columns as a slice (views, no copies)
 _FE_IDX = 7
 
 
@@ -168,17 +169,32 @@ def sample_depth(depth_mm: np.ndarray, uv_px: np.ndarray, *, window_px: int = 2,
         return np.zeros(0)
     H, W = depth_mm.shape
     off = np.arange(-window_px, window_px + 1)
-    cu = np.rint(uv[:, 0]).astype(np.int64)
-    cv = np.rint(uv[:, 1]).astype(np.int64)
+    c = np.rint(uv).astype(np.int64)
+    cu, cv = c[:, 0], c[:, 1]
     uu = cu[:, None, None] + off[None, None, :]
     vv = cv[:, None, None] + off[None, :, None]
-    inside = (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
-    patch = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)].astype(float)
-    patch = np.where(inside & (patch > 0), patch, np.nan).reshape(len(uv), -1)
-    n_valid = np.count_nonzero(np.isfinite(patch), axis=1)
+    lo, hi = c.min(axis=0), c.max(axis=0)
+    if lo[0] >= window_px and lo[1] >= window_px and hi[0] < W - window_px and hi[1] < H - window_px:
+        patch = depth_mm[vv, uu]                        # every window inside the image
+        valid = patch > 0
+    else:
+        inside = (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
+        patch = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)]
+        valid = inside & (patch > 0)
+    patch = np.where(valid, patch, np.nan).reshape(len(uv), -1)
+    if np.issubdtype(depth_mm.dtype, np.integer):
+        n_valid = np.count_nonzero(valid.reshape(len(uv), -1), axis=1)
+    else:
+        n_valid = np.count_nonzero(np.isfinite(patch), axis=1)
     ok = n_valid >= min_valid_share * patch.shape[1]
+    if ok.all():                                      # the usual case: no rows to select
+        p = np.sort(patch, axis=1)                    # NaN sort last
+        rows = np.arange(len(p))
+        med = 0.5 * (p[rows, (n_valid - 1) // 2] + p[rows, n_valid // 2])
+        spread = p[rows, n_valid - 1] - p[:, 0]
+        return np.where(spread <= edge_mm, med, np.nan)
     out = np.full(len(uv), np.nan)
-    if np.any(ok):
+    if ok.any():
         p = np.sort(patch[ok], axis=1)               # NaN sort last
         n = n_valid[ok]
         rows = np.arange(len(p))
@@ -196,14 +212,14 @@ def _circular_mean(a: np.ndarray, w: np.ndarray) -> np.ndarray:
 def state_mean(sigmas: np.ndarray, Wm: np.ndarray) -> np.ndarray:
     """Weighted mean with circular means for aa and ps."""
     x = Wm @ sigmas
-    x[_WRAP_IDX] = _circular_mean(sigmas[:, _WRAP_IDX], Wm)
+    x[_WRAP] = _circular_mean(sigmas[:, _WRAP], Wm)
     return x
 
 
 def state_residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a − b with aa and ps wrapped into (−π, π]."""
     d = a - b
-    d[..., _WRAP_IDX] = wrap_angle(d[..., _WRAP_IDX])
+    _wrap_in_place(d[..., _WRAP])
     return d
 
 
@@ -252,13 +268,17 @@ class HandFilter:
         self.theta_min_rad = lim[:, 0] - margin
         self.theta_max_rad = lim[:, 1] + margin
         self.fe_max_rad = np.deg2rad(config.fe_max_deg)
+        self._clamp_lo = np.concatenate([[-self.fe_max_rad, -np.inf], self.theta_min_rad])
+        self._clamp_hi = np.concatenate([[self.fe_max_rad, np.inf], self.theta_max_rad])
         q = 3 if config.augment == "rotation" else 23
         points = MerweScaledSigmaPoints(STATE_DIM + q, config.alpha, config.beta, config.kappa)
         self.ukf = AugmentedUKF(STATE_DIM, q, self._fx, points=points, x_mean_fn=state_mean,
                                 residual_x=state_residual, state_constraint=self.constrain)
         self._sig_theta = config.theta_sigma_rad_s()
-        self._Q_theta = config.theta_noise_correlation() * np.outer(self._sig_theta, self._sig_theta)
+        self._theta_corr = config.theta_noise_correlation()
+        self._Q_theta = self._theta_corr * np.outer(self._sig_theta, self._sig_theta)
         self._max_sd = self.max_sigma()
+        self._noise = self._noise_rates()
         self.initial_angles_rad = np.asarray(initial_angles_rad, dtype=float).reshape(N_JOINTS).copy()
         self.theta_input_rad_s = np.zeros(N_JOINTS)
         self.reset(theta_rad=self.initial_angles_rad)
@@ -294,43 +314,68 @@ class HandFilter:
         self.theta_input_rad_s = np.zeros(N_JOINTS)
 
     def constrain(self, sigmas: np.ndarray) -> np.ndarray:
-        """Clamp θ into the (widened) joint limits and fe into ±fe_max; wrap aa, ps."""
+        """Clamp θ into the (widened) joint limits and fe into ±fe_max; wrap aa, ps.
+
+        The bounds are those of construction (``theta_min_rad``, ``theta_max_rad``, ``fe_max_rad``)."""
         s = np.array(sigmas, dtype=float, copy=True)
-        s[:, SLICE_THETA] = np.clip(s[:, SLICE_THETA], self.theta_min_rad, self.theta_max_rad)
-        s[:, _FE_IDX] = np.clip(s[:, _FE_IDX], -self.fe_max_rad, self.fe_max_rad)
-        s[:, _WRAP_IDX] = wrap_angle(s[:, _WRAP_IDX])
+        # fe, ps, θ (columns 7..25) clamped at once (= np.clip); ps's bounds are ±inf (wrapped below)
+        v = s[:, _FE_IDX:]
+        np.minimum(np.maximum(v, self._clamp_lo, out=v), self._clamp_hi, out=v)
+        _wrap_in_place(s[:, _WRAP])
         return s
 
     # -- process --------------------------------------------------------------------
     def _fx(self, sx: np.ndarray, sw: np.ndarray, dt: float) -> np.ndarray:
         """Process model on all (K, 26) sigma points with their (K, q) noise terms."""
-        out = sx.copy()
-        out[:, SLICE_T] = sx[:, SLICE_T] + sx[:, SLICE_V] * dt
+        out = sx.copy()                     # contiguous: the column updates below are cheaper on it
+        out[:, SLICE_T] += out[:, SLICE_V] * dt
         R = euler_zyx_to_matrix(sx[:, SLICE_EULER]) @ so3_exp(sw[:, 0:3] * dt)
         e = matrix_to_euler_zyx(R)
         # keep aa, ps continuous with the sigma point they came from (wrapping happens in constrain)
-        e[:, [0, 2]] = sx[:, [6, 8]] + wrap_angle(e[:, [0, 2]] - sx[:, [6, 8]])
+        d = e[:, 0:3:2]
+        d -= sx[:, _WRAP]
+        _wrap_in_place(d)
+        d += sx[:, _WRAP]
         out[:, SLICE_EULER] = e
-        out[:, SLICE_THETA] += self.theta_input_rad_s * dt
+        if self.theta_input_rad_s.any():    # usually all zero (adding 0 would change nothing)
+            out[:, SLICE_THETA] += self.theta_input_rad_s * dt
         if sw.shape[1] > 3:  # augment == "all": v and θ noise as sigma-point dimensions
             out[:, SLICE_V] += sw[:, 3:6] * dt
             out[:, SLICE_THETA] += sw[:, 6:23] * dt
         return out
 
-    def _set_noise(self, dt: float) -> None:
+    def _noise_rates(self) -> tuple[np.ndarray, np.ndarray]:
+        """Qa (q, q) and the per-second² additive noise Q / dt² (26, 26) (both independent of dt)."""
         c = self.config
-        self.ukf.Qa = np.zeros((self.ukf.dim_w, self.ukf.dim_w))
-        self.ukf.Qa[0:3, 0:3] = np.eye(3) * c.omega_rad_s ** 2
+        q = self.ukf.dim_w
+        Qa = np.zeros((q, q))
+        Qa[0:3, 0:3] = np.eye(3) * c.omega_rad_s ** 2
         q_v = np.full(3, c.accel_mm_s2 ** 2)
-        if self.ukf.dim_w > 3:
-            self.ukf.Qa[3:6, 3:6] = np.diag(q_v)
-            self.ukf.Qa[6:, 6:] = self._Q_theta
-            self.ukf.Q = np.zeros((STATE_DIM, STATE_DIM))
+        Q_rate = np.zeros((STATE_DIM, STATE_DIM))
+        if q > 3:
+            Qa[3:6, 3:6] = np.diag(q_v)
+            Qa[6:, 6:] = self._Q_theta
         else:
-            Q = np.zeros((STATE_DIM, STATE_DIM))
-            Q[SLICE_V, SLICE_V] = np.diag(q_v) * dt * dt
-            Q[SLICE_THETA, SLICE_THETA] = self._Q_theta * dt * dt
-            self.ukf.Q = Q
+            Q_rate[SLICE_V, SLICE_V] = np.diag(q_v)
+            Q_rate[SLICE_THETA, SLICE_THETA] = self._Q_theta
+        return Qa, Q_rate
+
+    def set_joint_noise(self, sigma_rad_s: np.ndarray) -> None:
+        """Set σ (17,) rad/s of the joint random walks η_θ from the next predict on (the
+        correlation of ``HandFilterConfig.theta_noise_correlation`` is kept)."""
+        sd = np.asarray(sigma_rad_s, dtype=float).reshape(N_JOINTS)
+        self._Q_theta = self._theta_corr * np.outer(sd, sd)
+        Qa, Q_rate = self._noise
+        if self.ukf.dim_w > 3:
+            Qa[6:, 6:] = self._Q_theta
+        else:
+            Q_rate[SLICE_THETA, SLICE_THETA] = self._Q_theta
+
+    def _set_noise(self, dt: float) -> None:
+        """Qa, and Q = dt² · (rates) (``augment="rotation"``; zero with ``"all"``)."""
+        Qa, Q_rate = self._noise
+        self.ukf.Qa = Qa.copy()
+        self.ukf.Q = Q_rate * dt * dt
 
     def max_sigma(self) -> np.ndarray:
         c = self.config
@@ -344,9 +389,9 @@ class HandFilter:
     def cap_covariance(self) -> None:
         """Scale rows/columns of P so no standard deviation exceeds ``max_sigma_*`` (correlations kept)."""
         P = self.ukf.P
-        sd = np.sqrt(np.maximum(np.diag(P), 1e-300))
+        sd = np.sqrt(np.maximum(P.diagonal(), 1e-300))
         scale = np.minimum(1.0, self._max_sd / sd)
-        if np.any(scale < 1.0):
+        if (scale < 1.0).any():
             self.ukf.P = P * scale[:, None] * scale[None, :]
 
     def predict(self, dt_s: float, *, keep_record: bool = False) -> None:
@@ -372,8 +417,8 @@ class HandFilter:
         z_pred = ukf.Wm @ z
         z_var = ukf.Wc @ (z - z_pred) ** 2
         if self.config.use_depth:
-            markers = replace(markers, z_mm=z_pred,
-                              z_var_mm2=np.maximum(z_var, 0.0) + depth_sigma_mm(z_pred, self.config) ** 2)
+            markers = MarkerPrediction(markers.y_px, markers.S_px2, markers.in_view, z_mm=z_pred,
+                                       z_var_mm2=np.maximum(z_var, 0.0) + depth_sigma_mm(z_pred, self.config) ** 2)
         return PredictedMeasurements(uv, z, markers, z_pred, z_var)
 
     def update(self, pm: PredictedMeasurements, marker_idx: np.ndarray, uv_px: np.ndarray,
@@ -391,32 +436,35 @@ class HandFilter:
             self.ukf.update(np.zeros(0))
             return UpdateInfo(0, 0, 0.0, 0)
         K = pm.uv_px.shape[0]
-        Zs = [pm.uv_px[:, idx, :].reshape(K, 2 * m)]
-        z = [uv.reshape(-1)]
-        r = [np.full(2 * m, self.config.sigma_px ** 2)]
+        cfg = self.config
         n_depth = 0
-        if self.config.use_depth and depth_mm is not None:
+        if cfg.use_depth and depth_mm is not None:
             d = np.asarray(depth_mm, dtype=float).reshape(-1)
-            sig = depth_sigma_mm(pm.z_pred_mm[idx], self.config)
+            z_pred = pm.z_pred_mm[idx]
+            sig = depth_sigma_mm(z_pred, cfg)
             with np.errstate(invalid="ignore"):
-                ok = np.isfinite(d) & (np.abs(d - pm.z_pred_mm[idx])
-                                       <= self.config.depth_gate_sigma * np.sqrt(pm.z_var_mm2[idx] + sig ** 2))
-            if np.any(ok):
-                n_depth = int(np.count_nonzero(ok))
-                Zs.append(pm.z_mm[:, idx[ok]])
-                z.append(d[ok])
-                r.append(sig[ok] ** 2)
-        sigmas_h = np.concatenate(Zs, axis=1)
-        zz = np.concatenate(z)
-        if not np.all(np.isfinite(sigmas_h)):  # a sigma point behind the camera: drop those columns
-            good = np.all(np.isfinite(sigmas_h), axis=0)
-            sigmas_h, zz = sigmas_h[:, good], zz[good]
-            r = [np.concatenate(r)[good]]
+                ok = np.isfinite(d) & (np.abs(d - z_pred) <= cfg.depth_gate_sigma * np.sqrt(pm.z_var_mm2[idx] + sig ** 2))
+            n_depth = int(np.count_nonzero(ok))
+        # [u, v of the markers | depth of those with an accepted reading], filled in place
+        n2 = 2 * m
+        sigmas_h = np.empty((K, n2 + n_depth))
+        zz = np.empty(n2 + n_depth)
+        r = np.empty(n2 + n_depth)
+        sigmas_h[:, :n2] = pm.uv_px[:, idx, :].reshape(K, n2)
+        zz[:n2] = uv.reshape(-1)
+        r[:n2] = cfg.sigma_px ** 2
+        if n_depth:
+            sigmas_h[:, n2:] = pm.z_mm[:, idx[ok]]
+            zz[n2:] = d[ok]
+            r[n2:] = sig[ok] ** 2
+        if not np.isfinite(sigmas_h).all():  # a sigma point behind the camera: drop those columns
+            good = np.isfinite(sigmas_h).all(axis=0)
+            sigmas_h, zz, r = sigmas_h[:, good], zz[good], r[good]
         # joints none of the measured markers depends on: their cross-covariance from the unclamped
         # points (clamped ones would give a hidden joint next to its limit a spurious one-sided
         # correlation with the visible markers; the random walk it drives, reflected at the limit,
         # drifts away from it — a hidden resting finger would slowly "flex")
         rows = np.zeros(STATE_DIM, dtype=bool)
         rows[SLICE_THETA] = ~np.any(MARKER_DEPENDS[:, idx], axis=1)
-        self.ukf.update(zz, sigmas_h, R=np.diag(np.concatenate(r)), unconstrained_rows=rows)
+        self.ukf.update(zz, sigmas_h, R=np.diag(r), unconstrained_rows=rows)
         return UpdateInfo(m, n_depth, self.ukf.nis, int(zz.size))

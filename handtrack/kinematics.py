@@ -165,6 +165,13 @@ _MARKER_CHAIN = np.array([c for c, ch in enumerate(CHAINS) for _ in ch.markers])
 _MARKER_FRAME = np.array([k for ch in CHAINS for k in ch.marker_after])
 _MARKER_SLOT = np.array([m for ch in CHAINS for m in ch.markers])
 assert sorted(_MARKER_SLOT.tolist()) == list(range(1, N_MARKERS))
+# marker i = row _MARKER_ROW[i] of the origins flattened frame-major to (K, 6·5 + 1, 3); the last row is W0's
+# origin (WRIST)
+_N_FRAMES = 5 * (_N_ROWS + 1)
+_MARKER_ROW = np.full(N_MARKERS, _N_FRAMES)
+_MARKER_ROW[_MARKER_SLOT] = _MARKER_FRAME * 5 + _MARKER_CHAIN
+_ROW_HAS_LINK = _LINK_INDEX >= 0
+_LINK_FLAT = np.arange(5)[:, None] * 3 + np.maximum(_LINK_INDEX, 0)   # into link_lengths_mm (5, 3), flattened
 
 
 def _as_theta(theta_rad: np.ndarray) -> np.ndarray:
@@ -179,7 +186,7 @@ def _as_theta(theta_rad: np.ndarray) -> np.ndarray:
 def _row_link_lengths_mm(geometry: HandGeometry) -> np.ndarray:
     """``a`` of every DH row, ``(5, 5)`` mm: the chain's link length, 0 for rows without one."""
     L = np.asarray(geometry.link_lengths_mm)
-    return np.where(_LINK_INDEX >= 0, np.take_along_axis(L, np.maximum(_LINK_INDEX, 0), axis=1), 0.0)
+    return np.where(_ROW_HAS_LINK, L.reshape(-1)[_LINK_FLAT], 0.0)
 
 
 def _forward_frames(geometry: HandGeometry, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -211,36 +218,83 @@ def _forward_frames(geometry: HandGeometry, theta_rad: np.ndarray) -> tuple[np.n
     return np.stack(frames, axis=2), p
 
 
-# per DH row: no α rotation / no translation in any chain (the loop skips them)
-_ROW_ALPHA_ZERO = np.all(np.abs(_SIN_ALPHA) < 1e-15, axis=0)
-_E_MINUS_I_ALPHA = [(_COS_ALPHA[:, r] - 1j * _SIN_ALPHA[:, r])[:, None] for r in range(_N_ROWS)]
+# Rx(α) of every DH row is 0 or ±90° (asserted): it swaps the (y, z) columns of the chains with α ≠ 0,
+# ``Rx(∓π/2)``: y' = ∓z, z' = ±y, exactly what e^{−iα} (y + i z) gives for these angles.
+assert np.all(np.isin(np.rint(_ALPHA / (np.pi / 2)) * (np.pi / 2), _ALPHA)) and np.all(np.abs(_ALPHA) <= np.pi / 2)
+_ALPHA_SIGN = np.rint(_ALPHA / (np.pi / 2)).astype(int)               # (5 chains, 5 rows) in {−1, 0, 1}
 
 
-def _forward_origins(geometry: HandGeometry, theta_rad: np.ndarray) -> np.ndarray:
-    """The origins ``p (K, 5, 6, 3)`` of :func:`_forward_frames`, with each frame's (x, y) columns held as one
-    complex vector ``w = x + i y``: ``Rz(θ)`` is ``w ← e^{−iθ} w`` (x' = Re w, y° = Im w) and ``Rx(α)``
-    is ``y' + i z' = e^{−iα} (y° + i z)`` — a third of the real-arithmetic array operations."""
+def _chain_slice(mask: np.ndarray) -> slice | None:
+    """The chains of a (5,) mask as a slice (they are consecutive), None if there are none."""
+    idx = np.flatnonzero(mask)
+    if len(idx) == 0:
+        return None
+    assert np.array_equal(idx, np.arange(idx[0], idx[-1] + 1)), "chains of a DH row must be consecutive"
+    return slice(int(idx[0]), int(idx[-1]) + 1)
+
+
+# row r → (chains with α = −π/2, chains with α = +π/2) as slices; the last row's α is never used
+_ALPHA_ROWS = tuple((_chain_slice(_ALPHA_SIGN[:, r] < 0), _chain_slice(_ALPHA_SIGN[:, r] > 0))
+                    for r in range(_N_ROWS - 1))
+# chains that have row r (the others are identity pad rows: θ = 0, a = 0, α = 0)
+_ROW_CHAINS = tuple(_chain_slice(np.array([r < len(ch.rows) for ch in CHAINS])) for r in range(_N_ROWS))
+assert all(np.all(_LINK_INDEX[[r >= len(ch.rows) for ch in CHAINS], r] < 0) for r in range(_N_ROWS))
+
+
+def _swap_yz(w: np.ndarray, z: np.ndarray, c: slice, sign: int) -> None:
+    """In place, for the chains ``c``: ``Rx(sign · π/2)`` on the (w = x + i y, z) columns."""
+    y = w.imag[:, c].copy()
+    if sign < 0:
+        np.negative(z[:, c], out=w.imag[:, c])
+        z[:, c] = y
+    else:
+        w.imag[:, c] = z[:, c]
+        np.negative(y, out=z[:, c])
+
+
+_THETA_MAP_ROWS = np.ascontiguousarray(_THETA_MAP.reshape(N_JOINTS, 5, _N_ROWS).transpose(0, 2, 1)).reshape(N_JOINTS, -1)
+_ALL_CHAINS = slice(0, 5)
+
+
+def _origins_flat(geometry: HandGeometry, theta_rad: np.ndarray) -> np.ndarray:
+    """The frame origins of :func:`_forward_frames` as ``(K, 6·5 + 1, 3)``, frame-major (frame r of chain c is
+    row 5 r + c, so every step works on contiguous (K, 5, 3) blocks), and a last row of zeros.
+
+    Each frame's (x, y) columns are held as one complex vector ``w = x + i y``: ``Rz(θ)`` is
+    ``w ← e^{−iθ} w`` (x' = Re w, y° = Im w) and ``Rx(α)`` (α ∈ {0, ±π/2}) swaps y and z — a third of
+    the real-arithmetic array operations."""
     theta = _as_theta(theta_rad)
     K = theta.shape[0]
-    th = (theta @ _THETA_MAP).reshape(K, 5, _N_ROWS, 1)
-    e = np.cos(th) - 1j * np.sin(th)
+    th = (theta @ _THETA_MAP_ROWS).reshape(K, _N_ROWS, 5, 1)
+    e = np.exp(-1j * th)                   # = cos θ − i sin θ (the same bits)
     a = _row_link_lengths_mm(geometry)
+    has_a = a.any(axis=0)
+    a_rows = np.ascontiguousarray(a.T)[:, :, None]                  # (rows, chains, 1)
     base = np.asarray(geometry.base_R)
-    w = base[:, :, 0] + 1j * base[:, :, 1]
-    z = base[:, :, 2]
-    p = np.empty((K, 5, _N_ROWS + 1, 3))
-    p[:, :, 0] = geometry.base_T_mm
+    w = np.empty((K, 5, 3), dtype=complex)
+    w.real = base[:, :, 0]
+    w.imag = base[:, :, 1]
+    z = np.empty((K, 5, 3))
+    z[:] = base[:, :, 2]
+    flat = np.empty((K, _N_FRAMES + 1, 3))
+    flat[:, _N_FRAMES] = 0.0
+    p = flat[:, :_N_FRAMES].reshape(K, _N_ROWS + 1, 5, 3)
+    p[:, 0] = geometry.base_T_mm
     for r in range(_N_ROWS):
-        w = e[:, :, r] * w
-        if np.any(a[:, r]):
-            p[:, :, r + 1] = p[:, :, r] + a[:, r, None] * w.real
-        else:
-            p[:, :, r + 1] = p[:, :, r]
-        if r < _N_ROWS - 1 and not _ROW_ALPHA_ZERO[r]:
-            q = _E_MINUS_I_ALPHA[r] * (w.imag + 1j * z)
-            w = w.real + 1j * q.real
-            z = q.imag
-    return p
+        c = _ROW_CHAINS[r]                 # pad rows (θ = 0, a = 0) leave w and p as they are
+        if c != _ALL_CHAINS or not has_a[r]:
+            p[:, r + 1] = p[:, r]
+        wc = w[:, c]
+        np.multiply(e[:, r, c], wc, out=wc)
+        if has_a[r]:
+            np.add(p[:, r, c], a_rows[r, c] * wc.real, out=p[:, r + 1, c])
+        if r < _N_ROWS - 1:
+            neg, pos = _ALPHA_ROWS[r]
+            if neg is not None:
+                _swap_yz(w, z, neg, -1)
+            if pos is not None:
+                _swap_yz(w, z, pos, +1)
+    return flat
 
 
 def chain_frames(geometry: HandGeometry, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -256,10 +310,7 @@ def chain_frames(geometry: HandGeometry, theta_rad: np.ndarray) -> tuple[np.ndar
 
 def markers_in_w0(geometry: HandGeometry, theta_rad: np.ndarray) -> np.ndarray:
     """``p_i(Θ)``: the 21 markers in W0 with ``g = identity``; ``theta_rad (K, 17)`` → ``(K, 21, 3)`` mm."""
-    p = _forward_origins(geometry, theta_rad)
-    out = np.zeros((p.shape[0], N_MARKERS, 3))          # WRIST = W0 origin
-    out[:, _MARKER_SLOT] = p[:, _MARKER_CHAIN, _MARKER_FRAME]
-    return out
+    return _origins_flat(geometry, theta_rad)[:, _MARKER_ROW]    # WRIST = W0 origin (the zero row)
 
 
 def markers_in_camera(geometry: HandGeometry, g_w0c: RigidTransform, theta_rad: np.ndarray,
@@ -267,11 +318,16 @@ def markers_in_camera(geometry: HandGeometry, g_w0c: RigidTransform, theta_rad: 
     """``R_w0c (R(euler) p_i(Θ) + T) + T_w0c``: ``(K, 17), (K, 3), (K, 3)`` → ``(K, 21, 3)`` mm, camera frame."""
     p = markers_in_w0(geometry, theta_rad)
     K = p.shape[0]
-    T = np.broadcast_to(np.asarray(T_mm, dtype=float).reshape(-1, 3), (K, 3))
-    R = euler_zyx_to_matrix(np.broadcast_to(np.asarray(euler_rad, dtype=float).reshape(-1, 3), (K, 3)))
+    T = np.asarray(T_mm, dtype=float).reshape(-1, 3)
+    e = np.asarray(euler_rad, dtype=float).reshape(-1, 3)
+    T = T if len(T) == K else np.broadcast_to(T, (K, 3))
+    R = euler_zyx_to_matrix(e if len(e) == K else np.broadcast_to(e, (K, 3)))
     M = g_w0c.R @ R                                                  # (K, 3, 3)
-    t = T @ g_w0c.R.T + g_w0c.T_mm                                   # (K, 3)
-    return p @ np.swapaxes(M, 1, 2) + t[:, None, :]
+    t = T @ g_w0c.R.T
+    t += g_w0c.T_mm                                                  # (K, 3)
+    out = p @ np.swapaxes(M, 1, 2)
+    out += t[:, None, :]
+    return out
 
 
 def project(points_cam_mm: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
@@ -279,9 +335,13 @@ def project(points_cam_mm: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     P = np.asarray(points_cam_mm, dtype=float)
     Z = P[..., 2]
     Zs = np.where(Z > 0, Z, np.nan)
-    u = intrinsics.fx * P[..., 0] / Zs + intrinsics.cx
-    v = intrinsics.fy * P[..., 1] / Zs + intrinsics.cy
-    return np.stack([u, v], axis=-1)
+    out = np.empty(P.shape[:-1] + (2,))
+    for c, f, c0 in ((0, intrinsics.fx, intrinsics.cx), (1, intrinsics.fy, intrinsics.cy)):
+        o = out[..., c]
+        np.multiply(f, P[..., c], out=o)
+        o /= Zs
+        o += c0
+    return out
 
 
 # ---- a plausible adult hand for tests and synthesis ----------------------------------------------

@@ -14,14 +14,26 @@ from __future__ import annotations
 import numpy as np
 
 _SMALL_ANGLE_RAD = 1e-6
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
 
 
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     """Wrap angles into (−π, π]: ``a − 2π ceil((a − π) / 2π)``."""
     a = np.asarray(angle_rad, dtype=float)
+    if a.size == 0 or np.abs(a).max() < 3.0:    # well inside (−π, π]: the formula is exactly a + 0 there
+        return a + 0.0
     w = a - 2.0 * np.pi * np.ceil((a - np.pi) / (2.0 * np.pi))
     w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
     return np.minimum(w, np.pi)          # rounding can land a hair above π
+
+
+def _wrap_in_place(a: np.ndarray) -> None:
+    """``a[...] = wrap_angle(a)`` for a float array or view (skips the formula where it is the identity)."""
+    if a.size == 0 or np.abs(a).max() < 3.0:    # NaN fails the test and takes the formula
+        a += 0.0                                # what wrap_angle returns there (−0 → +0)
+    else:
+        a[...] = wrap_angle(a)
 
 
 def rot_x(angle_rad: np.ndarray | float) -> np.ndarray:
@@ -53,14 +65,21 @@ def euler_zyx_to_matrix(euler_rad: np.ndarray) -> np.ndarray:
     e = np.asarray(euler_rad, dtype=float)
     if e.shape[-1:] != (3,):
         raise ValueError(f"euler_rad must have shape (..., 3), got {e.shape}")
-    ca, cf, cp = np.cos(e[..., 0]), np.cos(e[..., 1]), np.cos(e[..., 2])
-    sa, sf, sp = np.sin(e[..., 0]), np.sin(e[..., 1]), np.sin(e[..., 2])
-    rows = [
-        ca * cf, ca * sf * sp - sa * cp, ca * sf * cp + sa * sp,
-        sa * cf, sa * sf * sp + ca * cp, sa * sf * cp - ca * sp,
-        -sf, cf * sp, cf * cp,
-    ]
-    return np.stack(rows, axis=-1).reshape(e.shape[:-1] + (3, 3))
+    c, s = np.cos(e), np.sin(e)
+    ca, cf, cp = c[..., 0], c[..., 1], c[..., 2]
+    sa, sf, sp = s[..., 0], s[..., 1], s[..., 2]
+    R = np.empty(e.shape[:-1] + (3, 3))
+    casf, sasf = ca * sf, sa * sf
+    np.multiply(ca, cf, out=R[..., 0, 0])
+    np.subtract(casf * sp, sa * cp, out=R[..., 0, 1])
+    np.add(casf * cp, sa * sp, out=R[..., 0, 2])
+    np.multiply(sa, cf, out=R[..., 1, 0])
+    np.add(sasf * sp, ca * cp, out=R[..., 1, 1])
+    np.subtract(sasf * cp, ca * sp, out=R[..., 1, 2])
+    np.negative(sf, out=R[..., 2, 0])
+    np.multiply(cf, sp, out=R[..., 2, 1])
+    np.multiply(cf, cp, out=R[..., 2, 2])
+    return R
 
 
 def matrix_to_euler_zyx(R: np.ndarray) -> np.ndarray:
@@ -75,22 +94,30 @@ def matrix_to_euler_zyx(R: np.ndarray) -> np.ndarray:
     R = np.asarray(R, dtype=float)
     if R.shape[-2:] != (3, 3):
         raise ValueError(f"R must have shape (..., 3, 3), got {R.shape}")
-    aa = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    out = np.empty(R.shape[:-2] + (3,))
+    aa = np.arctan2(R[..., 1, 0], R[..., 0, 0], out=out[..., 0])
     ca, sa = np.cos(aa), np.sin(aa)
     m00 = ca * R[..., 0, 0] + sa * R[..., 1, 0]
-    m11 = -sa * R[..., 0, 1] + ca * R[..., 1, 1]
-    m12 = -sa * R[..., 0, 2] + ca * R[..., 1, 2]
-    fe = np.arctan2(-R[..., 2, 0], m00)
-    ps = np.arctan2(-m12, m11)
-    return np.stack([wrap_angle(aa), fe, wrap_angle(ps)], axis=-1)
+    nsa = -sa
+    m11 = nsa * R[..., 0, 1] + ca * R[..., 1, 1]
+    m12 = nsa * R[..., 0, 2] + ca * R[..., 1, 2]
+    np.arctan2(-R[..., 2, 0], m00, out=out[..., 1])
+    np.arctan2(-m12, m11, out=out[..., 2])
+    _wrap_in_place(out[..., 0:3:2])          # aa, ps into (−π, π]
+    return out
 
 
 def hat(omega: np.ndarray) -> np.ndarray:
     """Skew matrix ``ω^`` with ``ω^ v = ω × v``: ``(..., 3)`` → ``(..., 3, 3)``."""
     w = np.asarray(omega, dtype=float)
-    z = np.zeros_like(w[..., 0])
-    return np.stack([z, -w[..., 2], w[..., 1], w[..., 2], z, -w[..., 0], -w[..., 1], w[..., 0], z],
-                    axis=-1).reshape(w.shape[:-1] + (3, 3))
+    W = np.zeros(w.shape[:-1] + (3, 3))
+    np.negative(w[..., 2], out=W[..., 0, 1])
+    W[..., 0, 2] = w[..., 1]
+    W[..., 1, 0] = w[..., 2]
+    np.negative(w[..., 0], out=W[..., 1, 2])
+    np.negative(w[..., 1], out=W[..., 2, 0])
+    W[..., 2, 1] = w[..., 0]
+    return W
 
 
 def vee(W: np.ndarray) -> np.ndarray:
@@ -112,8 +139,10 @@ def so3_exp(omega: np.ndarray) -> np.ndarray:
     a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
     b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
     W = hat(w)
-    eye = np.broadcast_to(np.eye(3), W.shape)
-    return eye + a[..., None, None] * W + b[..., None, None] * (W @ W)
+    out = a[..., None, None] * W
+    out += _EYE3                            # I + a W (addition commutes bit for bit)
+    out += b[..., None, None] * (W @ W)
+    return out
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:

@@ -135,6 +135,11 @@ class TrackerConfig:
     roi_sigmas: float = 4.0
     roi_full_every: int = 30
     roi_max_share: float = 0.6
+    adaptive_joint_noise: bool = True
+    joint_noise_min_factor: float = 0.25
+    joint_noise_max_factor: float = 1.0
+    joint_noise_attack: float = 1.0
+    joint_noise_release: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -333,19 +338,27 @@ class Tracker:
         self._static_n = np.zeros(0)                # frames certified as clutter, and
         self._static_miss = np.zeros(0)             # frames since a blob was last there
         self._roi_basis: tuple[np.ndarray, float, float] | None = None   # for search_roi: (21, 2) px, σ, motion px
+        self._theta_sigma_cfg = config.filter.theta_sigma_rad_s()
+        self._theta_rate2 = (self._theta_sigma_cfg * config.joint_noise_max_factor) ** 2   # (rad/s)²
         L = geometry.link_lengths_mm
         chains = [CHAIN_MARKERS[c] for c in CHAIN_NAMES]     # the row order of link_lengths_mm
-        self._link_pairs = (np.array([c[k] for c in chains for k in range(3)]),
-                            np.array([c[k + 1] for c in chains for k in range(3)]),
-                            np.array([L[i, k] for i in range(len(chains)) for k in range(3)]))
-        # markers two or three apart along a chain are at most the links between them apart (reach)
+        # pairs of markers whose 3D distance is bounded, [lo, hi] mm (see _link_consistent): the
+        # consecutive markers of each chain (a link length, ± max(link_tol_mm, link_tol_rel L)), the
+        # markers two or three apart (at most the links between them: reach), the rigid palm (15)
+        link = [(c[k], c[k + 1], L[n, k]) for n, c in enumerate(chains) for k in range(3)]
         reach = [(c[i], c[j], float(L[n, i:j].sum())) for n, c in enumerate(chains)
                  for i in range(4) for j in range(i + 2, 4)]
-        self._reach_pairs = tuple(np.array(v) for v in zip(*reach))
-        palm = geometry.palm_points_w0()                     # the rigid palm: all 15 pairs
+        palm = geometry.palm_points_w0()
         pa, pb = np.triu_indices(len(PALM_MARKERS), k=1)
-        self._palm_pairs = (np.array(PALM_MARKERS)[pa], np.array(PALM_MARKERS)[pb],
-                            np.linalg.norm(palm[pa] - palm[pb], axis=1))
+        palm_L = np.linalg.norm(palm[pa] - palm[pb], axis=1)
+        link_tol = [max(config.link_tol_mm, config.link_tol_rel * d) for _, _, d in link]
+        self._pair_a = np.array([p[0] for p in link + reach] + list(np.array(PALM_MARKERS)[pa]))
+        self._pair_b = np.array([p[1] for p in link + reach] + list(np.array(PALM_MARKERS)[pb]))
+        self._pair_lo = np.r_[[d - t for (_, _, d), t in zip(link, link_tol)], np.full(len(reach), -np.inf),
+                              palm_L - config.palm_link_tol_mm]
+        self._pair_hi = np.r_[[d + t for (_, _, d), t in zip(link, link_tol)],
+                              [d + config.link_tol_mm for _, _, d in reach], palm_L + config.palm_link_tol_mm]
+        self._n_chain_pairs = len(link) + len(reach)
 
     @classmethod
     def from_calibration(cls, calibration: Any, config: TrackerConfig = TrackerConfig()) -> "Tracker":
@@ -436,7 +449,10 @@ class Tracker:
                 and cfg.filter.use_depth and depth_mm is not None and self._good_run == 0 and len(Y) >= 4):
             self._palm_reinit(Y, depth_mm)
         try:
+            if cfg.adaptive_joint_noise:
+                self._set_joint_noise()
             self.filter.predict(dt, keep_record=self.history is not None)
+            theta_prior = self.filter.x[SLICE_THETA].copy()
             pm = self.filter.predict_measurements()
             gate = cfg.reacquire_gate_chi2 if self._reacquiring else None
             in_view = pm.markers.in_view
@@ -457,7 +473,7 @@ class Tracker:
                 if not np.all(keep):
                     labels = labels.copy()
                     labels[meas_idx[~keep]] = 0
-                    n_link_dropped = int(np.count_nonzero(~keep))
+                    n_link_dropped += int(np.count_nonzero(~keep))
                     idx, meas_idx = idx[keep], meas_idx[keep]
             uv = Y[meas_idx]
             depth = None if blob_depth is None else blob_depth[meas_idx]
@@ -508,6 +524,8 @@ class Tracker:
             self._record()
         self._time_s += dt
         self._assoc_prev = np.all(np.isfinite(observed), axis=1)
+        if cfg.adaptive_joint_noise and status == STATUS_OK and not self._reacquiring and dt > 0:
+            self._adapt_joint_noise(self.filter.x[SLICE_THETA] - theta_prior, dt, self._assoc_prev)
         self._update_carry(dt, self._assoc_prev, in_view)
         # inputs of the per-finger divergence test (computed only on a bad-NIS frame)
         self._chain_inputs = (labels, assoc, blob_depth if assoc is not None else None,
@@ -528,6 +546,26 @@ class Tracker:
                              n_depth, nis, dof)
         self._set_roi_basis(status, n_assoc, est.markers_position_mm, pm if assoc is not None else None)
         return est
+
+    def _set_joint_noise(self) -> None:
+        """σ of η_θ for this step: the adapted σ_j within their bounds."""
+        cfg = self.config
+        sd = np.clip(np.sqrt(self._theta_rate2), cfg.joint_noise_min_factor * self._theta_sigma_cfg,
+                     cfg.joint_noise_max_factor * self._theta_sigma_cfg)
+        self.filter.set_joint_noise(sd)
+
+    def _adapt_joint_noise(self, correction_rad: np.ndarray, dt: float, associated: np.ndarray) -> None:
+        """Covariance matching (Mehra; Mohamed & Schwarz 1999) per joint: for a random walk the
+        filter is consistent when E[(θ⁺ − θ⁻)²] = σ_j² dt², so σ_j² follows a running mean of the
+        squared correction rate of the joints seen this frame — fast (``joint_noise_attack``) when a
+        finger starts moving, slowly (``joint_noise_release``) when it comes to rest — within
+        [``joint_noise_min_factor``, ``joint_noise_max_factor``] × the configured σ. A still finger
+        then jitters less; a hidden joint keeps its σ."""
+        cfg = self.config
+        seen = np.any(JOINT_SEEN_BY & associated[None, :], axis=1)
+        r2 = (correction_rad / dt) ** 2
+        rate = np.where(r2 > self._theta_rate2, cfg.joint_noise_attack, cfg.joint_noise_release)
+        self._theta_rate2 = np.where(seen, self._theta_rate2 + rate * (r2 - self._theta_rate2), self._theta_rate2)
 
     def _chain_scores(self, labels: np.ndarray, assoc, blob_depth: np.ndarray | None, markers) -> np.ndarray:
         """(6,) normalised innovation per dof (prior Mahalanobis² in 2D, plus the depth term
@@ -639,35 +677,33 @@ class Tracker:
         pos = np.full((N_MARKERS, 3), np.nan)
         z = blob_depth[meas_idx]
         uv = Y[meas_idx]
-        pos[idx] = np.stack([(uv[:, 0] - intr.cx) * z / intr.fx, (uv[:, 1] - intr.cy) * z / intr.fy, z], axis=1)
-        a, b, L = self._link_pairs
-        d = np.linalg.norm(pos[a] - pos[b], axis=1)
-        ra, rb, R = self._reach_pairs
-        d_r = np.linalg.norm(pos[ra] - pos[rb], axis=1)
-        with np.errstate(invalid="ignore"):
-            bad = np.abs(d - L) > np.maximum(cfg.link_tol_mm, cfg.link_tol_rel * L)    # NaN → False
-            bad_r = d_r > R + cfg.link_tol_mm                  # e.g. clutter taken for a hidden fingertip
-        a, b, bad = np.r_[a, ra], np.r_[b, rb], np.r_[bad, bad_r]
+        pos[idx, 0] = (uv[:, 0] - intr.cx) * z / intr.fx
+        pos[idx, 1] = (uv[:, 1] - intr.cy) * z / intr.fy
+        pos[idx, 2] = z
+        diff = pos[self._pair_a] - pos[self._pair_b]
+        d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        bad = (d < self._pair_lo) | (d > self._pair_hi)               # NaN (no reading) → False
+        n = self._n_chain_pairs
         keep = np.ones(len(idx), dtype=bool)
-        if np.any(bad):
+        bad_chain = bad[:n]
+        if bad_chain.any():
             pos_of = np.full(N_MARKERS, -1)
             pos_of[idx] = np.arange(len(idx))
-            ia, ib = pos_of[a[bad]], pos_of[b[bad]]
-            worse_a = m2[meas_idx[ia], a[bad]] >= m2[meas_idx[ib], b[bad]]
+            a, b = self._pair_a[:n][bad_chain], self._pair_b[:n][bad_chain]
+            ia, ib = pos_of[a], pos_of[b]
+            worse_a = m2[meas_idx[ia], a] >= m2[meas_idx[ib], b]
             keep[np.where(worse_a, ia, ib)] = False
-        if cfg.palm_check:
+        if cfg.palm_check and bad[n:].any():
             # the palm is rigid: a palm marker whose 3D distances to most of the other palm markers
             # (at least two) disagree with the model is on the wrong blob (clutter at the wrist, a
             # sleeve) — a vote, so one wrong marker cannot make its correct neighbours fail
-            a, b, L = self._palm_pairs
-            d = np.linalg.norm(pos[a] - pos[b], axis=1)
-            valid = np.isfinite(d)
-            with np.errstate(invalid="ignore"):
-                bad = valid & (np.abs(d - L) > cfg.palm_link_tol_mm)
-            n_bad = np.bincount(a[bad], minlength=N_MARKERS) + np.bincount(b[bad], minlength=N_MARKERS)
+            a, b = self._pair_a[n:], self._pair_b[n:]
+            valid = np.isfinite(d[n:])
+            bad_p = bad[n:]
+            n_bad = np.bincount(a[bad_p], minlength=N_MARKERS) + np.bincount(b[bad_p], minlength=N_MARKERS)
             n_pairs = np.bincount(a[valid], minlength=N_MARKERS) + np.bincount(b[valid], minlength=N_MARKERS)
             wrong = (n_bad >= 2) & (2 * n_bad > n_pairs)
-            if np.any(wrong):
+            if wrong.any():
                 keep &= ~wrong[idx]
         return keep
 
@@ -786,8 +822,12 @@ class Tracker:
         cfg = self.config
         few = n_assoc < cfg.min_associated
         self._few_run = self._few_run + 1 if few else 0
-        thr = self.nis_threshold()
+        # the threshold is never below nis_ratio_min: its median is only needed above that
+        thr = cfg.nis_ratio_min
         bad_nis = dof > 0 and nis / dof > thr
+        if bad_nis:
+            thr = self.nis_threshold()
+            bad_nis = nis / dof > thr
         self._bad_nis_run = self._bad_nis_run + 1 if bad_nis else 0
         if bad_nis:
             score = self._chain_scores(*self._chain_inputs)
@@ -835,8 +875,23 @@ class Tracker:
             e = matrix_to_euler_zyx(np.swapaxes(g.R, 0, 1)[None] @ R_b)
             return np.all(np.abs(e) <= lim, axis=1)
 
+        current = f.markers_camera_mm(f.x[None])[0]
+
+        def n_explained(model_cam_mm: np.ndarray, tol_mm: float) -> int:
+            d = np.linalg.norm(model_cam_mm[:, None] - P[None], axis=2)
+            return int(np.count_nonzero(np.nanmin(d, axis=1, initial=np.inf) < tol_mm))
+
+        def better_than_current(fit_: tuple, tol_mm: float) -> bool:
+            # a pose found among the blobs replaces the current estimate only if the whole hand
+            # (fingers at their estimate) explains more blobs: the current pose may see its palm
+            # half hidden, and a wrong palm made of finger blobs can then have one inlier more
+            R_c, t_c, _ = fit_
+            return n_explained(markers_w0 @ R_c.T + t_c, tol_mm) > n_explained(current, tol_mm)
+
         fit = fit_palm_pose(P, f.geometry.palm_points_w0(), tol_mm=cfg.palm_tol_mm, fingers_w0_mm=fingers,
                             accept=plausible)
+        if fit is not None and not better_than_current(fit, cfg.palm_tol_mm):
+            return False
         if fit is None and cfg.hand_reinit_min_inliers and len(Y) <= cfg.hand_reinit_max_blobs:
             # a hand coming back into the view shows its fingers before its palm: match the whole
             # hand (21 markers, the fingers at their last estimate — a wrist movement does not bend
@@ -844,6 +899,8 @@ class Tracker:
             # few blobs: ~240 triples × M³ candidates, and with much clutter it would be ambiguous)
             fit = fit_palm_pose(P, markers_w0, tol_mm=cfg.hand_reinit_tol_mm,
                                 min_inliers=cfg.hand_reinit_min_inliers, accept=plausible)
+            if fit is not None and not better_than_current(fit, cfg.hand_reinit_tol_mm):
+                return False
         if fit is None:
             return False
         R_c, t_c, _ = fit
@@ -883,6 +940,7 @@ class Tracker:
         P[rows, rows] = np.deg2rad(cfg.reacquire_theta_sigma_deg) ** 2
         u = f.theta_input_rad_s.copy()
         u[joints] = 0.0
+        self._theta_rate2[joints] = (self._theta_sigma_cfg[joints] * cfg.joint_noise_max_factor) ** 2
         f.ukf.x, f.ukf.P = f.constrain(x[None])[0], P
         f.theta_input_rad_s = u
         self._bad_nis_run = 0
@@ -917,6 +975,7 @@ class Tracker:
         theta = f.initial_angles_rad if neutral_fingers else x[SLICE_THETA]
         f.reset(theta_rad=theta, T_mm=x[SLICE_T], euler_rad=x[SLICE_EULER], P=P)
         self._reacquiring = True
+        self._theta_rate2 = (self._theta_sigma_cfg * cfg.joint_noise_max_factor) ** 2
         self._good_run = 0
         self._bad_nis_run = 0
         self._few_run = 0

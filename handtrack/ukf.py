@@ -35,6 +35,8 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dtrtrs
 
 ResidualFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 MeanFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -58,8 +60,10 @@ def psd_sqrt(P: np.ndarray, *, jitter_rel: float = 1e-9) -> np.ndarray:
     Raises :class:`FilterNumericalError` if P is non-finite or cannot be repaired
     (an eigenvalue floor is the last resort).
     """
-    P = 0.5 * (P + P.T)
-    if not np.all(np.isfinite(P)):
+    P = np.asarray(P, dtype=float)
+    P = P + P.T
+    P *= 0.5
+    if not np.isfinite(P).all():
         raise FilterNumericalError("covariance has non-finite entries")
     try:
         return np.linalg.cholesky(P)
@@ -77,6 +81,16 @@ def psd_sqrt(P: np.ndarray, *, jitter_rel: float = 1e-9) -> np.ndarray:
         return np.linalg.cholesky((V * w) @ V.T)
     except np.linalg.LinAlgError as exc:  # pragma: no cover - only for pathological input
         raise FilterNumericalError("covariance is not positive definite") from exc
+
+
+def _cholesky_symmetric(S: np.ndarray) -> np.ndarray:
+    """:func:`psd_sqrt` of a matrix that is already exactly symmetric (skips the symmetrisation)."""
+    if np.isfinite(S).all():
+        try:
+            return np.linalg.cholesky(S)
+        except np.linalg.LinAlgError:
+            pass
+    return psd_sqrt(S)
 
 
 class MerweScaledSigmaPoints:
@@ -123,8 +137,8 @@ class MerweScaledSigmaPoints:
         U = L.T  # rows u_k: the columns of the lower factor
         sigmas = np.empty((2 * self.n + 1, self.n))
         sigmas[0] = x
-        sigmas[1:self.n + 1] = x + U
-        sigmas[self.n + 1:] = x - U
+        np.add(x, U, out=sigmas[1:self.n + 1])
+        np.subtract(x, U, out=sigmas[self.n + 1:])
         return sigmas
 
 
@@ -224,6 +238,9 @@ class AugmentedUKF:
         self._gain_factors: tuple[np.ndarray, np.ndarray] | None = None
         self.nis = 0.0
         self.last_predict: PredictRecord | None = None
+        n_a = self.dim_x + self.dim_w
+        self._xa = np.zeros(n_a)                  # [x, 0]; the noise part stays 0
+        self._Pa = np.zeros((n_a, n_a))           # blockdiag(P, Qa); the cross blocks stay 0
 
     @property
     def K(self) -> np.ndarray:
@@ -231,15 +248,14 @@ class AugmentedUKF:
         if self._gain_factors is None:
             return np.zeros((self.dim_x, 0))
         L, A = self._gain_factors
-        return np.linalg.solve(L.T, A).T
+        return solve_triangular(L, A, trans="T", lower=True, check_finite=False).T
 
     # -- predict ------------------------------------------------------------------
     def augmented_sigma_points(self) -> np.ndarray:
         """(K, n + q) sigma points of ``[x, 0]`` with covariance ``blockdiag(P, Qa)``."""
-        n, q = self.dim_x, self.dim_w
-        xa = np.zeros(n + q)
+        n = self.dim_x
+        xa, Pa = self._xa, self._Pa
         xa[:n] = self.x
-        Pa = np.zeros((n + q, n + q))
         Pa[:n, :n] = self.P
         Pa[n:, n:] = self.Qa
         return self.points.sigma_points(xa, Pa)
@@ -258,8 +274,9 @@ class AugmentedUKF:
                                                mean_fn=self.x_mean_fn, residual_fn=self.residual_x)
         if self.state_constraint is not None:
             x_prior = self.state_constraint(x_prior[None, :])[0]
-        P_prior = 0.5 * (P_prior + P_prior.T)
-        if not (np.all(np.isfinite(x_prior)) and np.all(np.isfinite(P_prior))):
+        P_prior = P_prior + P_prior.T
+        P_prior *= 0.5
+        if not (np.isfinite(x_prior).all() and np.isfinite(P_prior).all()):
             raise FilterNumericalError("prediction produced non-finite state or covariance")
         if keep_record:
             dx = self.residual_x(sig_x, self.x)
@@ -321,26 +338,37 @@ class AugmentedUKF:
         dx = self.residual_x(self.sigmas_f, self.x)
         if unconstrained_rows is not None and self.sigmas_x is not None:
             rows = np.asarray(unconstrained_rows, dtype=bool)
-            dx[:, rows] = self.residual_x(self.sigmas_x, self.x)[:, rows]
+            if rows.any():
+                dx[:, rows] = self.residual_x(self.sigmas_x, self.x)[:, rows]
         S = (dz.T * self.Wc) @ dz
         if R is not None:
-            S = S + R
-        S = 0.5 * (S + S.T)
-        Pxz = (dx.T * self.Wc) @ dz
-        L = psd_sqrt(S)
-        y = self.residual_z(z[None, :], zp)[0]
-        # K = Pxz S^-1 via the Cholesky factor: S = L Lᵀ.
-        A = np.linalg.solve(L, Pxz.T)          # L⁻¹ P_zx  (m, n)
-        b = np.linalg.solve(L, y)              # L⁻¹ y     (m,)
+            S += R
+        S = S + S.T
+        S *= 0.5
+        n = self.dim_x
+        # [P_zx | y] in one array, so one triangular solve gives both L⁻¹ P_zx and L⁻¹ y
+        Zy = np.empty((z.size, n + 1))
+        Zy[:, :n] = ((dx.T * self.Wc) @ dz).T   # P_zx = (Σ Wc dX dZᵀ)ᵀ  (m, n)
+        Zy[:, n] = self.residual_z(z[None, :], zp)[0]
+        y = Zy[:, n].copy()
+        L = _cholesky_symmetric(S)
+        # K = Pxz S^-1 via the Cholesky factor: S = L Lᵀ (LAPACK trtrs, as solve_triangular, without its checks)
+        Ab, info = dtrtrs(L, Zy, lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"update: triangular solve failed (info={info})")
+        A = Ab[:, :n]                          # L⁻¹ P_zx  (m, n)
+        b = Ab[:, n]                           # L⁻¹ y     (m,)
         dx_post = A.T @ b                      # P_xz S⁻¹ y
         P = self.P - A.T @ A                   # P⁻ − P_xz S⁻¹ P_zx
         x = self.x + dx_post
         if self.state_constraint is not None:
             x = self.state_constraint(x[None, :])[0]
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+        if not (np.isfinite(x).all() and np.isfinite(P).all()):
             raise FilterNumericalError("update produced non-finite state or covariance")
         self.x = x
-        self.P = 0.5 * (P + P.T)
+        P = P + P.T
+        P *= 0.5
+        self.P = P
         self.y = y
         self.S = S
         self._gain_factors = (L, A)           # K = P_xz S⁻¹ = (L⁻ᵀ A)ᵀ, computed on demand

@@ -192,3 +192,22 @@ def test_clutter_map_keeps_a_static_blob_off_a_hidden_marker():
     mapped = associate(meas, pred, image_area_px2=AREA, config=cfg, clutter_log_ratio=ratio)
     assert mapped.labels[-1] == 0
     np.testing.assert_array_equal(mapped.labels[:-1], seen + 1)
+
+
+def test_predict_markers_symmetric_covariance_and_non_finite_out_of_view():
+    rng = np.random.default_rng(5)
+    K = 9
+    Wm = rng.dirichlet(np.ones(K))
+    Wc = Wm + 0.01
+    Y = rng.normal(size=(K, 21, 2)) * 4 + 300
+    Y[:, 5, 0] = np.nan
+    Y[:, 6, 1] = np.inf
+    with np.errstate(invalid="ignore"):                   # inf − inf in the marker at infinity
+        p = predict_markers(Y, Wm, Wc, np.array([[2.0, 0.3], [0.3, 1.0]]), width=640, height=480)
+        d = Y - np.einsum("k,kjd->jd", Wm, Y)
+    ok = np.ones(21, bool)
+    ok[[5, 6]] = False
+    np.testing.assert_allclose(p.S_px2[ok], np.einsum("k,kjd,kje->jde", Wc, d, d)[ok] + [[2.0, 0.3], [0.3, 1.0]],
+                               rtol=1e-12)
+    np.testing.assert_array_equal(p.S_px2, np.swapaxes(p.S_px2, 1, 2))
+    assert p.in_view.tolist() == ok.tolist()

@@ -6,6 +6,8 @@ on a textured, noisy table-and-skin background (anti-aliased by 8×8 supersampli
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -325,3 +327,123 @@ def test_learnt_model_gives_no_score_to_a_grey_table_despite_blurred_edges():
     assert float((model.score(img) > 0).mean()) < 0.02
     det = detect_markers(img, color_model=model)
     assert len(det) == 21 and match(det.centroids_px, centres).max() < 0.5
+
+
+# --- fast paths of the detector: equal to the plain formulas ---------------------------------------
+
+@functools.cache
+def _model(learnt: bool) -> ColorModel:
+    if not learnt:
+        return ColorModel()
+    return ColorModel(mean_rg=(0.181, 0.243), cov_rg=((0.00179, 0.00027), (0.00027, 0.00066)),
+                      min_brightness=34.9, source="learnt")
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 40), st.integers(1, 40), st.integers(0, 2 ** 32 - 1), st.booleans())
+def test_coarse_score_equals_the_cell_table(h, w, seed, learnt):
+    """The packed-pixel lookup of coarse_score_u8 gives the 5-bit cell table's value of every pixel,
+    and that is the maximum of the 6-bit score table over the cell (an upper bound of the table)."""
+    model = _model(learnt)
+    rng = np.random.default_rng(seed)
+    img = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    img[rng.random((h, w)) < 0.3] = (35, 70, 185)                 # some marker colour
+    q = img.astype(np.int64) >> 3
+    expected = model._coarse_lut[(q[..., 0] << 10) | (q[..., 1] << 5) | q[..., 2]]
+    got = model.coarse_score_u8(img)
+    assert got.dtype == np.uint8 and got.shape == (h, w)
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(model.coarse_score_u8(img[None]), expected[None])   # generic path
+    np.testing.assert_array_equal(model.coarse_score_u8(img[:, ::-1]), expected[:, ::-1])   # a view
+    assert np.all(got.astype(float) >= np.floor(model.score(img) * 255.0))
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1), st.booleans())
+def test_score_values_is_the_documented_formula(seed, learnt):
+    """score_values (float32, in place) against the model's formula in float64 on random colours."""
+    model = _model(learnt)
+    rng = np.random.default_rng(seed)
+    rgb = rng.integers(0, 256, (500, 3)).astype(np.uint8)
+    rgb[::4] = np.clip(rng.normal((35, 70, 185), 25, (125, 3)), 0, 255)
+    got = model.score_values(rgb)
+    x = rgb.astype(float)
+    total = x.sum(axis=1)
+    diff = x[:, :2] / np.maximum(total, 1e-6)[:, None] - np.array(model.mean_rg)
+    d = np.sqrt(np.einsum("ni,ij,nj->n", diff, np.linalg.inv(np.array(model.cov_rg)), diff))
+    want = np.clip((model.d_max - d) / (model.d_max - model.d_core), 0, 1) * (total >= 3 * model.min_brightness)
+    assert got.dtype == np.float32 and got.shape == (500,)
+    np.testing.assert_allclose(got, want, atol=2e-4)
+
+
+def test_roi_at_the_border_and_empty_roi():
+    """A box reaching past the image edges is clipped (same blobs as the clipped box); blobs of
+    the whole image well inside a border box are found at the same centres; an empty or
+    inverted box, or one smaller than 4x4 px, gives no blobs."""
+    rng = np.random.default_rng(27)
+    centres = np.array([[8.3, 9.6], [631.2, 470.4], [320.5, 6.7], [5.5, 300.2], [600.4, 240.8], [50.2, 60.7]])
+    img = paint_scene(centres, 4.5, seed=7)
+    full = detect_markers(img)
+    assert len(full) == len(centres)
+    for roi, clipped in (((-30.0, -20.0, 120.0, 140.0), (0, 0, 120, 140)),
+                         ((500.0, 200.0, 700.0, 520.0), (500, 200, 640, 480))):
+        a, b = detect_markers(img, roi=roi), detect_markers(img, roi=clipped)
+        np.testing.assert_array_equal(a.centroids_px, b.centroids_px)
+        np.testing.assert_array_equal(a.areas_px, b.areas_px)
+        inside = np.all((full.centroids_px > np.array(clipped[:2]) + 8)
+                        | (np.array(clipped[:2]) == 0), axis=1) & np.all(
+            (full.centroids_px < np.array(clipped[2:]) - 8) | (np.array(clipped[2:]) == (640, 480)), axis=1)
+        assert inside.sum() >= 1
+        d = np.linalg.norm(full.centroids_px[inside][:, None] - a.centroids_px[None], axis=2).min(axis=1)
+        assert d.max() < 1e-9
+    for roi in ((100, 100, 100, 300), (300, 200, 100, 100), (10, 10, 13, 13), (640, 0, 700, 480)):
+        det = detect_markers(img, roi=roi)
+        assert len(det) == 0 and det.centroids_px.shape == (0, 2)
+
+
+def test_non_contiguous_image_gives_the_same_blobs():
+    """A view (e.g. BGR read as RGB via [..., ::-1], or a flipped image) is read like its copy."""
+    rng = np.random.default_rng(28)
+    centres = random_centres(21, rng)
+    img = paint_scene(centres, 5.0, seed=8)
+    flipped = img[:, ::-1]
+    a = detect_markers(flipped, roi=(100, 50, 500, 400))
+    b = detect_markers(np.ascontiguousarray(flipped), roi=(100, 50, 500, 400))
+    assert len(a) >= 5
+    np.testing.assert_array_equal(a.centroids_px, b.centroids_px)
+    np.testing.assert_array_equal(a.scores, b.scores)
+
+
+def test_tens_of_thousands_of_specks_and_markers():
+    """More than 65535 one-pixel seeds (isolated bright blue pixels on a dark blue cloth): the
+    labels no longer fit 16 bits; the specks are rejected and the markers in a clear part of the
+    image are found exactly as when only that part is searched."""
+    rng = np.random.default_rng(29)
+    img = np.empty((480, 640, 3))
+    img[:] = (6.0, 12.0, 30.0)                                    # dark: below the brightness floor
+    img[0::2, 0::2] = MARKER_RGB                                  # a seed in every 2x2 cell
+    img[300:420, 400:560] = (150.0, 120.0, 90.0)                 # a clear patch of table
+    centres = np.array([[430.3, 330.6], [480.7, 350.2], [520.4, 390.9]])
+    img = np.clip(np.rint(paint_discs(img, centres, 5.0)), 0, 255).astype(np.uint8)
+    full = detect_markers(img)
+    part = detect_markers(img, roi=(400, 300, 560, 420))
+    assert len(part) == 3 and match(part.centroids_px, centres).max() < 0.5
+    np.testing.assert_allclose(full.centroids_px, part.centroids_px, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(full.areas_px, part.areas_px)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1), st.integers(5, 14), st.integers(5, 14))
+def test_blobs_below_the_split_size_are_never_split(seed, h, w):
+    """_split_parts needs two cores of radius MIN_SPLIT_RADIUS_PX: a blob with fewer than
+    _MIN_SPLIT_SEEDS pixels is never cut (so the detector skips trying), while two touching discs
+    are."""
+    from handtrack.detector import _MIN_SPLIT_SEEDS, _split_parts
+    rng = np.random.default_rng(seed)
+    blob = np.zeros((h, w), np.uint8)
+    flat = blob.reshape(-1)
+    flat[rng.permutation(h * w)[: min(h * w, _MIN_SPLIT_SEEDS - 1)]] = 1
+    assert _split_parts(blob) == []
+    yy, xx = np.mgrid[0:12, 0:22]
+    pair = (((xx - 5.5) ** 2 + (yy - 5.5) ** 2 <= 25) | ((xx - 15.5) ** 2 + (yy - 5.5) ** 2 <= 25)).astype(np.uint8)
+    assert pair.sum() >= _MIN_SPLIT_SEEDS and len(_split_parts(pair)) == 2

@@ -267,3 +267,72 @@ def test_coupled_noise_moves_an_unobserved_pip_with_its_mcp():
             f.update(f.predict_measurements(), seen, project(P3, intr)[seen], P3[seen, 2])
         pip[rho] = np.rad2deg(f.x[9 + JOINT_INDEX["index_pip_flex"]])
     assert abs(pip[0.6] - 45.0) < abs(pip[0.0] - 45.0) - 3.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sample_depth_same_inside_and_at_the_border(seed):
+    """The interior shortcut and the clipped border path agree: padding the image and shifting the
+    centroids changes nothing, nor does a float copy of the depth image."""
+    rng = np.random.default_rng(seed)
+    D = rng.integers(580, 590, size=(48, 64)).astype(np.uint16)
+    D[rng.random(D.shape) < 0.3] = 0                      # holes
+    D[10:20, 30:40] += 100                                # an edge
+    uv = np.vstack([rng.uniform([-3, -3], [66, 50], size=(30, 2)), [[0.0, 0.0], [63.4, 47.4], [31.0, 9.5]]])
+    z = sample_depth(D, uv)
+    pad = 7
+    Dp = np.zeros((48 + 2 * pad, 64 + 2 * pad), np.uint16)
+    Dp[pad:-pad, pad:-pad] = D
+    inside = np.all((uv >= 2.5) & (uv <= [64 - 3.5, 48 - 3.5]), axis=1)
+    np.testing.assert_array_equal(sample_depth(Dp, uv + pad)[inside], z[inside])
+    np.testing.assert_array_equal(sample_depth(D.astype(float), uv), z)
+    assert np.isfinite(z).any() and np.isnan(z).any()
+    middle = uv[inside][:4]
+    np.testing.assert_array_equal(sample_depth(D, middle), z[inside][:4])     # all rows valid or not alike
+
+
+def test_additive_noise_scales_with_dt_squared():
+    f = _filter()
+    f.predict(1 / 30)
+    Qa, Q1 = f.ukf.Qa.copy(), f.ukf.Q.copy()
+    f.predict(1 / 15)
+    np.testing.assert_array_equal(f.ukf.Qa, Qa)
+    np.testing.assert_allclose(f.ukf.Q, 4.0 * Q1, rtol=1e-12)
+    cfg = f.config
+    np.testing.assert_allclose(np.diag(f.ukf.Q)[SLICE_V], (cfg.accel_mm_s2 / 15) ** 2, rtol=1e-12)
+    assert np.all(f.ukf.Q[:3] == 0.0) and np.all(f.ukf.Q[SLICE_EULER] == 0.0)
+
+
+def test_constrain_clamps_fe_and_theta_and_wraps_aa_ps():
+    f = _filter()
+    s = np.zeros((4, 26))
+    s[:, 6] = [4.0, -4.0, 0.5, np.pi]
+    s[:, 7] = [2.0, -2.0, 0.1, 0.0]
+    s[:, 8] = [7.0, -0.0, -3.5, 1.0]
+    s[:, SLICE_THETA] = np.array([[10.0], [-10.0], [0.0], [0.2]])
+    c = f.constrain(s)
+    assert np.all((c[:, [6, 8]] > -np.pi) & (c[:, [6, 8]] <= np.pi))
+    np.testing.assert_allclose(np.cos(c[:, [6, 8]]), np.cos(s[:, [6, 8]]), atol=1e-12)
+    np.testing.assert_array_equal(c[:, 7], np.clip(s[:, 7], -f.fe_max_rad, f.fe_max_rad))
+    np.testing.assert_array_equal(c[:, SLICE_THETA], np.clip(s[:, SLICE_THETA], f.theta_min_rad, f.theta_max_rad))
+    np.testing.assert_array_equal(c[:, :6], s[:, :6])
+    assert s[0, 7] == 2.0                                  # the input is not modified
+
+
+@pytest.mark.parametrize("augment", ["rotation", "all"])
+def test_set_joint_noise_changes_the_joint_random_walk_variance(augment):
+    """After set_joint_noise(σ) a predict over dt adds σ_j² dt² to each joint's variance (and the
+    correlation structure of the configured noise), whichever way the noise enters the filter."""
+    cfg = HandFilterConfig(augment=augment)
+    f_def, f_set = _filter(augment=augment), _filter(augment=augment)
+    sigma = np.linspace(0.2, 1.5, 17)
+    f_set.set_joint_noise(sigma)
+    dt = 0.05
+    f_def.predict(dt)
+    f_set.predict(dt)
+    th = SLICE_THETA
+    d_var = np.diag(f_set.P[th, th]) - np.diag(f_def.P[th, th])
+    np.testing.assert_allclose(d_var, (sigma ** 2 - cfg.theta_sigma_rad_s() ** 2) * dt ** 2, rtol=1e-6, atol=1e-12)
+    C = cfg.theta_noise_correlation()
+    d_cov = f_set.P[th, th] - f_def.P[th, th]
+    expected = (C * np.outer(sigma, sigma) - C * np.outer(*[cfg.theta_sigma_rad_s()] * 2)) * dt ** 2
+    np.testing.assert_allclose(d_cov, expected, rtol=1e-6, atol=1e-12)

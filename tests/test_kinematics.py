@@ -13,7 +13,7 @@ from handtrack.conventions import CHAIN_MARKERS, CHAIN_NAMES, JOINT_INDEX, MARKE
 from handtrack.errors import CalibrationError
 from handtrack.geometry import HandGeometry, RigidTransform, w0_from_points
 from handtrack.kinematics import (
-    JOINT_LIMITS_DEG, NAMED_POSES_DEG, TYPICAL_LINK_LENGTHS_MM, chain_frames, dip_from_pip,
+    CHAINS, JOINT_LIMITS_DEG, NAMED_POSES_DEG, TYPICAL_LINK_LENGTHS_MM, chain_frames, dip_from_pip,
     joint_limits_deg, markers_in_camera, markers_in_w0, mirror_angles, named_pose_deg, project,
     synthetic_calibration_points,
 )
@@ -403,3 +403,19 @@ def test_golden_fk_by_hand():
                                [[0, 0, 0], [0, 10, 0], [0, 30, 0], [0, 60, 0]], atol=1e-12)
     np.testing.assert_allclose(p[list(CHAIN_MARKERS["thumb"])],
                                [[0, 0, 0], [0, 10, 0], [0, 10, -20], [0, 10, -50]], atol=1e-12)
+
+
+@settings(deadline=None, max_examples=20)
+@given(seed=seeds)
+def test_complex_fk_equals_real_frames_at_every_frame(seed):
+    """The marker FK (complex columns, α as y/z swaps, pad rows skipped) equals the real-arithmetic frames of
+    chain_frames at the marker frames, for random angles well outside the joint limits and any batch size."""
+    rng = np.random.default_rng(seed)
+    theta = rng.uniform(-2 * np.pi, 2 * np.pi, size=(rng.integers(1, 9), N_JOINTS))
+    for geometry in (RIGHT, LEFT):
+        _, origins = chain_frames(geometry, theta)
+        markers = markers_in_w0(geometry, theta)
+        for c, chain in enumerate(CHAINS):
+            np.testing.assert_allclose(markers[:, list(chain.markers)], origins[:, c, list(chain.marker_after)],
+                                       atol=1e-9)
+        np.testing.assert_array_equal(markers[:, 0], 0.0)

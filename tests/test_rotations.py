@@ -120,3 +120,16 @@ def test_wrap_angle_range_and_equivalence(a):
 def test_wrap_angle_golden():
     np.testing.assert_allclose(wrap_angle(np.array([np.pi, -np.pi, 3 * np.pi, 0.5, -0.5, 2 * np.pi])),
                                [np.pi, np.pi, np.pi, 0.5, -0.5, 0.0], atol=1e-12)
+
+
+@settings(deadline=None, max_examples=300)
+@given(a=st.one_of(st.floats(-3.5, 3.5), st.sampled_from([0.0, -0.0, 2.999999, -3.0, 3.0, np.pi, -np.pi])))
+def test_wrap_angle_fast_path_equals_the_formula_bit_for_bit(a):
+    """|a| < 3 takes a shortcut; it must return exactly what the closed formula gives (−0 → +0 included)."""
+    x = np.array([a, a + 1e-3, -a])
+    w = x - 2.0 * np.pi * np.ceil((x - np.pi) / (2.0 * np.pi))
+    w = np.minimum(np.where(w <= -np.pi, w + 2.0 * np.pi, w), np.pi)
+    got = wrap_angle(x)
+    np.testing.assert_array_equal(got, w)
+    assert np.array_equal(np.signbit(got), np.signbit(w))
+    assert type(wrap_angle(a)) is type(np.minimum(np.float64(a), np.pi))

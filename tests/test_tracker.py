@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from handtrack.conventions import SLICE_THETA
+from handtrack.conventions import PALM_MARKERS, SLICE_THETA
 from handtrack.tracker import (
     QUALITY_EXTRA, STATUS_NUMERICAL, STATUS_OK, STATUS_PREDICTED, STATUS_REACQUIRING, STATUS_RESET,
     Tracker, TrackerConfig, writer_values,
@@ -592,3 +592,48 @@ def test_divergence_of_one_finger_resets_only_that_finger():
     tr._bad_chain_sum[:] = [30.0, 0.5, 30.0, 0.5, 0.5, 0.5]     # the palm too: the whole hand
     tr._bad_chain_n[:] = 3
     assert not tr._reset_diverged_fingers(2.0)
+
+
+def test_reacquisition_keeps_a_pose_that_explains_the_hand_over_a_decoy_palm():
+    """While re-acquiring, half of the palm is hidden and a second, complete palm of blue blobs
+    (a decoy 150 mm to the side) is in view: the palm search finds the decoy's six markers, but the
+    current pose explains more blobs with the whole hand, so the wrist stays where it is."""
+    from handtrack.kinematics import project
+
+    clip = make_fk_clip(2, amount=0.0, wrist_amp=0.0)
+    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad)
+    tr.step(clip.measurements[0], depth_mm=clip.depth[0], timestamp_us=0)
+    tr.reacquire(neutral_fingers=False)
+    P3 = clip.markers_cam_mm[1]
+    seen = np.setdiff1d(np.arange(21), [0, 5, 9])                 # WRIST, INDEX_MCP, MIDDLE_MCP hidden
+    decoy = P3[list(PALM_MARKERS)] + [-150.0, 0.0, 0.0]
+    uv_decoy = project(decoy, clip.intrinsics)
+    assert np.all((uv_decoy > 10) & (uv_decoy < [630, 470]))
+    depth = clip.depth[1].copy()
+    for (u, v), z in zip(np.rint(uv_decoy).astype(int), decoy[:, 2]):
+        depth[v - 4:v + 5, u - 4:u + 5] = int(round(z))
+    blobs = np.vstack([clip.pixels[1, seen], uv_decoy])
+    e = tr.step(blobs, depth_mm=depth, timestamp_us=int(clip.timestamps_us[1]))
+    assert np.linalg.norm(e.wrist_position_mm - P3[0]) < 5.0
+    assert e.n_associated >= 12
+    assert set(e.labels[len(seen):]) == {0}                       # the decoy is clutter
+
+
+def test_adaptive_joint_noise_steadies_still_fingers_and_follows_moving_ones():
+    """Fingers held still while the wrist moves (1.5 px blob noise): with the joint noise adapted
+    to the corrections, the estimated angles jitter over a smaller range (ROM is max − min, so
+    jitter inflates it) and are closer to the truth. A fast flexion (1 s cycle) is followed as
+    well as with the fixed noise."""
+    clip = make_fk_clip(60, amount=0.0, wrist_amp=1.0, sigma_px=1.5, seed=1)
+    spread, rmse = {}, {}
+    for adaptive in (False, True):
+        _, est = _track(clip, TrackerConfig(adaptive_joint_noise=adaptive))
+        ang = np.array([e.angles_deg for e in est])[15:]
+        spread[adaptive] = np.ptp(ang, axis=0).mean()
+        rmse[adaptive] = _rmse_deg(est, clip, slice(15, None)).mean()
+    assert spread[True] < 0.85 * spread[False], spread
+    assert rmse[True] < rmse[False], rmse
+    fast = make_fk_clip(60, amount=0.9, period_s=1.0, sigma_px=1.0, seed=1)
+    moving = {a: _rmse_deg(_track(fast, TrackerConfig(adaptive_joint_noise=a))[1], fast).mean()
+              for a in (False, True)}
+    assert moving[True] < 3.0 and moving[True] < moving[False] + 0.3, moving
