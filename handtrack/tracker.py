@@ -184,6 +184,7 @@ class _StepHistory:
     segment_start: list[bool] = field(default_factory=list)
 
 JOINT_SEEN_BY = MARKER_DEPENDS   # (17, 21): a joint is seen when a marker it moves is associated
+_SEEN_BY_F = JOINT_SEEN_BY.astype(float)
 # palm, then the non-palm markers of each finger (thumb … little), for the per-finger divergence test
 _CHAIN_GROUPS: tuple[np.ndarray, ...] = (np.array(PALM_MARKERS),) + tuple(
     np.array([m for m in CHAIN_MARKERS[c] if m not in PALM_MARKERS]) for c in CHAIN_NAMES)
@@ -339,6 +340,8 @@ class Tracker:
         self._static_miss = np.zeros(0)             # frames since a blob was last there
         self._roi_basis: tuple[np.ndarray, float, float] | None = None   # for search_roi: (21, 2) px, σ, motion px
         self._theta_sigma_cfg = config.filter.theta_sigma_rad_s()
+        self._theta_sd_lo = config.joint_noise_min_factor * self._theta_sigma_cfg
+        self._theta_sd_hi = config.joint_noise_max_factor * self._theta_sigma_cfg
         self._theta_rate2 = (self._theta_sigma_cfg * config.joint_noise_max_factor) ** 2   # (rad/s)²
         L = geometry.link_lengths_mm
         chains = [CHAIN_MARKERS[c] for c in CHAIN_NAMES]     # the row order of link_lengths_mm
@@ -524,9 +527,10 @@ class Tracker:
             self._record()
         self._time_s += dt
         self._assoc_prev = np.all(np.isfinite(observed), axis=1)
+        seen = (_SEEN_BY_F @ self._assoc_prev) > 0          # joints with an associated marker
         if cfg.adaptive_joint_noise and status == STATUS_OK and not self._reacquiring and dt > 0:
-            self._adapt_joint_noise(self.filter.x[SLICE_THETA] - theta_prior, dt, self._assoc_prev)
-        self._update_carry(dt, self._assoc_prev, in_view)
+            self._adapt_joint_noise(self.filter.x[SLICE_THETA] - theta_prior, dt, seen)
+        self._update_carry(dt, seen, in_view)
         # inputs of the per-finger divergence test (computed only on a bad-NIS frame)
         self._chain_inputs = (labels, assoc, blob_depth if assoc is not None else None,
                               pm.markers if assoc is not None else None)
@@ -549,20 +553,19 @@ class Tracker:
 
     def _set_joint_noise(self) -> None:
         """σ of η_θ for this step: the adapted σ_j within their bounds."""
-        cfg = self.config
-        sd = np.clip(np.sqrt(self._theta_rate2), cfg.joint_noise_min_factor * self._theta_sigma_cfg,
-                     cfg.joint_noise_max_factor * self._theta_sigma_cfg)
+        sd = np.sqrt(self._theta_rate2)
+        np.maximum(sd, self._theta_sd_lo, out=sd)
+        np.minimum(sd, self._theta_sd_hi, out=sd)
         self.filter.set_joint_noise(sd)
 
-    def _adapt_joint_noise(self, correction_rad: np.ndarray, dt: float, associated: np.ndarray) -> None:
+    def _adapt_joint_noise(self, correction_rad: np.ndarray, dt: float, seen: np.ndarray) -> None:
         """Covariance matching (Mehra; Mohamed & Schwarz 1999) per joint: for a random walk the
         filter is consistent when E[(θ⁺ − θ⁻)²] = σ_j² dt², so σ_j² follows a running mean of the
         squared correction rate of the joints seen this frame — fast (``joint_noise_attack``) when a
         finger starts moving, slowly (``joint_noise_release``) when it comes to rest — within
         [``joint_noise_min_factor``, ``joint_noise_max_factor``] × the configured σ. A still finger
-        then jitters less; a hidden joint keeps its σ."""
+        then jitters less; a hidden joint keeps its σ. ``seen`` (17,) the joints seen this frame."""
         cfg = self.config
-        seen = np.any(JOINT_SEEN_BY & associated[None, :], axis=1)
         r2 = (correction_rad / dt) ** 2
         rate = np.where(r2 > self._theta_rate2, cfg.joint_noise_attack, cfg.joint_noise_release)
         self._theta_rate2 = np.where(seen, self._theta_rate2 + rate * (r2 - self._theta_rate2), self._theta_rate2)
@@ -608,8 +611,9 @@ class Tracker:
         c, n = self._static_px[use], self._static_n[use]
         q = n / (n + cfg.static_prior_frames)
         var = cfg.static_sigma_px ** 2
-        d2 = np.sum((Y[:, None, :] - c[None]) ** 2, axis=2)
-        dens = np.exp(-0.5 * d2 / var) / (2.0 * np.pi * var) @ q
+        dx = Y[:, 0, None] - c[None, :, 0]
+        dy = Y[:, 1, None] - c[None, :, 1]
+        dens = np.exp(-0.5 * (dx * dx + dy * dy) / var) / (2.0 * np.pi * var) @ q
         return np.log1p(self.image_area_px2 * dens)
 
     def _update_static_clutter(self, Y: np.ndarray, labels: np.ndarray, m2: np.ndarray | None,
@@ -629,14 +633,17 @@ class Tracker:
         S = len(self._static_n)
         near = np.zeros((len(Y), S), dtype=bool)
         if S and len(Y):
-            d2 = np.sum((Y[:, None, :] - self._static_px[None]) ** 2, axis=2)
+            dx = Y[:, 0, None] - self._static_px[None, :, 0]
+            dy = Y[:, 1, None] - self._static_px[None, :, 1]
+            d2 = dx * dx + dy * dy
             near = d2 <= r2
-        searched = np.ones(S, dtype=bool)
-        if roi is not None and S:
-            c = self._static_px
-            searched = (c[:, 0] >= roi[0]) & (c[:, 0] < roi[2]) & (c[:, 1] >= roi[1]) & (c[:, 1] < roi[3])
-        self._static_miss = np.where(np.any(near, axis=0) | ~searched, np.where(searched, 0.0, self._static_miss),
-                                     self._static_miss + 1)
+        if S:
+            miss = np.where(near.any(axis=0), 0.0, self._static_miss + 1)
+            if roi is not None:    # an item outside the box was not looked for: it keeps its count
+                c = self._static_px
+                searched = (c[:, 0] >= roi[0]) & (c[:, 0] < roi[2]) & (c[:, 1] >= roi[1]) & (c[:, 1] < roi[3])
+                miss = np.where(searched, miss, self._static_miss)
+            self._static_miss = miss
         if certify and len(Y) and m2 is not None:
             taken = np.zeros(N_MARKERS, dtype=bool)
             taken[labels[labels > 0] - 1] = True
@@ -724,12 +731,12 @@ class Tracker:
         if not cfg.adaptive_clutter:
             return (self._acfg_reacquire if self._reacquiring else cfg.association), None
         pd = np.where(self._assoc_prev | self._reacquiring, cfg.detection_prob, cfg.detection_prob_hidden)
-        pd = np.where(in_view, pd, 0.0)
+        pd *= in_view
         lam = max(self._clutter_rate, cfg.clutter_rate_min)
         p = lam / (lam + max(float(pd.sum()), 1e-9))
         if self._reacquiring:
             p = min(p, cfg.reacquire_p_clutter)
-        return replace(cfg.association, p_clutter=float(np.clip(p, 1e-3, 0.5))), pd
+        return replace(cfg.association, p_clutter=min(max(float(p), 1e-3), 0.5)), pd
 
     def _refine_fingers(self, Y: np.ndarray, blob_depth: np.ndarray | None, acfg: AssociationConfig,
                         gate: float | None, palm_idx: np.ndarray, palm_info,
@@ -770,7 +777,7 @@ class Tracker:
             pm = f.predict_measurements()
         return labels, int(np.count_nonzero(labels)), n_depth, float(nis_sum), int(dof_sum)
 
-    def _update_carry(self, dt: float, associated: np.ndarray, in_view: np.ndarray | None = None) -> None:
+    def _update_carry(self, dt: float, seen: np.ndarray, in_view: np.ndarray | None = None) -> None:
         """Occlusion carry-over: the known input u of the joint process model (``HandFilter.theta_input_rad_s``).
 
         A joint is *seen* when a marker it moves (:data:`JOINT_SEEN_BY`) was associated. When a joint
@@ -784,7 +791,6 @@ class Tracker:
         """
         cfg = self.config
         f = self.filter
-        seen = np.any(JOINT_SEEN_BY & associated[None, :], axis=1)
         if not cfg.occlusion_carry:
             self._seen_prev = seen
             return
