@@ -123,7 +123,7 @@ class HandFilterConfig:
     max_sigma_v_mm_s: float = 300.0
     max_sigma_euler_deg: float = 25.0
     max_sigma_theta_deg: float = 30.0
-    rho_mcp_pip: float = 0.5
+    rho_mcp_pip: float = 0.8
     rho_fingers: float = 0.3
 
     def __post_init__(self) -> None:
