@@ -28,7 +28,7 @@ and, for reference, holding the last observable true value through the
 unobservable frames; wrist position RMSE (mm), wrist Euler RMSE (deg) over
 frames where at least three palm markers are visible; ROM
 error over observable frames (deg), association precision / recall, share of
-frames tracked (status ok).
+frames tracked (status ok), the longest stretch without status ok (s).
 
     .venv/bin/python benchmarks/bench_tracker_accuracy.py [--seconds 4] [--full] [--motions flex_ext,wrist]
                                                           [--held-out 4] [--held-out-seed 100]
@@ -65,6 +65,7 @@ from handtrack.tracker import STATUS_OK, Tracker, TrackerConfig  # noqa: E402
 # Marker at the distal end of the link each joint moves (conventions §3).
 DISTAL_MARKER = np.array([2, 2, 3, 3, 4, 6, 6, 7, 10, 10, 11, 14, 14, 15, 18, 18, 19])
 MATCH_PX = 3.0
+FPS = 30.0              # the synthetic recordings' frame rate
 
 
 @dataclass
@@ -161,6 +162,15 @@ def run_ik(clip: Clip):
     return xs, clip.true_labels, np.ones(n, bool), clip.true_labels
 
 
+def _longest_run(flags: np.ndarray) -> int:
+    """Length of the longest run of True in a (N,) bool array."""
+    best = run = 0
+    for f in flags:
+        run = run + 1 if f else 0
+        best = max(best, run)
+    return best
+
+
 def metrics(clip: Clip, xs: np.ndarray, labels, ok, truth_labels) -> dict[str, float]:
     tr = clip.truth
     est = np.rad2deg(xs[:, SLICE_THETA])
@@ -200,7 +210,8 @@ def metrics(clip: Clip, xs: np.ndarray, labels, ok, truth_labels) -> dict[str, f
     return dict(mean=np.nanmean(rmse_obs), worst=np.nanmax(rmse_obs), unobs=np.nanmean(rmse_un),
                 hold=np.nanmean(rmse_hold), hold_est=np.nanmean(rmse_hold_est), wrist_mm=pos_err, euler=np.sqrt((eul ** 2).mean()),
                 rom=float(np.mean(rom_err)) if rom_err else np.nan, prec=tp / max(tp + fp, 1),
-                rec=tp / max(n_true, 1), tracked=float(np.mean(ok)), unobs_share=float((~obs).mean()))
+                rec=tp / max(n_true, 1), tracked=float(np.mean(ok)), lost_s=_longest_run(~ok) / FPS,
+                unobs_share=float((~obs).mean()))
 
 
 def main() -> None:
@@ -238,7 +249,8 @@ def main() -> None:
         "fullimg": lambda c: run_tracker(c, TrackerConfig(roi_search=False)),
         "ik": run_ik,
     }
-    cols = ("mean", "worst", "unobs", "hold", "hold_est", "wrist_mm", "euler", "rom", "prec", "rec", "tracked")
+    cols = ("mean", "worst", "unobs", "hold", "hold_est", "wrist_mm", "euler", "rom", "prec", "rec", "tracked",
+            "lost_s")
     rows = []
     for block, name, what in scenes:
         t0 = time.perf_counter()
@@ -259,6 +271,7 @@ def main() -> None:
     print("holding the tracker's own last observable estimate there; wrist_mm = WRIST")
     print("position RMSE, euler = wrist Euler RMSE (deg), both over frames with >= 3 palm markers visible; rom = ROM error over observable frames (deg);")
     print("prec/rec = association precision/recall; tracked = share of frames with status ok;")
+    print("lost_s = the longest run of frames without status ok (s): a track loss and its recovery;")
     print("carry = the default with the occlusion carry-over (a hidden joint keeps its last velocity, decaying);")
     print("fixedq = the default with a fixed joint process noise (the adaptive joint noise off);")
     print("nomap = the default without the static clutter map and the per-finger reset;")
@@ -278,6 +291,8 @@ def main() -> None:
         for tracker in trackers:
             ms = [m for b, _, t, m in rows if t == tracker and b == block]
             print(line(f"MEAN {block}", tracker, {c: np.nanmean([m[c] for m in ms]) for c in cols}))
+    worst_loss = max(m["lost_s"] for _, _, t, m in rows if t == "joint")
+    print(f"longest stretch without status ok, default tracker, any clip: {worst_loss:.2f} s (target: recovered within 1 s)")
 
 
 if __name__ == "__main__":
