@@ -61,6 +61,7 @@ def filter_core_rows(geometry: HandGeometry, g: RigidTransform, intr: Intrinsics
     return [
         ("HandFilter.predict (K = 59)", best_of(predict, 300)),
         ("HandFilter.predict_measurements (K = 53)", best_of(f.predict_measurements, 300)),
+        ("HandFilter.markers_camera_mm, K = 1 (estimate)", best_of(lambda: f.markers_camera_mm(x1[None]), 300)),
         ("sample_depth, 25 blobs", best_of(lambda: sample_depth(depth, blobs), 300)),
         ("associate (joint), 25 blobs", best_of(lambda: associate(blobs, pm.markers, image_area_px2=640 * 480,
                                                                   measurement_depth_mm=blob_z), 300)),

@@ -112,6 +112,9 @@ class Association:
         return np.flatnonzero(self.marker_to_measurement >= 0)
 
 
+_S_ENTRIES = np.array([0, 1, 1, 2])                  # (uu, uv, vu, vv) from the products (uu, uv, vv)
+
+
 def predict_markers(sigmas_h_px: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, R_px2: np.ndarray | float,
                     *, width: int, height: int, sigmas_z_mm: np.ndarray | None = None) -> MarkerPrediction:
     """ŷ_j = Σ_k Wm_k Y_kj and S_j = Σ_k Wc_k (Y_kj − ŷ_j)(Y_kj − ŷ_j)ᵀ + R for all markers at once.
@@ -130,7 +133,7 @@ def predict_markers(sigmas_h_px: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, R_p
     np.multiply(du, dv, out=prods[..., 1])
     np.multiply(dv, dv, out=prods[..., 2])
     s = (Wc @ prods.reshape(K, 3 * J)).reshape(J, 3)
-    S = s[:, [0, 1, 1, 2]].reshape(J, 2, 2)          # [[uu, uv], [uv, vv]]
+    S = s.take(_S_ENTRIES, axis=1).reshape(J, 2, 2)  # [[uu, uv], [uv, vv]]
     S += np.eye(2) * R_px2 if np.ndim(R_px2) == 0 else np.asarray(R_px2)
     # inside the image (NaN and ±inf compare False, so the test also requires finite projections)
     in_view = ((y >= -0.5) & (y <= np.array([width - 0.5, height - 0.5]))).all(axis=1)
@@ -184,7 +187,8 @@ def _depth_log_ratio(depth_mm: np.ndarray | None, prediction: MarkerPrediction, 
     r *= depth_range_mm
     r += outlier_prob
     np.log(r, out=r)                                  # log((1 − ε) gauss · range + ε)
-    return np.where(np.isfinite(z), r, 0.0)
+    finite = np.isfinite(z)
+    return r if finite.all() else np.where(finite, r, 0.0)
 
 
 def label_log_weights(measurements_px: np.ndarray, prediction: MarkerPrediction, *, image_area_px2: float,
@@ -282,7 +286,7 @@ def associate(measurements_px: np.ndarray, prediction: MarkerPrediction, *, imag
         marker_cost = cost[:, :N_MARKERS]
         np.negative(logw[:, 1:], out=marker_cost)
         marker_cost[~(m2 <= gate)] = np.inf           # gate: scalar or (21,) per marker
-        cost[np.arange(M), N_MARKERS + np.arange(M)] = -logw[:, 0]
+        np.negative(logw[:, 0], out=cost.reshape(-1)[N_MARKERS::N_MARKERS + M + 1])   # cost[i, 21 + i]
         rows, cols = linear_sum_assignment(cost)
         labels = np.zeros(M, dtype=np.int64)
         is_marker = cols < N_MARKERS

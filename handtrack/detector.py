@@ -18,10 +18,11 @@ and 0 where the brightness ``(R + G + B) / 3`` is below ``min_brightness``
 
 Speed: an upper bound of the score is first looked up (a table over RGB
 cells of 8 levels per channel, built once per colour model and indexed by the
-pixel's packed bytes) on the image averaged over 2×2 pixels, which finds
+pixel's RGB565 value) on the image averaged over 2×2 pixels, which finds
 candidate regions; only there is the exact score of the full-resolution pixels
 computed, and blobs are labelled in the candidates' bounding box with the empty
-rows and columns between candidates squeezed out (which keeps 8-neighbourhoods).
+rows and columns between candidates squeezed out (which keeps 8-neighbourhoods);
+the blobs' background level is only sorted out where it is not plainly 0.
 ``roi`` restricts the search to a box. Timings: ``benchmarks/bench_detector.py``.
 
 Recall: seeds are pixels with s ≥ ``threshold``; a blob is a set of seeds
@@ -103,11 +104,10 @@ class ColorModel:
         n6 = 1 << _LUT_BITS
         cells = self._lut.reshape(n6 // 2, 2, n6 // 2, 2, n6 // 2, 2).max(axis=(1, 3, 5))
         object.__setattr__(self, "_coarse_lut", np.ceil(cells.ravel() * 255.0).astype(np.uint8))
-        # the same, indexed by r5 | g5 << 8 | b5 << 16 (see coarse_score_u8): 2 MB, mostly unused
-        r5, g5, b5 = np.meshgrid(np.arange(32), np.arange(32), np.arange(32), indexing="ij")
-        table = np.zeros(0x1F1F1F + 1, np.uint8)
-        table[(r5 | g5 << 8 | b5 << 16).ravel()] = self._coarse_lut
-        object.__setattr__(self, "_coarse_table", table)
+        # the same, indexed by the RGB565 value r5 << 11 | g6 << 5 | b5 (see coarse_score_u8): 64 kB
+        packed = np.arange(1 << 16)
+        object.__setattr__(self, "_coarse_table", self._coarse_lut[
+            (packed >> 11) << 10 | ((packed >> 6) & 0x1F) << 5 | (packed & 0x1F)])
 
     def _build_lut(self, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
         levels = 1 << _LUT_BITS
@@ -135,12 +135,10 @@ class ColorModel:
         """Upper bound of the score (in 1/255, uint8) over RGB cells of 8 levels per channel."""
         rgb = np.asarray(rgb)
         if rgb.ndim == 3 and rgb.shape[2] == 3 and rgb.dtype == np.uint8 and rgb.size:
-            # one pass of OpenCV packs each pixel into a little-endian uint32 R | G << 8 | B << 16 | A << 24;
-            # the table is indexed by the 5 high bits of each channel in place
-            packed = cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA).view("<u4")[..., 0]
-            index = np.right_shift(packed, 3)
-            np.bitwise_and(index, 0x1F1F1F, out=index)
-            return np.take(self._coarse_table, index)
+            # one pass of OpenCV packs each pixel into its RGB565 value (truncated channels), which
+            # indexes the table directly
+            packed = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR565).view("<u2")[..., 0]
+            return np.take(self._coarse_table, packed, mode="clip")    # (clip: no bounds check)
         q = rgb >> 3
         index = (q[..., 0].astype(np.uint16) << 10) | (q[..., 1].astype(np.uint16) << 5) | q[..., 2]
         return self._coarse_lut[index]
@@ -308,9 +306,6 @@ def _default_model() -> ColorModel:
 
 
 _KERNEL_3X3 = np.ones((3, 3), np.uint8)
-# the 2x2 full-resolution pixels (dx, dy) under one pixel of the half-resolution image
-_SUB_DX = np.array([0, 1, 0, 1], dtype=np.int32)
-_SUB_DY = np.array([0, 0, 1, 1], dtype=np.int32)
 BACKGROUND_MARGIN = 0.5         # Mahalanobis units beyond d_max kept between the model and grey/background
 MAX_CANDIDATE_SHARE = 0.2       # above this share of the image, candidates need the seed threshold
 MIN_SEED_PX = 3                 # a blob needs this many pixels scoring >= threshold
@@ -356,11 +351,15 @@ def _shape_stats(lab: np.ndarray, x: np.ndarray, y: np.ndarray, n: int
     of the pixels' second-moment ellipse (1 for a filled ellipse)."""
     count = np.bincount(lab, minlength=n).astype(np.float64)
     c = np.maximum(count, 1.0)
-    mx = np.bincount(lab, x, n) / c
-    my = np.bincount(lab, y, n) / c
-    vxx = np.bincount(lab, x * x, n) / c - mx * mx + 1.0 / 12.0     # + a pixel's own extent
-    vyy = np.bincount(lab, y * y, n) / c - my * my + 1.0 / 12.0
-    vxy = np.bincount(lab, x * y, n) / c - mx * my
+    # (the moments are sums of integers, exact in any order; x and y are handled side by side)
+    mean = np.array([np.bincount(lab, x, n), np.bincount(lab, y, n)])
+    mean /= c
+    var = np.array([np.bincount(lab, x * x, n), np.bincount(lab, y * y, n)])
+    var /= c
+    var -= mean * mean
+    var += 1.0 / 12.0                                                 # + a pixel's own extent
+    vxx, vyy = var
+    vxy = np.bincount(lab, x * y, n) / c - mean[0] * mean[1]
     half_tr = 0.5 * (vxx + vyy)
     det = np.maximum(vxx * vyy - vxy * vxy, 1e-12)
     root = np.sqrt(np.maximum(half_tr * half_tr - det, 0.0))
@@ -369,13 +368,27 @@ def _shape_stats(lab: np.ndarray, x: np.ndarray, y: np.ndarray, n: int
     return count, aspect, fill
 
 
+def _sub_pixels(corner: np.ndarray, step_x: int, step_y: int) -> np.ndarray:
+    """For the ``corner`` value of each half-resolution pixel, the values of its 2x2
+    full-resolution pixels (dx, dy) = (0, 0), (1, 0), (0, 1), (1, 1): corner + dx step_x + dy step_y."""
+    out = np.repeat(corner, 4)
+    if step_x:
+        out[1::2] += step_x
+    if step_y:
+        out[2::4] += step_y
+        out[3::4] += step_y
+    return out
+
+
 def _gather_rgb(rgb: np.ndarray, x: np.ndarray, y: np.ndarray, u_off: int, v_off: int) -> np.ndarray:
     """``rgb[y + v_off, x + u_off]`` (n, 3) of an (H, W, 3) uint8 image (one np.take if C-contiguous)."""
     if rgb.flags.c_contiguous:
-        index = y * rgb.shape[1] + x
+        index = y.astype(np.intp)                    # (np.take is fastest with intp indices)
+        index *= rgb.shape[1]
+        index += x
         if u_off or v_off:
             index += v_off * rgb.shape[1] + u_off
-        return np.take(rgb.reshape(-1, 3), index, axis=0)
+        return np.take(rgb.reshape(-1, 3), index, axis=0, mode="clip")
     return rgb[y + v_off, x + u_off]
 
 
@@ -412,32 +425,30 @@ def _split_parts(blob: np.ndarray) -> list[tuple[float, float, float]]:
     return parts if len(parts) >= 2 else []
 
 
-def _packed_index(k: np.ndarray, n: int) -> np.ndarray:
-    """For indices ``k`` in 0..n-1: their index once the unused values are dropped, except the
-    first of each run of unused values between used ones."""
-    used = np.zeros(n + 1, bool)
-    used[k] = True
+def _squeeze_map(used: np.ndarray) -> np.ndarray:
+    """For a 1-d mask of used positions: each position's index once the unused positions are
+    dropped, except the first of each run of unused positions after a used one."""
     keep = used.copy()
     keep[1:] |= used[:-1]
-    return (np.cumsum(keep, dtype=np.int32) - 1)[k]
+    return np.cumsum(keep, dtype=np.intp) - 1
 
 
-def _split_blobs(todo: np.ndarray, n: int, lab: np.ndarray, member: np.ndarray, ok: np.ndarray,
+def _split_blobs(todo: np.ndarray, n: int, member: np.ndarray, ok: np.ndarray,
                  inner: np.ndarray, flat: np.ndarray, wb: int, xf: np.ndarray, yf: np.ndarray,
                  x0: int, y0: int, labels: np.ndarray, seed_box: np.ndarray, min_area: float
-                 ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+                 ) -> tuple[int, np.ndarray, np.ndarray]:
     """Step 3 of :func:`detect_markers`: cut the ``todo`` blobs that are touching discs into parts.
 
-    Pixels (1-d arrays): ``lab`` blob label (0 off the blobs), ``member`` label of the centre
-    support, ``inner`` blob pixel, ``flat`` index in the box (row length ``wb``) whose
+    Pixels (1-d arrays): ``member`` label of the centre support (a blob pixel's own blob),
+    ``inner`` blob pixel, ``flat`` index in the box (row length ``wb``) whose
     ``labels`` and ``seed_box`` images are given, (``xf``, ``yf``) position; (x0, y0) the least
     candidate position.
-    A part becomes a new label n, n+1, ...; returns (n, lab, member, ok) updated.
+    A part becomes a new label n, n+1, ...; returns (n, member, ok) updated.
     """
-    pix = np.flatnonzero(inner & todo[lab])
-    pix = pix[np.argsort(lab[pix], kind="stable")]
+    pix = np.flatnonzero(inner & todo[member])
+    pix = pix[np.argsort(member[pix], kind="stable")]
     todo_ids = np.flatnonzero(todo)
-    starts = np.searchsorted(lab[pix], todo_ids)
+    starts = np.searchsorted(member[pix], todo_ids)
     ends = np.append(starts[1:], len(pix))
     xl, yl = flat[pix] % wb, flat[pix] // wb
     for c, a, b in zip(todo_ids, starts, ends):
@@ -459,11 +470,10 @@ def _split_blobs(todo: np.ndarray, n: int, lab: np.ndarray, member: np.ndarray, 
             continue                                # a part too small to be a marker: keep it whole
         new = n + np.arange(len(parts))
         member[mine] = new[part]
-        lab[mine[inner[mine]]] = member[mine[inner[mine]]]
         n += len(parts)
         ok[c] = False
         ok = np.concatenate([ok, np.ones(len(parts), bool)])
-    return n, lab, member, ok
+    return n, member, ok
 
 
 def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
@@ -522,14 +532,15 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
     cand = small_score >= math.floor(127.5 * threshold)
     if cv2.countNonZero(cand.view(np.uint8)) > MAX_CANDIDATE_SHARE * cand.size:
         cand = small_score >= math.floor(255.0 * threshold)    # the background itself is marker-ish
-    pts = cv2.findNonZero(cv2.dilate(cand.view(np.uint8), _KERNEL_3X3))
+    grown = cv2.dilate(cand.view(np.uint8), _KERNEL_3X3)
+    pts = cv2.findNonZero(grown)
     if pts is None:
         return Detections.empty()
     # full-resolution pixels (x, y) of the candidates (relative to the roi), in the order of the
     # half-resolution pixels (row-major) and then (0, 0), (1, 0), (0, 1), (1, 1) under each
     pts = pts.reshape(-1, 2)
-    x = (2 * pts[:, 0:1] + _SUB_DX).ravel()
-    y = (2 * pts[:, 1:2] + _SUB_DY).ravel()
+    x = _sub_pixels(2 * pts[:, 0], 1, 0)
+    y = _sub_pixels(2 * pts[:, 1], 0, 1)
     # 2. exact score at full resolution; seeds grown by one pixel into s >= low_threshold
     s = model.score_values(_gather_rgb(rgb, x, y, u_off, v_off))
     seed = s >= threshold
@@ -538,15 +549,17 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
     # the candidates' box (hb, wb), without the empty rows and columns between them (a gap of
     # one half-resolution row or column is left: pixels are 8-neighbours there iff they are in the
     # image); ``flat`` indexes it
-    x0, y0 = 2 * int(pts[:, 0].min()), 2 * int(pts[:, 1].min())
-    col = _packed_index(pts[:, 0], w2)
-    row = _packed_index(pts[:, 1], h2)
-    wb, hb = 2 * int(col.max()) + 2, 2 * int(row.max()) + 2
-    flat = ((2 * wb) * row + 2 * col)[:, None] + (_SUB_DY * wb + _SUB_DX)
-    flat = flat.ravel()
+    used_cols = cv2.reduce(grown, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).ravel() > 0
+    used_rows = cv2.reduce(grown, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).ravel() > 0
+    x0, y0 = 2 * int(used_cols.argmax()), 2 * int(used_rows.argmax())
+    col_map, row_map = _squeeze_map(used_cols), _squeeze_map(used_rows)
+    wb = 2 * int(col_map[w2 - 1 - int(used_cols[::-1].argmax())]) + 2
+    hb = 2 * int(row_map[h2 - 1 - int(used_rows[::-1].argmax())]) + 2
+    col, row = col_map[pts[:, 0]], row_map[pts[:, 1]]
+    flat = _sub_pixels((2 * wb) * row + 2 * col, 1, wb)
     seed_box = np.zeros((hb, wb), np.uint8)
     seed_box.reshape(-1)[flat[seed]] = 1
-    near_seed = np.take(cv2.dilate(seed_box, _KERNEL_3X3).reshape(-1), flat).view(bool)
+    near_seed = np.take(cv2.dilate(seed_box, _KERNEL_3X3).reshape(-1), flat, mode="clip").view(bool)
     inner = (s >= low_threshold) & near_seed
     # only the seeds and their one-pixel ring matter from here on (the order is kept, so that all
     # sums below add the same numbers in the same order)
@@ -561,12 +574,13 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
                                         ltype=cv2.CV_16U if n_seed < 65535 else cv2.CV_32S)
     if labels.dtype != np.uint16:
         labels = labels.astype(np.float32)            # (exact below 2^24 labels) for cv2.dilate
-    member = np.take(cv2.dilate(labels, _KERNEL_3X3).reshape(-1), flat).astype(np.intp)
-    lab = np.where(inner | seed, member, 0)           # own label of the blob pixels, 0 on the ring
+    member = np.take(cv2.dilate(labels, _KERNEL_3X3).reshape(-1), flat, mode="clip").astype(np.intp)
     xf = (x[keep]).astype(np.float64)
     yf = (y[keep]).astype(np.float64)
-    seeds = np.bincount(lab[seed], minlength=n)
-    count, aspect, fill = _shape_stats(lab[inner], xf[inner], yf[inner], n)
+    # (a seed's or blob pixel's member label is its own blob's)
+    seeds = np.bincount(member[seed], minlength=n)
+    m_in, x_in, y_in = member[inner], xf[inner], yf[inner]
+    count, aspect, fill = _shape_stats(m_in, x_in, y_in, n)
     ok = (seeds >= MIN_SEED_PX) & (count >= min_area) & (count <= max_area)
     ok[0] = False
 
@@ -576,11 +590,12 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
                 & (seeds >= _MIN_SPLIT_SEEDS))        # (fewer seeds: _split_parts would find no cut)
         if todo.any():
             n_before = n
-            n, lab, member, ok = _split_blobs(todo, n, lab, member, ok, inner, flat, wb, xf, yf, x0, y0,
+            n, member, ok = _split_blobs(todo, n, member, ok, inner, flat, wb, xf, yf, x0, y0,
                                               labels, seed_box, min_area)
             if n > n_before:
-                seeds = np.bincount(lab[seed], minlength=n)
-                count, aspect, fill = _shape_stats(lab[inner], xf[inner], yf[inner], n)
+                seeds = np.bincount(member[seed], minlength=n)
+                m_in = member[inner]
+                count, aspect, fill = _shape_stats(m_in, x_in, y_in, n)
                 ok &= (seeds >= MIN_SEED_PX) & (count >= min_area) & (count <= max_area)
 
     # 4. size and shape limits
@@ -591,24 +606,34 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
     # 5. centres: mean over the seeds grown by one pixel, weighted by the score above the blob's
     #    background level (lower quartile of its non-seed pixels; ~0 unless the table is bluish)
     w = s.astype(np.float64)
+    sin = np.bincount(m_in, w[inner], n)
     edge = ~seed
-    if edge.any():
-        m_edge = member[edge]
+    m_edge, w_edge = member[edge], w[edge]
+    size = np.bincount(m_edge, minlength=n)
+    # the lower quartile is 0 (and w stays as it is) where more than a quarter of a blob's
+    # non-seed pixels score 0: the common case, found without sorting
+    zeros = np.bincount(m_edge[w_edge == 0.0], minlength=n)
+    if np.count_nonzero(zeros > size // 4) < np.count_nonzero(size):
         key = 2.0 * m_edge                           # sorted by label, then by score (s in [0, 1])
-        key += s[edge]
+        key += w_edge
         key.sort()
-        size = np.bincount(m_edge, minlength=n)
         at = np.cumsum(size)
         at -= size - size // 4
         background = np.take(key, at, mode="clip")
-        background -= 2.0 * np.arange(n)
+        background -= np.arange(0.0, 2.0 * n, 2.0)
         background[size == 0] = 0.0
         w -= background[member]
         np.maximum(w, 0.0, out=w)
     sw = np.bincount(member, w, n)
     su = np.bincount(member, w * xf, n)
     sv = np.bincount(member, w * yf, n)
-    sin = np.bincount(lab[inner], s[inner].astype(np.float64), n)
-    centroids = np.stack([su[kept] / sw[kept] + u_off, sv[kept] / sw[kept] + v_off], axis=1)
-    return Detections(centroids_px=centroids, areas_px=count[kept],
-                      scores=np.clip(sin[kept] / np.maximum(count[kept], 1.0), 0.0, 1.0))
+    sw = sw[kept]
+    centroids = np.empty((len(kept), 2))
+    np.divide(su[kept], sw, out=centroids[:, 0])
+    np.divide(sv[kept], sw, out=centroids[:, 1])
+    if u_off or v_off:
+        centroids[:, 0] += u_off
+        centroids[:, 1] += v_off
+    area = count[kept]
+    score = sin[kept] / np.maximum(area, 1.0)
+    return Detections(centroids_px=centroids, areas_px=area, scores=np.minimum(score, 1.0, out=score))

@@ -57,7 +57,7 @@ import numpy as np
 from handtrack.association import MarkerPrediction, predict_markers
 from handtrack.conventions import CHAIN_JOINTS, CHAIN_MARKERS, N_JOINTS, N_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V, STATE_DIM
 from handtrack.geometry import HandGeometry, RigidTransform
-from handtrack.kinematics import ABDUCTION_JOINTS, joint_limits_deg, markers_in_camera, project
+from handtrack.kinematics import ABDUCTION_JOINTS, _fk_tables, joint_limits_deg, markers_in_camera, project
 from handtrack.rotations import _wrap_in_place, euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp
 from handtrack.ukf import AugmentedUKF, MerweScaledSigmaPoints
 
@@ -183,9 +183,9 @@ def sample_depth(depth_mm: np.ndarray, uv_px: np.ndarray, *, window_px: int = 2,
         valid = inside & (patch > 0)
     patch = np.where(valid, patch, np.nan).reshape(len(uv), -1)
     if np.issubdtype(depth_mm.dtype, np.integer):
-        n_valid = np.count_nonzero(valid.reshape(len(uv), -1), axis=1)
+        n_valid = valid.reshape(len(uv), -1).sum(axis=1)             # = count_nonzero, without its wrapper
     else:
-        n_valid = np.count_nonzero(np.isfinite(patch), axis=1)
+        n_valid = np.isfinite(patch).sum(axis=1)
     ok = n_valid >= min_valid_share * patch.shape[1]
     if ok.all():                                      # the usual case: no rows to select
         p = np.sort(patch, axis=1)                    # NaN sort last
@@ -260,6 +260,7 @@ class HandFilter:
     def __init__(self, geometry: HandGeometry, g_w0c: RigidTransform, intrinsics, *,
                  initial_angles_rad: np.ndarray, config: HandFilterConfig = HandFilterConfig()) -> None:
         self.geometry = geometry
+        self._fk = (geometry, _fk_tables(geometry))   # FK constants of this geometry (rebuilt if it is replaced)
         self.g_w0c = g_w0c
         self.intrinsics = intrinsics
         self.config = config
@@ -329,7 +330,14 @@ class HandFilter:
         """Process model on all (K, 26) sigma points with their (K, q) noise terms."""
         out = sx.copy()                     # contiguous: the column updates below are cheaper on it
         out[:, SLICE_T] += out[:, SLICE_V] * dt
-        R = euler_zyx_to_matrix(sx[:, SLICE_EULER]) @ so3_exp(sw[:, 0:3] * dt)
+        R = euler_zyx_to_matrix(sx[:, SLICE_EULER])
+        # R exp(η_ω^ dt) only where η_ω ≠ 0: exp(0) = I exactly and R I = R bit for bit (with
+        # blockdiag(P, Qa) that is 2·3 of the K points; the others only perturb the state)
+        turn = np.flatnonzero(sw[:, 0:3].any(axis=1))
+        if len(turn) == len(R):
+            R = R @ so3_exp(sw[:, 0:3] * dt)
+        elif len(turn):
+            R[turn] = R[turn] @ so3_exp(sw[turn, 0:3] * dt)
         e = matrix_to_euler_zyx(R)
         # keep aa, ps continuous with the sigma point they came from (wrapping happens in constrain)
         d = e[:, 0:3:2]
@@ -403,7 +411,9 @@ class HandFilter:
     # -- measurement ----------------------------------------------------------------
     def markers_camera_mm(self, sigmas: np.ndarray) -> np.ndarray:
         """(K, 26) states → (K, 21, 3) marker positions in the camera frame (mm)."""
-        return markers_in_camera(self.geometry, self.g_w0c, sigmas[:, SLICE_THETA], sigmas[:, SLICE_T],
+        if self._fk[0] is not self.geometry:
+            self._fk = (self.geometry, _fk_tables(self.geometry))
+        return markers_in_camera(self._fk[1], self.g_w0c, sigmas[:, SLICE_THETA], sigmas[:, SLICE_T],
                                  sigmas[:, SLICE_EULER])
 
     def predict_measurements(self) -> PredictedMeasurements:
@@ -450,11 +460,11 @@ class HandFilter:
         sigmas_h = np.empty((K, n2 + n_depth))
         zz = np.empty(n2 + n_depth)
         r = np.empty(n2 + n_depth)
-        sigmas_h[:, :n2] = pm.uv_px[:, idx, :].reshape(K, n2)
+        sigmas_h[:, :n2] = pm.uv_px.take(idx, axis=1).reshape(K, n2)   # = uv_px[:, idx] (take: ~3x faster)
         zz[:n2] = uv.reshape(-1)
         r[:n2] = cfg.sigma_px ** 2
         if n_depth:
-            sigmas_h[:, n2:] = pm.z_mm[:, idx[ok]]
+            sigmas_h[:, n2:] = pm.z_mm.take(idx[ok], axis=1)
             zz[n2:] = d[ok]
             r[n2:] = sig[ok] ** 2
         if not np.isfinite(sigmas_h).all():  # a sigma point behind the camera: drop those columns
@@ -465,6 +475,6 @@ class HandFilter:
         # correlation with the visible markers; the random walk it drives, reflected at the limit,
         # drifts away from it — a hidden resting finger would slowly "flex")
         rows = np.zeros(STATE_DIM, dtype=bool)
-        rows[SLICE_THETA] = ~np.any(MARKER_DEPENDS[:, idx], axis=1)
+        rows[SLICE_THETA] = ~MARKER_DEPENDS.take(idx, axis=1).any(axis=1)
         self.ukf.update(zz, sigmas_h, R=np.diag(r), unconstrained_rows=rows)
         return UpdateInfo(m, n_depth, self.ukf.nis, int(zz.size))

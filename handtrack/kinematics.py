@@ -256,30 +256,52 @@ _THETA_MAP_ROWS = np.ascontiguousarray(_THETA_MAP.reshape(N_JOINTS, 5, _N_ROWS).
 _ALL_CHAINS = slice(0, 5)
 
 
-def _origins_flat(geometry: HandGeometry, theta_rad: np.ndarray) -> np.ndarray:
+@dataclass(frozen=True)
+class _FKTables:
+    """The geometry's constants of :func:`_origins_flat`, derived once (:func:`_fk_tables`).
+
+    ``a_rows`` (rows, chains, 1) mm the DH ``a`` of every row, ``has_a`` (rows,) whether any chain's row
+    has a link, ``w0`` (5, 3) complex the chain bases' ``x + i y`` columns, ``z0`` (5, 3) their z columns,
+    ``base_T_mm`` (5, 3) the chain base origins."""
+
+    a_rows: np.ndarray
+    has_a: tuple[bool, ...]
+    w0: np.ndarray
+    z0: np.ndarray
+    base_T_mm: np.ndarray
+
+
+def _fk_tables(geometry: HandGeometry) -> _FKTables:
+    a = _row_link_lengths_mm(geometry)
+    base = np.asarray(geometry.base_R, dtype=float)
+    w0 = np.empty((5, 3), dtype=complex)
+    w0.real = base[:, :, 0]
+    w0.imag = base[:, :, 1]
+    return _FKTables(np.ascontiguousarray(a.T)[:, :, None], tuple(bool(h) for h in a.any(axis=0)), w0,
+                     np.ascontiguousarray(base[:, :, 2]), np.asarray(geometry.base_T_mm, dtype=float))
+
+
+def _origins_flat(geometry: HandGeometry | _FKTables, theta_rad: np.ndarray) -> np.ndarray:
     """The frame origins of :func:`_forward_frames` as ``(K, 6·5 + 1, 3)``, frame-major (frame r of chain c is
     row 5 r + c, so every step works on contiguous (K, 5, 3) blocks), and a last row of zeros.
 
     Each frame's (x, y) columns are held as one complex vector ``w = x + i y``: ``Rz(θ)`` is
     ``w ← e^{−iθ} w`` (x' = Re w, y° = Im w) and ``Rx(α)`` (α ∈ {0, ±π/2}) swaps y and z — a third of
-    the real-arithmetic array operations."""
+    the real-arithmetic array operations. ``geometry`` may be given as its :func:`_fk_tables`."""
+    tab = geometry if isinstance(geometry, _FKTables) else _fk_tables(geometry)
     theta = _as_theta(theta_rad)
     K = theta.shape[0]
     th = (theta @ _THETA_MAP_ROWS).reshape(K, _N_ROWS, 5, 1)
     e = np.exp(-1j * th)                   # = cos θ − i sin θ (the same bits)
-    a = _row_link_lengths_mm(geometry)
-    has_a = a.any(axis=0)
-    a_rows = np.ascontiguousarray(a.T)[:, :, None]                  # (rows, chains, 1)
-    base = np.asarray(geometry.base_R)
+    has_a, a_rows = tab.has_a, tab.a_rows
     w = np.empty((K, 5, 3), dtype=complex)
-    w.real = base[:, :, 0]
-    w.imag = base[:, :, 1]
+    w[:] = tab.w0
     z = np.empty((K, 5, 3))
-    z[:] = base[:, :, 2]
+    z[:] = tab.z0
     flat = np.empty((K, _N_FRAMES + 1, 3))
     flat[:, _N_FRAMES] = 0.0
     p = flat[:, :_N_FRAMES].reshape(K, _N_ROWS + 1, 5, 3)
-    p[:, 0] = geometry.base_T_mm
+    p[:, 0] = tab.base_T_mm
     for r in range(_N_ROWS):
         c = _ROW_CHAINS[r]                 # pad rows (θ = 0, a = 0) leave w and p as they are
         if c != _ALL_CHAINS or not has_a[r]:
@@ -308,24 +330,28 @@ def chain_frames(geometry: HandGeometry, theta_rad: np.ndarray) -> tuple[np.ndar
     return _forward_frames(geometry, theta_rad)
 
 
-def markers_in_w0(geometry: HandGeometry, theta_rad: np.ndarray) -> np.ndarray:
+def markers_in_w0(geometry: HandGeometry | _FKTables, theta_rad: np.ndarray) -> np.ndarray:
     """``p_i(Θ)``: the 21 markers in W0 with ``g = identity``; ``theta_rad (K, 17)`` → ``(K, 21, 3)`` mm."""
-    return _origins_flat(geometry, theta_rad)[:, _MARKER_ROW]    # WRIST = W0 origin (the zero row)
+    return _origins_flat(geometry, theta_rad).take(_MARKER_ROW, axis=1)   # WRIST = W0 origin (the zero row)
 
 
-def markers_in_camera(geometry: HandGeometry, g_w0c: RigidTransform, theta_rad: np.ndarray,
+def markers_in_camera(geometry: HandGeometry | _FKTables, g_w0c: RigidTransform, theta_rad: np.ndarray,
                       T_mm: np.ndarray, euler_rad: np.ndarray) -> np.ndarray:
-    """``R_w0c (R(euler) p_i(Θ) + T) + T_w0c``: ``(K, 17), (K, 3), (K, 3)`` → ``(K, 21, 3)`` mm, camera frame."""
+    """``R_w0c (R(euler) p_i(Θ) + T) + T_w0c``: ``(K, 17), (K, 3), (K, 3)`` → ``(K, 21, 3)`` mm, camera frame.
+
+    ``geometry`` may be given as its :func:`_fk_tables` (derived once by a caller that evaluates the
+    same hand many times)."""
     p = markers_in_w0(geometry, theta_rad)
     K = p.shape[0]
     T = np.asarray(T_mm, dtype=float).reshape(-1, 3)
     e = np.asarray(euler_rad, dtype=float).reshape(-1, 3)
     T = T if len(T) == K else np.broadcast_to(T, (K, 3))
     R = euler_zyx_to_matrix(e if len(e) == K else np.broadcast_to(e, (K, 3)))
-    M = g_w0c.R @ R                                                  # (K, 3, 3)
-    t = T @ g_w0c.R.T
+    gRt = g_w0c.R.T
+    Mt = R.transpose(0, 2, 1) @ gRt                                  # (R_w0c R)ᵀ (K, 3, 3), contiguous
+    t = T @ gRt
     t += g_w0c.T_mm                                                  # (K, 3)
-    out = p @ np.swapaxes(M, 1, 2)
+    out = p @ Mt
     out += t[:, None, :]
     return out
 

@@ -132,12 +132,16 @@ def so3_exp(omega: np.ndarray) -> np.ndarray:
     w = np.asarray(omega, dtype=float)
     if w.shape[-1:] != (3,):
         raise ValueError(f"omega must have shape (..., 3), got {w.shape}")
-    theta2 = np.sum(w * w, axis=-1)
+    theta2 = (w * w).sum(axis=-1)
     theta = np.sqrt(theta2)
     small = theta < _SMALL_ANGLE_RAD
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    if small.any():
+        safe = np.where(small, 1.0, theta)
+        a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
+        b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    else:                                   # the same numbers without the small-angle branch
+        a = np.sin(theta) / theta
+        b = (1.0 - np.cos(theta)) / (theta * theta)
     W = hat(w)
     out = a[..., None, None] * W
     out += _EYE3                            # I + a W (addition commutes bit for bit)

@@ -36,7 +36,7 @@ from typing import Callable
 
 import numpy as np
 from scipy.linalg import solve_triangular
-from scipy.linalg.lapack import dtrtrs
+from scipy.linalg.lapack import dpotrf, dtrtrs
 
 ResidualFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 MeanFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -54,6 +54,13 @@ def _weighted_mean(sigmas: np.ndarray, Wm: np.ndarray) -> np.ndarray:
     return Wm @ sigmas
 
 
+def _cholesky_lower(P: np.ndarray) -> np.ndarray | None:
+    """Lower Cholesky factor of a symmetric P (LAPACK potrf, upper triangle zeroed), None if P is not
+    positive definite; the result is Fortran-ordered, as LAPACK's triangular solves want it."""
+    L, info = dpotrf(P, lower=1, clean=1)
+    return L if info == 0 else None
+
+
 def psd_sqrt(P: np.ndarray, *, jitter_rel: float = 1e-9) -> np.ndarray:
     """Lower Cholesky factor L with L L^T = P; symmetrises and adds jitter if needed.
 
@@ -65,16 +72,14 @@ def psd_sqrt(P: np.ndarray, *, jitter_rel: float = 1e-9) -> np.ndarray:
     P *= 0.5
     if not np.isfinite(P).all():
         raise FilterNumericalError("covariance has non-finite entries")
-    try:
-        return np.linalg.cholesky(P)
-    except np.linalg.LinAlgError:
-        pass
+    L = _cholesky_lower(P)
+    if L is not None:
+        return L
     scale = max(float(np.max(np.abs(np.diag(P)))), 1e-300)
     for k in range(3):
-        try:
-            return np.linalg.cholesky(P + np.eye(len(P)) * scale * jitter_rel * 100.0 ** k)
-        except np.linalg.LinAlgError:
-            continue
+        L = _cholesky_lower(P + np.eye(len(P)) * scale * jitter_rel * 100.0 ** k)
+        if L is not None:
+            return L
     w, V = np.linalg.eigh(P)
     w = np.maximum(w, scale * 1e-9)
     try:
@@ -86,10 +91,9 @@ def psd_sqrt(P: np.ndarray, *, jitter_rel: float = 1e-9) -> np.ndarray:
 def _cholesky_symmetric(S: np.ndarray) -> np.ndarray:
     """:func:`psd_sqrt` of a matrix that is already exactly symmetric (skips the symmetrisation)."""
     if np.isfinite(S).all():
-        try:
-            return np.linalg.cholesky(S)
-        except np.linalg.LinAlgError:
-            pass
+        L = _cholesky_lower(S)
+        if L is not None:
+            return L
     return psd_sqrt(S)
 
 
@@ -339,16 +343,18 @@ class AugmentedUKF:
         if unconstrained_rows is not None and self.sigmas_x is not None:
             rows = np.asarray(unconstrained_rows, dtype=bool)
             if rows.any():
-                dx[:, rows] = self.residual_x(self.sigmas_x, self.x)[:, rows]
-        S = (dz.T * self.Wc) @ dz
+                np.copyto(dx, self.residual_x(self.sigmas_x, self.x), where=rows)
+        dzw = dz.T * self.Wc                    # (m, K) Wc-weighted residuals, shared by S and P_zx
+        S = dzw @ dz
         if R is not None:
             S += R
         S = S + S.T
         S *= 0.5
         n = self.dim_x
-        # [P_zx | y] in one array, so one triangular solve gives both L⁻¹ P_zx and L⁻¹ y
-        Zy = np.empty((z.size, n + 1))
-        Zy[:, :n] = ((dx.T * self.Wc) @ dz).T   # P_zx = (Σ Wc dX dZᵀ)ᵀ  (m, n)
+        # [P_zx | y] in one (Fortran-ordered, as LAPACK takes it) array, so one triangular solve gives
+        # both L⁻¹ P_zx and L⁻¹ y
+        Zy = np.empty((z.size, n + 1), order="F")
+        np.matmul(dzw, dx, out=Zy[:, :n])       # P_zx = Σ Wc dZ dXᵀ  (m, n)
         Zy[:, n] = self.residual_z(z[None, :], zp)[0]
         y = Zy[:, n].copy()
         L = _cholesky_symmetric(S)

@@ -342,7 +342,7 @@ def _model(learnt: bool) -> ColorModel:
 @settings(max_examples=25, deadline=None)
 @given(st.integers(1, 40), st.integers(1, 40), st.integers(0, 2 ** 32 - 1), st.booleans())
 def test_coarse_score_equals_the_cell_table(h, w, seed, learnt):
-    """The packed-pixel lookup of coarse_score_u8 gives the 5-bit cell table's value of every pixel,
+    """The RGB565 lookup of coarse_score_u8 gives the 5-bit cell table's value of every pixel,
     and that is the maximum of the 6-bit score table over the cell (an upper bound of the table)."""
     model = _model(learnt)
     rng = np.random.default_rng(seed)

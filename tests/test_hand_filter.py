@@ -22,7 +22,7 @@ from handtrack.conventions import JOINT_INDEX, SLICE_EULER, SLICE_T, SLICE_THETA
 from handtrack.geometry import HandGeometry, RigidTransform
 from handtrack.hand_filter import HandFilter, HandFilterConfig, depth_sigma_mm, sample_depth, state_mean
 from handtrack.kinematics import joint_limits_deg, markers_in_camera, named_pose_deg, project, synthetic_calibration_points
-from handtrack.rotations import euler_zyx_to_matrix, so3_exp
+from handtrack.rotations import euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp
 
 
 @dataclass(frozen=True)
@@ -120,6 +120,33 @@ def test_rotation_noise_right_multiplies_on_so3():
     out = f._fx(sx, w, 0.1)
     R_expected = euler_zyx_to_matrix(sx[:, SLICE_EULER]) @ so3_exp(w * 0.1)
     np.testing.assert_allclose(euler_zyx_to_matrix(out[:, SLICE_EULER]), R_expected, atol=1e-12)
+
+
+def test_rotation_noise_only_on_some_sigma_points_matches_all_at_once():
+    """Points without rotation noise (most of the augmented set) skip exp(0) = I: the same bits as the
+    product on every point."""
+    f = _filter()
+    rng = np.random.default_rng(2)
+    sx = np.tile(f.x, (6, 1))
+    sx[:, SLICE_EULER] = rng.uniform(-1, 1, size=(6, 3))
+    w = np.zeros((6, 3))
+    w[[1, 4]] = rng.normal(size=(2, 3))
+    out = f._fx(sx, w, 0.1)
+    e_expected = matrix_to_euler_zyx(euler_zyx_to_matrix(sx[:, SLICE_EULER]) @ so3_exp(w * 0.1))
+    assert np.array_equal(out[:, SLICE_EULER], e_expected)
+
+
+def test_markers_follow_a_replaced_geometry():
+    f = _filter()
+    x = f.x[None]
+    before = f.markers_camera_mm(x)
+    geometry = f.geometry
+    f.geometry = HandGeometry(geometry.link_lengths_mm * 1.2, geometry.base_R, geometry.base_T_mm,
+                              geometry.handedness)
+    after = f.markers_camera_mm(x)
+    np.testing.assert_allclose(after, markers_in_camera(f.geometry, f.g_w0c, x[:, SLICE_THETA], x[:, SLICE_T],
+                                                        x[:, SLICE_EULER]), atol=1e-12)
+    assert np.abs(after - before).max() > 1.0
 
 
 def test_euler_wrap_keeps_mean_near_pi():

@@ -223,6 +223,22 @@ def test_markers_in_camera_composes_wrist_pose_and_g_w0c(seed):
         np.testing.assert_allclose(cam[k], expected, atol=1e-9)
 
 
+def test_precomputed_fk_tables_give_the_same_markers():
+    """The geometry's FK constants derived once (as HandFilter holds them) change no bit, for K = 1 and K > 1."""
+    from handtrack.kinematics import _fk_tables
+    rng = np.random.default_rng(5)
+    g = camera_pose_above(rng)
+    for geometry in (RIGHT, LEFT):
+        tables = _fk_tables(geometry)
+        for K in (1, 7):
+            theta = random_theta(rng, K)
+            T = rng.normal(scale=50, size=(K, 3))
+            euler = rng.uniform(-1, 1, size=(K, 3))
+            assert np.array_equal(markers_in_w0(tables, theta), markers_in_w0(geometry, theta))
+            assert np.array_equal(markers_in_camera(tables, g, theta, T, euler),
+                                  markers_in_camera(geometry, g, theta, T, euler))
+
+
 def test_project_matches_conventions_pinhole():
     intr = Intrinsics.from_fov(640, 480, np.deg2rad(58.0), np.deg2rad(45.0))
     Z = 700.0
