@@ -1,4 +1,4 @@
-"""Tracker speed (prints a table): one core, the same synthetic clip for every row.
+"""Tracker speed (prints a table): one core for the in-process rows, the same synthetic clip for every row.
 
 Rows:
     tracker           association + augmented UKF per frame, blobs detected beforehand
@@ -23,12 +23,14 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")  # one core
 
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
@@ -42,6 +44,18 @@ from handtrack.kinematics import project  # noqa: E402
 from handtrack.synth.clip import SyntheticClip  # noqa: E402
 from handtrack.synth.scene import SceneConfig  # noqa: E402
 from handtrack.tracker import Tracker, TrackerConfig  # noqa: E402
+
+
+@contextlib.contextmanager
+def one_core():
+    """Run the block single-threaded (one BLAS thread, set at import; one OpenCV thread): one core's
+    work. (Pinning the process to one CPU measured the VM's interrupts on that CPU instead.)"""
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(threads)
 
 
 def time_tracker(cal, dets, frames, repeat: int, with_detector: bool) -> tuple[float, list]:
@@ -147,19 +161,20 @@ def main() -> None:
             for f in frames]
     n = len(frames)
     rows = []
-    fps_tracker, labels = time_tracker(cal, dets, frames, args.repeat, with_detector=False)
-    rows.append(("tracker (association + UKF)", fps_tracker))
-    fps_det, _ = time_tracker(cal, dets, frames, args.repeat, with_detector=True)
-    rows.append(("detector + tracker", fps_det))
-    t0 = time.perf_counter()
-    for f in frames:
-        detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
-    rows.append((f"detector alone ({np.mean([len(d) for d in dets]):.0f} blobs/frame)",
-                 n / (time.perf_counter() - t0)))
-    fps_fp = time_filterpy(cal, labels, frames, max(1, args.repeat // 3))
-    rows.append(("filterpy UKF, same model", fps_fp))
-    fps_filter = time_filter(cal, labels, args.repeat)
-    rows.append(("our filter on the same work (predict + 2D update)", fps_filter))
+    with one_core():
+        fps_tracker, labels = time_tracker(cal, dets, frames, args.repeat, with_detector=False)
+        rows.append(("tracker (association + UKF)", fps_tracker))
+        fps_det, _ = time_tracker(cal, dets, frames, args.repeat, with_detector=True)
+        rows.append(("detector + tracker", fps_det))
+        t0 = time.perf_counter()
+        for f in frames:
+            detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
+        rows.append((f"detector alone ({np.mean([len(d) for d in dets]):.0f} blobs/frame)",
+                     n / (time.perf_counter() - t0)))
+        fps_fp = time_filterpy(cal, labels, frames, max(1, args.repeat // 3))
+        rows.append(("filterpy UKF, same model", fps_fp))
+        fps_filter = time_filter(cal, labels, args.repeat)
+        rows.append(("our filter on the same work (predict + 2D update)", fps_filter))
 
     with tempfile.TemporaryDirectory() as tmp:
         from drivers.oni.reader import OniFileReader
@@ -211,7 +226,8 @@ def main() -> None:
                                          max_area_px=cal2.max_area_px)) for f in decoded])
         rows.append((f"  blobs/frame on the decoded .oni (JPEG): {nb:.0f}", float("nan")))
 
-    print(f"Synthetic clip: {args.motion}, {n} frames 640x480, 4 clutter blobs; one core (BLAS threads = 1)")
+    print(f"Synthetic clip: {args.motion}, {n} frames 640x480, 4 clutter blobs; in-process rows "
+          f"single-threaded (one BLAS, one OpenCV thread); `track` and the worker row use both cores")
     print(f"{'what':<48} {'frames/s':>10} {'ms/frame':>9} {'x real time':>12}")
     for name, fps in rows:
         if name.endswith(", s"):

@@ -648,18 +648,17 @@ class Tracker:
             taken = np.zeros(N_MARKERS, dtype=bool)
             taken[labels[labels > 0] - 1] = True
             could_be = (m2 <= gate) & in_view[None, :] & ~taken[None, :]      # NaN m² (nn rule): False
-            cert = (labels == 0) & ~np.any(could_be, axis=1)
-            if S:
+            cert = (labels == 0) & ~could_be.any(axis=1)
+            new = cert
+            if S and cert.any():
                 d2c = np.where(near, d2, np.inf)
                 nearest = np.argmin(d2c, axis=1)
                 has = near[np.arange(len(Y)), nearest] & cert
                 i, s_ = np.flatnonzero(has), nearest[has]
                 np.add.at(self._static_n, s_, 1.0)
                 np.add.at(self._static_px, s_, 0.2 * (Y[i] - self._static_px[s_]))
-                new = cert & ~np.any(near, axis=1)
-            else:
-                new = cert
-            if np.any(new):
+                new = cert & ~near.any(axis=1)
+            if new.any():
                 self._static_px = np.concatenate([self._static_px, Y[new]])
                 self._static_n = np.concatenate([self._static_n, np.ones(int(new.sum()))])
                 self._static_miss = np.concatenate([self._static_miss, np.zeros(int(new.sum()))])
