@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from handtrack.association import AssociationConfig, associate
+from handtrack.calibration import backproject
 from handtrack.conventions import CHAIN_JOINTS, CHAIN_MARKERS, CHAIN_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
 from handtrack.hand_filter import MARKER_DEPENDS, HandFilter, HandFilterConfig, sample_depth, state_residual
 from handtrack.kinematics import dip_from_pip, markers_in_w0, project
@@ -339,10 +340,10 @@ class Tracker:
         self._static_n = np.zeros(0)                # frames certified as clutter, and
         self._static_miss = np.zeros(0)             # frames since a blob was last there
         self._roi_basis: tuple[np.ndarray, float, float] | None = None   # for search_roi: (21, 2) px, σ, motion px
-        self._theta_sigma_cfg = config.filter.theta_sigma_rad_s()
-        self._theta_sd_lo = config.joint_noise_min_factor * self._theta_sigma_cfg
-        self._theta_sd_hi = config.joint_noise_max_factor * self._theta_sigma_cfg
-        self._theta_rate2 = (self._theta_sigma_cfg * config.joint_noise_max_factor) ** 2   # (rad/s)²
+        sigma_cfg = config.filter.theta_sigma_rad_s()
+        self._theta_sd_lo = config.joint_noise_min_factor * sigma_cfg      # bounds of the adapted σ (rad/s)
+        self._theta_sd_hi = config.joint_noise_max_factor * sigma_cfg
+        self._theta_rate2 = self._theta_sd_hi ** 2                          # the adapted σ², (rad/s)²
         L = geometry.link_lengths_mm
         chains = [CHAIN_MARKERS[c] for c in CHAIN_NAMES]     # the row order of link_lengths_mm
         # pairs of markers whose 3D distance is bounded, [lo, hi] mm (see _link_consistent): the
@@ -679,13 +680,8 @@ class Tracker:
         not — a label shifted by one along a finger, a blob on the table taken for a marker — loses
         the member that fits its prediction worse (larger Mahalanobis²). Returns keep (m,) bool."""
         cfg = self.config
-        intr = self.intrinsics
         pos = np.full((N_MARKERS, 3), np.nan)
-        z = blob_depth[meas_idx]
-        uv = Y[meas_idx]
-        pos[idx, 0] = (uv[:, 0] - intr.cx) * z / intr.fx
-        pos[idx, 1] = (uv[:, 1] - intr.cy) * z / intr.fy
-        pos[idx, 2] = z
+        pos[idx] = backproject(Y[meas_idx], blob_depth[meas_idx], self.intrinsics)
         diff = pos[self._pair_a] - pos[self._pair_b]
         d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         bad = (d < self._pair_lo) | (d > self._pair_hi)               # NaN (no reading) → False
@@ -869,8 +865,7 @@ class Tracker:
         cfg = self.config
         f = self.filter
         z = sample_depth(depth_mm, Y, window_px=cfg.filter.depth_window_px, edge_mm=cfg.filter.depth_edge_mm)
-        intr = self.intrinsics
-        P = np.stack([(Y[:, 0] - intr.cx) * z / intr.fx, (Y[:, 1] - intr.cy) * z / intr.fy, z], axis=1)
+        P = backproject(Y, z, self.intrinsics)
         g = f.g_w0c
         markers_w0 = markers_in_w0(f.geometry, f.x[None, SLICE_THETA])[0]
         fingers = markers_w0[[i for i in range(N_MARKERS) if i not in PALM_MARKERS]]
@@ -945,7 +940,7 @@ class Tracker:
         P[rows, rows] = np.deg2rad(cfg.reacquire_theta_sigma_deg) ** 2
         u = f.theta_input_rad_s.copy()
         u[joints] = 0.0
-        self._theta_rate2[joints] = (self._theta_sigma_cfg[joints] * cfg.joint_noise_max_factor) ** 2
+        self._theta_rate2[joints] = self._theta_sd_hi[joints] ** 2
         f.ukf.x, f.ukf.P = f.constrain(x[None])[0], P
         f.theta_input_rad_s = u
         self._bad_nis_run = 0
@@ -980,7 +975,7 @@ class Tracker:
         theta = f.initial_angles_rad if neutral_fingers else x[SLICE_THETA]
         f.reset(theta_rad=theta, T_mm=x[SLICE_T], euler_rad=x[SLICE_EULER], P=P)
         self._reacquiring = True
-        self._theta_rate2 = (self._theta_sigma_cfg * cfg.joint_noise_max_factor) ** 2
+        self._theta_rate2 = self._theta_sd_hi ** 2
         self._good_run = 0
         self._bad_nis_run = 0
         self._few_run = 0
