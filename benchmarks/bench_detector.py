@@ -35,9 +35,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from test_detector import paint_scene, random_centres  # noqa: E402
 
-from handtrack.detector import ColorModel, Detections, _default_model, default_area_limits_px, detect_markers  # noqa: E402
-from handtrack.autolabel import auto_label  # noqa: E402
-from handtrack.calibration import MARKER_DIAMETER_MM, calibrate_from_pixels, detector_settings  # noqa: E402
+from handtrack.detect.detector import ColorModel, Detections, _default_model, default_area_limits_px, detect_markers  # noqa: E402
+from handtrack.detect.autolabel import auto_label  # noqa: E402
+from handtrack.calib.calibration import MARKER_DIAMETER_MM, calibrate_from_pixels, detector_settings  # noqa: E402
 from test_calibration import hand_scene  # noqa: E402
 
 
@@ -199,7 +199,7 @@ def search_box_block(passes: int) -> None:
     from drivers.base import Frame
     from handtrack.synth.clip import SyntheticClip
     from handtrack.synth.scene import SceneConfig
-    from handtrack.tracker import Tracker, TrackerConfig
+    from handtrack.tracking.tracker import Tracker, TrackerConfig
 
     clip = SyntheticClip(SceneConfig(motion="grasp", seconds=3, n_clutter=4, seed=2))
     frames = list(clip)

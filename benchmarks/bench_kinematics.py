@@ -11,14 +11,15 @@ import time
 import numpy as np
 
 from drivers.base import Intrinsics
-from handtrack.association import associate
-from handtrack.geometry import HandGeometry, RigidTransform
-from handtrack.hand_filter import HandFilter, sample_depth
-from handtrack.ik import solve_ik
-from handtrack.kinematics import (
-    JOINT_LIMITS_DEG, markers_in_camera, markers_in_w0, named_pose_deg, project, synthetic_calibration_points,
-)
-from handtrack.rotations import so3_exp
+from handtrack.tracking.association import associate
+from handtrack.model.geometry import HandGeometry, RigidTransform
+from handtrack.filter.hand_filter import HandFilter
+from handtrack.model.camera import sample_depth
+from handtrack.model.ik import solve_ik
+from handtrack.model.kinematics import (JOINT_LIMITS_DEG, markers_in_camera, markers_in_w0, named_pose_deg,
+    synthetic_calibration_points)
+from handtrack.model.camera import project
+from handtrack.model.rotations import so3_exp
 
 
 def best_of(fn, repeats: int, rounds: int = 5) -> float:

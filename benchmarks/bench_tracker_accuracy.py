@@ -51,16 +51,19 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from drivers.base import Frame  # noqa: E402
-from handtrack.association import AssociationConfig  # noqa: E402
-from handtrack.calibration import backproject, calibrate_from_pixels  # noqa: E402
+from handtrack.tracking.association import AssociationConfig  # noqa: E402
+from handtrack.calib.calibration import calibrate_from_pixels  # noqa: E402
+from handtrack.model.camera import backproject  # noqa: E402
 from handtrack.errors import CalibrationError  # noqa: E402
-from handtrack.conventions import SLICE_EULER, SLICE_THETA, SLICE_T  # noqa: E402
-from handtrack.detector import detect_markers  # noqa: E402
-from handtrack.hand_filter import HandFilterConfig, sample_depth  # noqa: E402
-from handtrack.ik import solve_ik  # noqa: E402
+from handtrack.model.conventions import SLICE_EULER, SLICE_THETA, SLICE_T  # noqa: E402
+from handtrack.detect.detector import detect_markers  # noqa: E402
+from handtrack.filter.hand_filter import HandFilterConfig  # noqa: E402
+from handtrack.model.camera import sample_depth  # noqa: E402
+from handtrack.model.ik import solve_ik  # noqa: E402
 from handtrack.synth.clip import SyntheticClip  # noqa: E402
 from handtrack.synth.scene import MOTION_NAMES, SceneConfig  # noqa: E402
-from handtrack.tracker import STATUS_OK, Tracker, TrackerConfig  # noqa: E402
+from handtrack.tracking.estimate import STATUS_OK  # noqa: E402
+from handtrack.tracking.tracker import Tracker, TrackerConfig  # noqa: E402
 
 # Marker at the distal end of the link each joint moves (conventions §3).
 DISTAL_MARKER = np.array([2, 2, 3, 3, 4, 6, 6, 7, 10, 10, 11, 14, 14, 15, 18, 18, 19])

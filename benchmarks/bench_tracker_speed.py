@@ -36,14 +36,14 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from drivers.base import Frame  # noqa: E402
-from handtrack.calibration import calibrate_from_pixels, save_calibration  # noqa: E402
-from handtrack.conventions import STATE_DIM  # noqa: E402
-from handtrack.detector import detect_markers  # noqa: E402
-from handtrack.hand_filter import state_mean, state_residual  # noqa: E402
-from handtrack.kinematics import project  # noqa: E402
+from handtrack.calib.calibration import calibrate_from_pixels, save_calibration  # noqa: E402
+from handtrack.model.conventions import STATE_DIM  # noqa: E402
+from handtrack.detect.detector import detect_markers  # noqa: E402
+from handtrack.filter.hand_filter import state_mean, state_residual  # noqa: E402
+from handtrack.model.camera import project  # noqa: E402
 from handtrack.synth.clip import SyntheticClip  # noqa: E402
 from handtrack.synth.scene import SceneConfig  # noqa: E402
-from handtrack.tracker import Tracker, TrackerConfig  # noqa: E402
+from handtrack.tracking.tracker import Tracker, TrackerConfig  # noqa: E402
 
 
 @contextlib.contextmanager
@@ -127,7 +127,7 @@ def time_filterpy(cal, labels, frames, repeat: int) -> float:
 def time_filter(cal, labels, repeat: int) -> float:
     """Our HandFilter on exactly the filterpy row's work: predict, then the 2D update with the given
     associations (no association, depth, checks or outputs) — the like-for-like filter comparison."""
-    from handtrack.hand_filter import HandFilterConfig
+    from handtrack.filter.hand_filter import HandFilterConfig
 
     best = np.inf
     for _ in range(repeat):
@@ -217,7 +217,7 @@ def main() -> None:
         t_start = time.perf_counter() - t0
         rows.append(("  of which start-up (track --frames 1), s", t_start))
         rows.append(("track --replay without start-up", (n_oni - 1) / max(t_e2e - t_start, 1e-9)))
-        from handtrack.calibration import load_calibration
+        from handtrack.calib.calibration import load_calibration
         from drivers.oni.reader import OniFileReader as _R
         with _R(oni) as rd:
             decoded = [f for _, f in zip(range(60), rd)]

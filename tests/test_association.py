@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from handtrack.association import (
-    AssociationConfig, MarkerPrediction, associate, label_log_weights, predict_markers,
-)
+from handtrack.tracking.association import AssociationConfig, associate, label_log_weights
+from handtrack.filter.marker_prediction import MarkerPrediction, predict_markers
 
 AREA = 640.0 * 480.0
 

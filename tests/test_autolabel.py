@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handtrack.autolabel import auto_label
-from handtrack.detector import Detections, detect_markers
+from handtrack.detect.autolabel import auto_label
+from handtrack.detect.detector import Detections, detect_markers
 from handtrack.errors import DetectionError
 from test_calibration import hand_scene
 from test_detector import paint_scene, random_centres
@@ -116,9 +116,9 @@ def test_refuses_two_hands():
 def varied_posture_points(rng: np.random.Generator, hand_scale: float, handedness: str) -> np.ndarray:
     """The calibration posture as real patients hold it: each finger spread ±10°,
     MCP and PIP a little flexed or hyperextended, the thumb more or less adducted."""
-    from handtrack.conventions import JOINT_INDEX
-    from handtrack.geometry import HandGeometry
-    from handtrack.kinematics import markers_in_w0, named_pose_deg, synthetic_calibration_points
+    from handtrack.model.conventions import JOINT_INDEX
+    from handtrack.model.geometry import HandGeometry
+    from handtrack.model.kinematics import markers_in_w0, named_pose_deg, synthetic_calibration_points
     geometry = HandGeometry.from_points_w0(synthetic_calibration_points(hand_scale, handedness), handedness)
     theta = named_pose_deg("calibration", handedness)
     for f in ("index", "middle", "ring", "little"):

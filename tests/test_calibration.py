@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 
 from drivers.base import Frame, Intrinsics
-from handtrack.calibration import (backproject, calibrate_from_pixels, calibration_from_dict,
-                                   load_calibration, marker_depths_mm, parse_points_csv, points_csv_text,
-                                   read_points_csv, save_calibration, write_points_csv)
-from handtrack.conventions import CHAIN_MARKERS
+from handtrack.calib.calibration import (calibrate_from_pixels, calibration_from_dict, load_calibration,
+    parse_points_csv, points_csv_text, read_points_csv, save_calibration, write_points_csv)
+from handtrack.model.camera import backproject, marker_depths_mm
+from handtrack.model.conventions import CHAIN_MARKERS
 from handtrack.errors import CalibrationError, InputFileError
-from handtrack.geometry import HandGeometry, RigidTransform
+from handtrack.model.geometry import HandGeometry, RigidTransform
 from test_detector import finish, paint_discs
 
 MARKER_DIAMETER_MM = 9.0
@@ -55,7 +55,7 @@ def true_pose(yaw_deg: float, tilt_deg: float, T_mm) -> RigidTransform:
 def hand_scene(*, hand_scale=1.0, handedness="right", yaw_deg=-90.0, tilt_deg=0.0,
                distance_mm=620.0, offset_px=(0.0, 40.0), n_clutter=0, clutter_near=False,
                seed=0, width=640, height=480, points_w0=None) -> Scene:
-    from handtrack.kinematics import synthetic_calibration_points
+    from handtrack.model.kinematics import synthetic_calibration_points
     rng = np.random.default_rng(seed)
     intr = Intrinsics.default_for(width, height)
     p_w0 = synthetic_calibration_points(hand_scale, handedness) if points_w0 is None else points_w0
@@ -140,7 +140,7 @@ def test_calibration_recovers_geometry_and_pose(hand_scale, handedness, yaw, til
     np.testing.assert_allclose(cal.geometry.link_lengths_mm, sc.geometry.link_lengths_mm, atol=2.0)
     assert np.linalg.norm(cal.g_w0c.T_mm - sc.g_w0c.T_mm) <= 2.0
     assert rotation_angle_deg(cal.g_w0c.R, sc.g_w0c.R) <= 1.0
-    from handtrack.kinematics import named_pose_deg
+    from handtrack.model.kinematics import named_pose_deg
     assert np.abs(cal.initial_angles_deg - named_pose_deg("calibration", handedness)).max() < 6.0
     assert cal.warnings == (), cal.warnings
     assert cal.detector["color_model"]["source"] == "learnt"

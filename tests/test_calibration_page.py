@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handtrack.calibration import calibrate_from_pixels, load_calibration, save_calibration
-from handtrack.calibration_page import MAX_BODY_BYTES, CalibrationServer, PageSession
-from handtrack.detector import detect_markers
+from handtrack.calib.calibration import calibrate_from_pixels, load_calibration, save_calibration
+from handtrack.calib.page import MAX_BODY_BYTES, CalibrationServer, PageSession
+from handtrack.detect.detector import detect_markers
 from test_calibration import hand_scene
 
 CHROMIUM = "/usr/bin/chromium"
@@ -47,7 +47,7 @@ def served(tmp_path):
         return out.name
 
     sess = PageSession(frame=sc.frame, intrinsics=sc.intrinsics, detections=det, source="scene.oni", save=save,
-                       autolabel=lambda: __import__("handtrack.autolabel", fromlist=["auto_label"]).auto_label(
+                       autolabel=lambda: __import__("handtrack.detect.autolabel", fromlist=["auto_label"]).auto_label(
                            det, sc.frame.depth, sc.intrinsics))
     server = CalibrationServer(sess)
     thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from drivers.base import Frame
-from handtrack.calibration import load_calibration, read_points_csv, write_points_csv
-from handtrack.detector import detect_markers
+from handtrack.calib.calibration import load_calibration, read_points_csv, write_points_csv
+from handtrack.detect.detector import detect_markers
 from test_calibration import hand_scene, rotation_angle_deg
 from test_calibration_page import CHROMIUM, CHROMIUM_ARGS, click_markers, snapped
 

@@ -12,10 +12,10 @@ import textwrap
 import numpy as np
 import pytest
 
-from handtrack.conventions import MARKER_NAMES
+from handtrack.model.conventions import MARKER_NAMES
 from handtrack.synth.clip import SyntheticClip
 from handtrack.synth.scene import CameraConfig, SceneConfig
-from handtrack.trackio import read_track
+from handtrack.io.trackio import read_track
 
 pytestmark = pytest.mark.slow
 
@@ -103,7 +103,7 @@ def test_truth_datasets_carry_marker_names_and_units(clip_files):
 
 
 def test_true_calibration_file_loads_and_equals_the_truth_attribute(clip_files, cli):
-    from handtrack.calibration import load_calibration
+    from handtrack.calib.calibration import load_calibration
     _, out, _ = clip_files
     path = out.with_name("clip.truth.calibration.json")
     cal = load_calibration(path)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from handtrack.detector import ColorModel, Detections, default_area_limits_px, detect_markers
+from handtrack.detect.detector import ColorModel, Detections, default_area_limits_px, detect_markers
 from handtrack.errors import CalibrationError
 
 MARKER_RGB = (35.0, 70.0, 185.0)
@@ -438,7 +438,7 @@ def test_blobs_below_the_split_size_are_never_split(seed, h, w):
     """_split_parts needs two cores of radius MIN_SPLIT_RADIUS_PX: a blob with fewer than
     _MIN_SPLIT_SEEDS pixels is never cut (so the detector skips trying), while two touching discs
     are."""
-    from handtrack.detector import _MIN_SPLIT_SEEDS, _split_parts
+    from handtrack.detect.detector import _MIN_SPLIT_SEEDS, _split_parts
     rng = np.random.default_rng(seed)
     blob = np.zeros((h, w), np.uint8)
     flat = blob.reshape(-1)

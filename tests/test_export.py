@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handtrack.clinical import CLINICAL_NAMES, clinical_signs
-from handtrack.conventions import MARKER_NAMES
-from handtrack.export import csv_columns, export, read_c3d, read_csv, read_trc
-from handtrack.trackio import read_track
+from handtrack.model.clinical import CLINICAL_NAMES, clinical_signs
+from handtrack.model.conventions import MARKER_NAMES
+from handtrack.io.export import csv_columns, export, read_c3d, read_csv, read_trc
+from handtrack.io.trackio import read_track
 from test_trackio import synthetic_frames, write_track
 
 
@@ -105,8 +105,8 @@ def test_export_cli_errors_and_no_partial_output(tmp_path, track_file, cli):
 
 
 def test_empty_track_exports_header_only_csv_and_refuses_c3d(tmp_path):
-    from handtrack.export import ExportError
-    from handtrack.trackio import TrackWriter
+    from handtrack.io.export import ExportError
+    from handtrack.io.trackio import TrackWriter
     p = tmp_path / "empty.h5"
     with TrackWriter(p, source="s.oni", calibration_json="{}", fps=30.0, handedness="right"):
         pass

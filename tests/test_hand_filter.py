@@ -18,11 +18,14 @@ import numpy as np
 import pytest
 
 from drivers.base import Intrinsics
-from handtrack.conventions import JOINT_INDEX, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
-from handtrack.geometry import HandGeometry, RigidTransform
-from handtrack.hand_filter import HandFilter, HandFilterConfig, depth_sigma_mm, sample_depth, state_mean
-from handtrack.kinematics import joint_limits_deg, markers_in_camera, named_pose_deg, project, synthetic_calibration_points
-from handtrack.rotations import euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp
+from handtrack.model.conventions import JOINT_INDEX, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
+from handtrack.model.geometry import HandGeometry, RigidTransform
+from handtrack.filter.hand_filter import HandFilter, HandFilterConfig, depth_sigma_mm, state_mean
+from handtrack.model.camera import sample_depth
+from handtrack.model.kinematics import (joint_limits_deg, markers_in_camera, named_pose_deg,
+    synthetic_calibration_points)
+from handtrack.model.camera import project
+from handtrack.model.rotations import euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp
 
 
 @dataclass(frozen=True)

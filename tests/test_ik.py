@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from handtrack.conventions import CHAIN_MARKERS, JOINT_INDEX, MARKER_INDEX, N_JOINTS
-from handtrack.geometry import HandGeometry, RigidTransform
-from handtrack.ik import IKError, joint_sensitivity_mm_per_rad, solve_ik
-from handtrack.kinematics import (
+from handtrack.model.conventions import CHAIN_MARKERS, JOINT_INDEX, MARKER_INDEX, N_JOINTS
+from handtrack.model.geometry import HandGeometry, RigidTransform
+from handtrack.model.ik import IKError, joint_sensitivity_mm_per_rad, solve_ik
+from handtrack.model.kinematics import (
     JOINT_LIMITS_DEG, NAMED_POSES_DEG, joint_limits_deg, markers_in_camera, markers_in_w0,
     named_pose_deg, synthetic_calibration_points,
 )
-from handtrack.rotations import euler_zyx_to_matrix, so3_exp, wrap_angle
+from handtrack.model.rotations import euler_zyx_to_matrix, so3_exp, wrap_angle
 
 OBSERVABLE_MM_PER_RAD = 2.0     # joints seen less than this are not required to be recovered
 
@@ -198,7 +198,7 @@ def test_named_poses_round_trip_through_ik():
 @settings(deadline=None, max_examples=30)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_canonical_branch_keeps_markers_and_abduction_within_90(seed):
-    from handtrack.ik import canonical_branch
+    from handtrack.model.ik import canonical_branch
     rng = np.random.default_rng(seed)
     geometry = HandGeometry.from_points_w0(synthetic_calibration_points())
     theta = rng.uniform(-np.pi, np.pi, size=(8, N_JOINTS))

@@ -9,15 +9,14 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from drivers.base import Intrinsics
-from handtrack.conventions import CHAIN_MARKERS, CHAIN_NAMES, JOINT_INDEX, MARKER_INDEX, N_JOINTS
+from handtrack.model.conventions import CHAIN_MARKERS, CHAIN_NAMES, JOINT_INDEX, MARKER_INDEX, N_JOINTS
 from handtrack.errors import CalibrationError
-from handtrack.geometry import HandGeometry, RigidTransform, w0_from_points
-from handtrack.kinematics import (
-    CHAINS, JOINT_LIMITS_DEG, NAMED_POSES_DEG, TYPICAL_LINK_LENGTHS_MM, chain_frames, dip_from_pip,
-    joint_limits_deg, markers_in_camera, markers_in_w0, mirror_angles, named_pose_deg, project,
-    synthetic_calibration_points,
-)
-from handtrack.rotations import euler_zyx_to_matrix, so3_exp
+from handtrack.model.geometry import HandGeometry, RigidTransform, w0_from_points
+from handtrack.model.kinematics import (CHAINS, JOINT_LIMITS_DEG, NAMED_POSES_DEG, TYPICAL_LINK_LENGTHS_MM,
+    chain_frames, dip_from_pip, joint_limits_deg, markers_in_camera, markers_in_w0, mirror_angles,
+    named_pose_deg, synthetic_calibration_points)
+from handtrack.model.camera import project
+from handtrack.model.rotations import euler_zyx_to_matrix, so3_exp
 
 # ---- reference: the DH tables of conventions §3 typed in again, one 4×4 product per row ----------
 DEG90 = np.pi / 2
@@ -225,7 +224,7 @@ def test_markers_in_camera_composes_wrist_pose_and_g_w0c(seed):
 
 def test_precomputed_fk_tables_give_the_same_markers():
     """The geometry's FK constants derived once (as HandFilter holds them) change no bit, for K = 1 and K > 1."""
-    from handtrack.kinematics import _fk_tables
+    from handtrack.model.kinematics import _fk_tables
     rng = np.random.default_rng(5)
     g = camera_pose_above(rng)
     for geometry in (RIGHT, LEFT):

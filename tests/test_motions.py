@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from handtrack.conventions import JOINT_INDEX
-from handtrack.kinematics import joint_limits_deg
-from handtrack.rotations import euler_zyx_to_matrix, so3_log
+from handtrack.model.conventions import JOINT_INDEX
+from handtrack.model.kinematics import joint_limits_deg
+from handtrack.model.rotations import euler_zyx_to_matrix, so3_log
 from handtrack.synth.motions import (
     HOLD_S, MOTIONS, default_seconds, min_jerk, sample_motion, wrist_translation_mm,
 )
@@ -142,7 +142,7 @@ def test_new_motions_are_smooth_and_cycle_back(name):
 
 
 def test_opposition_brings_the_thumb_tip_to_each_fingertip_in_turn():
-    from handtrack.kinematics import markers_in_w0
+    from handtrack.model.kinematics import markers_in_w0
     hand = make_hand(1.0)
     spec = motion_spec("opposition")
     contact_s = spec.theta.times_s[2:-1:3][:4] + 0.15    # the held contact of each finger (after the lags)

@@ -11,7 +11,7 @@ import pytest
 
 from drivers.base import Intrinsics
 from handtrack.errors import TrackFileError
-from handtrack.overlay import project, render_overlay
+from handtrack.report.overlay import project, render_overlay
 from test_trackio import synthetic_frames, write_track
 
 W, H, N_REC = 160, 120, 24
@@ -55,7 +55,7 @@ def make_track(path, frame_index, *, clutter: bool = True):
         values = {"quality/clutter_px": cl}
     cal = {"format": "handtrack-calibration", "version": 1, "image_size": [W, H],
            "intrinsics": INTR.to_dict()}
-    from handtrack.trackio import TrackWriter
+    from handtrack.io.trackio import TrackWriter
     with TrackWriter(path, source="clip.oni", calibration_json=json.dumps(cal), fps=30.0,
                      handedness="right", extra=extra) as w:
         w.append_batch(**frames, extra_values=values)

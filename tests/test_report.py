@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handtrack.clinical import (CLINICAL_JOINTS, CLINICAL_NAMES, WRIST_ANGLES, WRIST_CLINICAL_NAMES,
+from handtrack.model.clinical import (CLINICAL_JOINTS, CLINICAL_NAMES, WRIST_ANGLES, WRIST_CLINICAL_NAMES,
                                 below_normal, clinical_rom, clinical_signs, to_clinical,
                                 wrist_clinical_rom, wrist_rom, wrist_signs, wrist_to_clinical)
-from handtrack.conventions import JOINT_INDEX, JOINT_NAMES, MARKER_INDEX, PALM_MARKERS
+from handtrack.model.conventions import JOINT_INDEX, JOINT_NAMES, MARKER_INDEX, PALM_MARKERS
 from handtrack.errors import OutputExistsError, TrackFileError
 from handtrack.report import build_report, render_report, load_sessions
-from handtrack.trackio import read_track, status_names
+from handtrack.io.trackio import read_track, status_names
 from test_trackio import synthetic_frames, write_track
 
 NORMAL_ARC = np.array([j.normal_arc_deg or 20.0 for j in CLINICAL_JOINTS])
@@ -106,9 +106,9 @@ def _rodrigues(axis: np.ndarray, angle_rad: float) -> np.ndarray:
 def test_wrist_clinical_signs_from_real_kinematics(handedness, motion):
     """Move a calibrated hand anatomically (directions from the camera points only), recover the
     model's Euler angles, and check the clinical angle is +motion and reproduces the markers."""
-    from handtrack.geometry import HandGeometry
-    from handtrack.kinematics import markers_in_camera, named_pose_deg, synthetic_calibration_points
-    from handtrack.rotations import matrix_to_euler_zyx
+    from handtrack.model.geometry import HandGeometry
+    from handtrack.model.kinematics import markers_in_camera, named_pose_deg, synthetic_calibration_points
+    from handtrack.model.rotations import matrix_to_euler_zyx
 
     # palm down under a camera looking at the back of the hand, turned 23 deg about the optical axis
     c, s_ = np.cos(0.4), np.sin(0.4)
@@ -306,7 +306,7 @@ def test_report_opens_offline_in_headless_chromium(tmp_path):
 
 
 def test_report_of_a_run_cut_before_any_frame(tmp_path):
-    from handtrack.trackio import TrackWriter
+    from handtrack.io.trackio import TrackWriter
     p = tmp_path / "empty.h5"
     with TrackWriter(p, source="s.oni", calibration_json="{}", fps=30.0, handedness="right"):
         pass

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from handtrack.rotations import (
+from handtrack.model.rotations import (
     euler_zyx_to_matrix, hat, matrix_to_euler_zyx, rot_x, rot_y, rot_z, so3_exp, so3_log, vee,
     wrap_angle,
 )

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from drivers.base import Intrinsics
-from handtrack.kinematics import project
+from handtrack.model.camera import project
 from handtrack.synth.clip import N_SKIN_CAPSULES, SyntheticClip
 from handtrack.synth.renderer import (
     Capsules, Discs, Renderer, depth_sigma_mm, disparity_step_mm, ray_capsule, ray_squashed_capsule,
@@ -265,9 +265,9 @@ def test_projector_shadow_band_left_of_an_object_and_holes_at_its_edges():
 
 @pytest.mark.parametrize("handedness", ["right", "left"])
 def test_truth_frame0_is_what_the_tracker_calibrates_from(handedness):
-    from handtrack.geometry import HandGeometry
-    from handtrack.ik import solve_ik
-    from handtrack.kinematics import markers_in_camera
+    from handtrack.model.geometry import HandGeometry
+    from handtrack.model.ik import solve_ik
+    from handtrack.model.kinematics import markers_in_camera
     clip = SyntheticClip(SceneConfig(motion="wrist", seconds=9.0, handedness=handedness, seed=2))
     tr = clip.truth
     geometry, g_w0c = HandGeometry.from_points(tr.markers_cam_mm[0], handedness)
@@ -287,7 +287,7 @@ def test_truth_frame0_is_what_the_tracker_calibrates_from(handedness):
 
 
 def test_the_project_detector_finds_the_rendered_markers():
-    from handtrack.detector import detect_markers
+    from handtrack.detect.detector import detect_markers
     clip = SyntheticClip(SceneConfig(motion="grasp", seconds=6.5, n_clutter=6, seed=2))
     for k in (0, 45):
         f = clip.frame(k)
@@ -361,8 +361,8 @@ def test_varied_scene_draws_markers_at_their_projections(varied_clip, t_s):
 
 
 def test_varied_scene_keeps_the_calibration_contract_and_exact_truth(varied_clip):
-    from handtrack.geometry import HandGeometry
-    from handtrack.kinematics import markers_in_w0
+    from handtrack.model.geometry import HandGeometry
+    from handtrack.model.kinematics import markers_in_w0
     from handtrack.synth.truth import marker_geometry
     clip = varied_clip
     assert clip.frame0_problems() == [] and clip.truth.in_view[0].all()
@@ -386,13 +386,13 @@ def test_varied_scene_keeps_the_calibration_contract_and_exact_truth(varied_clip
 
 
 def make_hand_lengths():
-    from handtrack.kinematics import TYPICAL_LINK_LENGTHS_MM
+    from handtrack.model.kinematics import TYPICAL_LINK_LENGTHS_MM
     return np.asarray(TYPICAL_LINK_LENGTHS_MM)
 
 
 def test_offset_markers_move_rigidly_with_their_bone(varied_clip):
     """The skin offset is fixed on the finger: distances between a marker and its model point stay constant."""
-    from handtrack.kinematics import markers_in_camera
+    from handtrack.model.kinematics import markers_in_camera
     clip = varied_clip
     tr = clip.truth
     model = markers_in_camera(clip.hand.geometry, clip.g_w0c, tr.theta_rad, tr.T_w0_mm, tr.euler_rad)
@@ -447,7 +447,7 @@ def test_randomized_scenes_keep_frame0_and_centroids(seed):
     """The calibration contract under randomization: all 21 markers visible at frame 0, drawn at their
     projections, and found as 21 separate blobs by the project detector (big markers on a small hand
     are shrunk to keep them apart: seeds 4 and 25 merged blobs before that)."""
-    from handtrack.detector import detect_markers
+    from handtrack.detect.detector import detect_markers
     from handtrack.synth.variety import randomize_scene
     cfg = randomize_scene(seed, seconds=0.2)
     clip = SyntheticClip(cfg)
@@ -492,8 +492,8 @@ def test_benchmark_suite_names_valid_scene_sets():
 
 @pytest.mark.parametrize("handedness", ["right", "left"])
 def test_true_calibration_passes_the_calibration_loader(handedness, tmp_path):
-    from handtrack.calibration import calibration_from_dict, load_calibration
-    from handtrack.detector import default_area_limits_px
+    from handtrack.calib.calibration import calibration_from_dict, load_calibration
+    from handtrack.detect.detector import default_area_limits_px
     from handtrack.synth.truth import calibration_dict, calibration_json
     clip = SyntheticClip(SceneConfig(motion="abd_add", seconds=0.5, handedness=handedness, seed=1))
     cal = calibration_from_dict(calibration_dict(clip, "clip.oni"))

@@ -7,13 +7,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from handtrack.conventions import PALM_MARKERS, SLICE_THETA
-from handtrack.tracker import (
-    QUALITY_EXTRA, STATUS_NUMERICAL, STATUS_OK, STATUS_PREDICTED, STATUS_REACQUIRING, STATUS_RESET,
-    Tracker, TrackerConfig, writer_values,
+from handtrack.model.conventions import PALM_MARKERS, SLICE_THETA
+from handtrack.tracking.estimate import (
+    QUALITY_EXTRA, STATUS_NUMERICAL, STATUS_OK, STATUS_PREDICTED, STATUS_REACQUIRING, STATUS_RESET, writer_values,
 )
-from handtrack.hand_filter import HandFilterConfig
-from handtrack.kinematics import named_pose_deg
+from handtrack.tracking.tracker import Tracker, TrackerConfig
+from handtrack.filter.hand_filter import HandFilterConfig
+from handtrack.model.kinematics import named_pose_deg
 from test_hand_filter import make_fk_clip
 
 
@@ -172,7 +172,7 @@ def test_smoother_reduces_joint_error():
 
 @pytest.mark.parametrize("method", ["map", "nn"])
 def test_alternative_association_rules_run(method):
-    from handtrack.association import AssociationConfig
+    from handtrack.tracking.association import AssociationConfig
     clip = make_fk_clip(30, amount=0.4)
     _, est = _track(clip, TrackerConfig(association=AssociationConfig(method=method)))
     assert all(np.all(np.isfinite(e.angles_deg)) for e in est)
@@ -181,8 +181,8 @@ def test_alternative_association_rules_run(method):
 
 
 def test_fit_palm_pose_finds_the_palm_among_clutter():
-    from handtrack.rotations import euler_zyx_to_matrix
-    from handtrack.tracker import fit_palm_pose
+    from handtrack.model.rotations import euler_zyx_to_matrix
+    from handtrack.tracking.tracker import fit_palm_pose
     from test_hand_filter import hand_setup
 
     geometry, g, _ = hand_setup()
@@ -209,9 +209,9 @@ def test_fit_palm_pose_finds_the_palm_among_clutter():
 def test_hand_coming_back_is_found_from_its_fingers_when_the_palm_is_out_of_view():
     """Only two palm markers and five finger markers are in view (the hand entering the image
     fingers first): the palm alone cannot be fitted, the whole hand as one rigid body can."""
-    from handtrack.kinematics import markers_in_w0
-    from handtrack.rotations import euler_zyx_to_matrix
-    from handtrack.tracker import fit_palm_pose
+    from handtrack.model.kinematics import markers_in_w0
+    from handtrack.model.rotations import euler_zyx_to_matrix
+    from handtrack.tracking.tracker import fit_palm_pose
     from test_hand_filter import hand_setup
 
     geometry, g, _ = hand_setup()
@@ -233,7 +233,7 @@ def test_hand_coming_back_is_found_from_its_fingers_when_the_palm_is_out_of_view
 
 
 def test_absurd_innovation_is_rejected_not_applied():
-    from handtrack.association import AssociationConfig
+    from handtrack.tracking.association import AssociationConfig
 
     clip = make_fk_clip(20, amount=0.2, with_depth=False)
     cfg = TrackerConfig(filter=HandFilterConfig(use_depth=False), reject_nis_ratio=15.0,
@@ -259,7 +259,7 @@ def _write_clip_oni(path, *, seconds: float, repeat: int = 1, motion: str = "abd
     and a calibration from the true pixels of frame 0; returns (calibration path, truth theta deg)."""
     from drivers.base import Frame
     from drivers.oni.writer import OniWriter
-    from handtrack.calibration import calibrate_from_pixels, save_calibration
+    from handtrack.calib.calibration import calibrate_from_pixels, save_calibration
     from handtrack.synth.clip import SyntheticClip
     from handtrack.synth.scene import SceneConfig
 
@@ -290,7 +290,7 @@ def rendered(tmp_path_factory):
 
 @pytest.mark.slow
 def test_track_command_writes_the_h5_layout(rendered, tmp_path, cli):
-    from handtrack.trackio import read_track
+    from handtrack.io.trackio import read_track
 
     oni, cal, truth = rendered
     out = tmp_path / "out.h5"
@@ -314,7 +314,7 @@ def test_track_command_writes_the_h5_layout(rendered, tmp_path, cli):
 
 @pytest.mark.slow
 def test_track_command_smooth_and_frames(rendered, tmp_path, cli):
-    from handtrack.trackio import read_track
+    from handtrack.io.trackio import read_track
 
     oni, cal, truth = rendered
     out = tmp_path / "s.h5"
@@ -346,7 +346,7 @@ def test_track_command_rejects_a_mismatched_calibration(rendered, tmp_path, cli)
 
 @pytest.mark.slow
 def test_track_command_calibrates_automatically(rendered, tmp_path, cli):
-    from handtrack.calibration import load_calibration
+    from handtrack.calib.calibration import load_calibration
 
     oni, _, _ = rendered
     out = tmp_path / "auto.h5"
@@ -357,7 +357,7 @@ def test_track_command_calibrates_automatically(rendered, tmp_path, cli):
     cal = load_calibration(saved)
     assert cal.handedness == "right"
     assert cal.depth_frames == 10     # marker depths averaged over the first frames, as `calibrate` does
-    from handtrack.trackio import read_track
+    from handtrack.io.trackio import read_track
     assert list(read_track(out).frame_index) == list(range(10))   # the look-ahead frames are tracked too
 
 
@@ -367,7 +367,7 @@ def test_killed_track_leaves_a_readable_file(tmp_path):
     import subprocess
     import time
 
-    from handtrack.trackio import read_track
+    from handtrack.io.trackio import read_track
     from conftest import HANDTRACK
 
     oni = tmp_path / "long.oni"
@@ -598,7 +598,7 @@ def test_reacquisition_keeps_a_pose_that_explains_the_hand_over_a_decoy_palm():
     """While re-acquiring, half of the palm is hidden and a second, complete palm of blue blobs
     (a decoy 150 mm to the side) is in view: the palm search finds the decoy's six markers, but the
     current pose explains more blobs with the whole hand, so the wrist stays where it is."""
-    from handtrack.kinematics import project
+    from handtrack.model.camera import project
 
     clip = make_fk_clip(2, amount=0.0, wrist_amp=0.0)
     tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad)

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from handtrack.conventions import DIP_NAMES, EULER_NAMES, JOINT_NAMES, MARKER_NAMES
+from handtrack.model.conventions import DIP_NAMES, EULER_NAMES, JOINT_NAMES, MARKER_NAMES
 from handtrack.errors import OutputExistsError, TrackFileError
-from handtrack.trackio import FORMAT_VERSION, TrackWriter, read_track
+from handtrack.io.trackio import FORMAT_VERSION, TrackWriter, read_track
 
 
 def synthetic_frames(n: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -149,7 +149,7 @@ WRITER_SCRIPT = textwrap.dedent("""
     import numpy as np
     sys.path.insert(0, {tests!r})
     from test_trackio import synthetic_frames
-    from handtrack.trackio import TrackWriter
+    from handtrack.io.trackio import TrackWriter
     frames = synthetic_frames(100000 // 100)
     w = TrackWriter({path!r}, source="s.oni", calibration_json="{{}}", fps=30, handedness="right",
                     flush_every=10)
@@ -231,7 +231,7 @@ FULL_DISK_SCRIPT = textwrap.dedent("""
     import os, resource, signal, sys
     sys.path.insert(0, {tests!r})
     from test_trackio import synthetic_frames
-    from handtrack.trackio import TrackWriter, TrackWriteError
+    from handtrack.io.trackio import TrackWriter, TrackWriteError
     frames = synthetic_frames(2000)
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # writes beyond the limit fail with EFBIG
     resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))

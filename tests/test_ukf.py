@@ -7,7 +7,7 @@ import pytest
 from filterpy.kalman import KalmanFilter, MerweScaledSigmaPoints as FpPoints, UnscentedKalmanFilter
 from hypothesis import given, settings, strategies as st
 
-from handtrack.ukf import AugmentedUKF, FilterNumericalError, MerweScaledSigmaPoints, psd_sqrt, unscented_transform
+from handtrack.filter.ukf import AugmentedUKF, FilterNumericalError, MerweScaledSigmaPoints, psd_sqrt, unscented_transform
 
 
 def _random_spd(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -170,7 +170,7 @@ def test_constraint_applied_to_redrawn_points_and_means_without_drift():
 
 
 def test_rts_smoother_equals_filterpy_on_linear_model():
-    from handtrack.smoother import rts_smooth
+    from handtrack.filter.smoother import rts_smooth
 
     rng = np.random.default_rng(5)
     F, H, G = _cv_model()

@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from handtrack.conventions import CHAIN_NAMES
+from handtrack.model.conventions import CHAIN_NAMES
 from handtrack.errors import InputFileError, OutputExistsError
 
 # Frames skipped on a live device before grabbing (auto-exposure settles).
@@ -117,7 +117,7 @@ def command(replay, device, frame_index, depth_frames, player, output, check, po
       handtrack calibrate --device first -o calibration.json --no-browser
       handtrack calibrate --check calibration.json
     """
-    from handtrack.calibration import (calibrate_from_pixels, infer_handedness_from_pixels, load_calibration,
+    from handtrack.calib.calibration import (calibrate_from_pixels, infer_handedness_from_pixels, load_calibration,
                                        read_points_csv, save_calibration, write_points_csv)
 
     if check is not None:
@@ -155,8 +155,8 @@ def command(replay, device, frame_index, depth_frames, player, output, check, po
                               open_browser=not no_browser, extra_depths=extra_depths)
     else:
         if auto:
-            from handtrack.autolabel import auto_label
-            from handtrack.detector import detect_markers
+            from handtrack.detect.autolabel import auto_label
+            from handtrack.detect.detector import detect_markers
             pixels, found_hand = auto_label(detect_markers(frame.rgb), frame.depth, intrinsics, hand=hand)
             handedness = found_hand
             click.echo(f"Auto-labelled a {handedness} hand.", err=True)
@@ -173,10 +173,10 @@ def command(replay, device, frame_index, depth_frames, player, output, check, po
 
 
 def _run_click_page(frame, intrinsics, *, source, hand, output: Path, open_browser: bool, extra_depths):
-    from handtrack.autolabel import auto_label
-    from handtrack.calibration import save_calibration
-    from handtrack.calibration_page import PageSession, run_page
-    from handtrack.detector import detect_markers
+    from handtrack.detect.autolabel import auto_label
+    from handtrack.calib.calibration import save_calibration
+    from handtrack.calib.page import PageSession, run_page
+    from handtrack.detect.detector import detect_markers
 
     detections = detect_markers(frame.rgb)
 

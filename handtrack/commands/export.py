@@ -27,7 +27,7 @@ def command(track: Path, fmt: str, output: Path, force: bool) -> None:
 
     Marker coordinates are in the camera frame (x right, y down, z forward), mm.
     """
-    from handtrack.export import export
+    from handtrack.io.export import export
 
     out = export(track, fmt, output, overwrite=force)
     click.echo(f"Wrote {out}")

@@ -26,7 +26,7 @@ def command(recording: Path, track: Path, output: Path, force: bool) -> None:
     Example:
       handtrack overlay session.oni session.h5 -o session-overlay.mp4
     """
-    from handtrack.overlay import render_overlay
+    from handtrack.report.overlay import render_overlay
 
     n = render_overlay(recording, track, output, overwrite=force)
     click.echo(f"Wrote {output} ({n} frames)")

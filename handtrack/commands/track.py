@@ -12,7 +12,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from handtrack.conventions import JOINT_NAMES, N_MARKERS
+from handtrack.model.conventions import JOINT_NAMES, N_MARKERS
 from handtrack.errors import InputFileError, OutputExistsError, TrackingError
 
 # Relative tolerance when comparing a calibration's intrinsics with the recording's.
@@ -58,9 +58,9 @@ AUTO_CALIBRATION_DEPTH_FRAMES = 10
 
 def _auto_calibrate(frame, following: list, intrinsics, *, source: str):
     """``calibrate --auto`` on ``frame``, marker depths averaged over it and the ``following`` frames."""
-    from handtrack.autolabel import auto_label
-    from handtrack.calibration import calibrate_from_pixels
-    from handtrack.detector import detect_markers
+    from handtrack.detect.autolabel import auto_label
+    from handtrack.calib.calibration import calibrate_from_pixels
+    from handtrack.detect.detector import detect_markers
 
     pixels, handedness = auto_label(detect_markers(frame.rgb), frame.depth, intrinsics)
     return calibrate_from_pixels(frame, np.asarray(pixels), intrinsics, handedness=handedness, source=source,
@@ -217,12 +217,13 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
       handtrack track --replay session.oni -o session.h5 --smooth
       handtrack track --device first --calibration calibration.json -o live.h5 --duration 60
     """
-    from handtrack.association import AssociationConfig
-    from handtrack.calibration import load_calibration, save_calibration
-    from handtrack.detector import detect_markers
-    from handtrack.hand_filter import HandFilterConfig
-    from handtrack.tracker import QUALITY_EXTRA, STATUS_NAMES, Tracker, TrackerConfig, writer_values
-    from handtrack.trackio import TrackWriter
+    from handtrack.tracking.association import AssociationConfig
+    from handtrack.calib.calibration import load_calibration, save_calibration
+    from handtrack.detect.detector import detect_markers
+    from handtrack.filter.hand_filter import HandFilterConfig
+    from handtrack.tracking.estimate import QUALITY_EXTRA, STATUS_NAMES, writer_values
+    from handtrack.tracking.tracker import Tracker, TrackerConfig
+    from handtrack.io.trackio import TrackWriter
 
     if (replay is None) == (device is None):
         raise click.UsageError("give exactly one of --replay FILE or --device URI")
@@ -369,7 +370,7 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
                              flush_every=max(n, 1),
                              attrs={"smoothed": 1, "association": association,
                                     "depth_used": int(not no_depth)}) as sw:
-                from handtrack.trackio import read_track
+                from handtrack.io.trackio import read_track
                 filt = read_track(output)
                 sw.append_batch(frame_index=np.asarray(indices), timestamp_us=np.asarray(stamps),
                                 markers_observed_px=np.asarray(observed), n_associated=np.asarray(assoc_counts),
@@ -389,7 +390,7 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
 
 def _summary(output: Path, n: int, progress: _Progress, status_counts, skipped: int, live: bool, smoothed: bool,
              status_names) -> None:
-    from handtrack.trackio import read_track
+    from handtrack.io.trackio import read_track
 
     click.echo(f"Tracked {n} frames into {output}{' (smoothed)' if smoothed else ''} "
                f"at {progress.fps:.1f} frames/s")

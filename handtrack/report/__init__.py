@@ -1,7 +1,7 @@
 """The clinical report: one self-contained HTML file from one or more tracking files.
 
 ``build_report(paths, out_html, png_dir=None)`` reads each file with
-:func:`handtrack.trackio.read_track`, orders the sessions by date
+:func:`handtrack.io.trackio.read_track`, orders the sessions by date
 (``recorded_utc`` root attribute if a writer set one, else ``created_utc``),
 and writes HTML whose figures are PNGs embedded as base64 ``data:`` URIs, so
 the page opens offline with no other file. Sections per session: session
@@ -26,13 +26,13 @@ from typing import Sequence
 import numpy as np
 
 from handtrack import __version__
-from handtrack.clinical import (CLINICAL_JOINTS, WRIST_ANGLES, below_normal, clinical_rom,
+from handtrack.model.clinical import (CLINICAL_JOINTS, WRIST_ANGLES, below_normal, clinical_rom,
                                 wrist_clinical_rom, wrist_rom)
-from handtrack.conventions import MARKER_NAMES
+from handtrack.model.conventions import MARKER_NAMES
 from handtrack.errors import OutputExistsError
-from handtrack.export import atomic_output
+from handtrack.io.export import atomic_output
 from handtrack.report import figures
-from handtrack.trackio import TrackData, read_track, status_names
+from handtrack.io.trackio import TrackData, read_track, status_names
 
 HALF_MARKERS = 11  # "well tracked" frame: at least half of the 21 markers associated
 

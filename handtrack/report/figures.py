@@ -13,9 +13,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from handtrack.clinical import CLINICAL_JOINTS, WRIST_ANGLES, clinical_signs, wrist_rom, wrist_signs
-from handtrack.conventions import CHAIN_JOINTS, CHAIN_NAMES, JOINT_INDEX
-from handtrack.trackio import TrackData
+from handtrack.model.clinical import CLINICAL_JOINTS, WRIST_ANGLES, clinical_signs, wrist_rom, wrist_signs
+from handtrack.model.conventions import CHAIN_JOINTS, CHAIN_NAMES, JOINT_INDEX
+from handtrack.io.trackio import TrackData
 
 # Per finger: (flexion/extension joints, abduction/adduction joints), model indices.
 FE_AA: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {

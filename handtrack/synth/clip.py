@@ -4,8 +4,8 @@ The truth follows the tracker's conventions (§2, §4, §5): ``theta`` (17) mode
 angles; wrist pose ``g(t) = {R(euler), T}`` of the hand relative to W0, with
 ``T`` the WRIST marker's displacement in W0 (the hand rotates about the wrist
 joint centre, not about the marker); markers in the camera frame by
-:func:`handtrack.kinematics.markers_in_camera`; pixels by
-:func:`handtrack.kinematics.project`. ``visible[k, i]``: marker i is in view,
+:func:`handtrack.model.kinematics.markers_in_camera`; pixels by
+:func:`handtrack.model.kinematics.project`. ``visible[k, i]``: marker i is in view,
 not dropped out, and at least half of its camera-facing disc pixels (≥ 4)
 are painted in frame k. ``in_view``: its projected centre lies in the image.
 """
@@ -18,10 +18,11 @@ from typing import Iterator
 
 import numpy as np
 
-from handtrack.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, MARKER_NAMES, N_MARKERS
-from handtrack.geometry import RigidTransform
-from handtrack.kinematics import chain_frames, markers_in_camera, markers_in_w0, project
-from handtrack.rotations import euler_zyx_to_matrix, rot_x
+from handtrack.model.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, MARKER_NAMES, N_MARKERS
+from handtrack.model.geometry import RigidTransform
+from handtrack.model.kinematics import chain_frames, markers_in_camera, markers_in_w0
+from handtrack.model.camera import project
+from handtrack.model.rotations import euler_zyx_to_matrix, rot_x
 from handtrack.synth.motions import HOLD_S, motion_spec, sample_motion, wrist_translation_mm
 from handtrack.synth.renderer import (
     LIGHT_DIR_CAM, TABLE_LABEL, Capsules, Discs, Renderer, SensorModel, Slab,
@@ -136,7 +137,7 @@ class SyntheticClip:
             lv = config.link_variation
             link_factors = np.clip(1.0 + lv * (0.7 * var.standard_normal((5, 1)) + 0.7 * var.standard_normal((5, 3))),
                                    1.0 - 2.5 * lv, 1.0 + 2.5 * lv)
-            from handtrack.kinematics import _PALM_DESIGN_RIGHT_MM
+            from handtrack.model.kinematics import _PALM_DESIGN_RIGHT_MM
             width = 1.0 + lv * var.standard_normal()
             palm_offsets = np.zeros((6, 3))
             # MCPs: ±35F mm along, ±12F across, ±4F up; THUMB_TM less (it sits beside the palm slab)

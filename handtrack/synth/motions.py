@@ -25,9 +25,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from handtrack.conventions import JOINT_INDEX, N_JOINTS
-from handtrack.kinematics import JOINT_LIMITS_DEG, NAMED_POSES_DEG, mirror_angles
-from handtrack.rotations import euler_zyx_to_matrix
+from handtrack.model.conventions import JOINT_INDEX, N_JOINTS
+from handtrack.model.kinematics import JOINT_LIMITS_DEG, NAMED_POSES_DEG, mirror_angles
+from handtrack.model.rotations import euler_zyx_to_matrix
 from handtrack.synth.scene import ALL_MOTION_NAMES, CALIBRATION_POSE_DEG, MOTION_NAMES
 
 HOLD_S = 0.5
@@ -229,7 +229,7 @@ MAX_RANDOM_SPEED_DEG_S = 300.0  # peak joint / wrist speed of the random motion 
 @lru_cache(maxsize=32)
 def random_motion(seed: int) -> MotionSpec:
     """Smooth random movement (``--motion random``), seeded: keyframes every 0.35–1.1 s (longer where
-    needed to keep peak speeds ≤ 300 deg/s at speed 1), minimum jerk between them, every angle inside :data:`~handtrack.kinematics.JOINT_LIMITS_DEG` (3° margin).
+    needed to keep peak speeds ≤ 300 deg/s at speed 1), minimum jerk between them, every angle inside :data:`~handtrack.model.kinematics.JOINT_LIMITS_DEG` (3° margin).
 
     Physiological coupling: each long finger's flexion f ∈ [−0.15, 1] is a shared grip level plus
     a per-finger part, with middle–ring–little correlated (common flexor) and the index freer;

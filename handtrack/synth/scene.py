@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.base import DEVICE_DEFAULT_FOV_RAD, Intrinsics
-from handtrack.conventions import JOINT_NAMES, N_JOINTS
-from handtrack.geometry import HandGeometry, RigidTransform
-from handtrack.kinematics import markers_in_w0, mirror_angles, synthetic_calibration_points
+from handtrack.model.conventions import JOINT_NAMES, N_JOINTS
+from handtrack.model.geometry import HandGeometry, RigidTransform
+from handtrack.model.kinematics import markers_in_w0, mirror_angles, synthetic_calibration_points
 
 # The four original motions (what benchmarks iterate by default) and the rehab additions.
 MOTION_NAMES: tuple[str, ...] = ("flex_ext", "abd_add", "wrist", "grasp")
@@ -225,14 +225,14 @@ def make_hand(scale: float = 1.0, handedness: str = "right", *, link_factors: np
               palm_offsets_mm: np.ndarray | None = None, thickness: float = 1.0) -> HandBody:
     """The synthetic subject of ``scale`` (1 = an average adult hand) and ``handedness``.
 
-    Palm markers and link lengths are :func:`handtrack.kinematics.synthetic_calibration_points`'
+    Palm markers and link lengths are :func:`handtrack.model.kinematics.synthetic_calibration_points`'
     design; the frame-0 pose is :data:`CALIBRATION_POSE_DEG` (mirrored abduction for a left hand).
     Individual proportions: ``link_factors (5, 3)`` multiply each link length, ``palm_offsets_mm
     (6, 3)`` move the palm markers (WRIST, THUMB_TM, 4 MCPs; right-hand design coordinates, x distal,
     y radial, z dorsal, before scaling), ``thickness`` scales every finger radius. W0 and the chain
     base frames are then rebuilt from the moved palm exactly as calibration would (conventions §2–3).
     """
-    from handtrack.conventions import MARKER_INDEX
+    from handtrack.model.conventions import MARKER_INDEX
 
     if link_factors is None and palm_offsets_mm is None:
         geometry = HandGeometry.from_points_w0(synthetic_calibration_points(scale, handedness), handedness)
@@ -284,8 +284,8 @@ def _varied_geometry(scale: float, handedness: str, link_factors: np.ndarray | N
                      palm_offsets_mm: np.ndarray | None) -> HandGeometry:
     """Model geometry of an individual hand: the design palm moved by ``palm_offsets_mm`` and the typical
     links times ``link_factors``; W0 refitted to the moved palm (as calibration does)."""
-    from handtrack.geometry import _w0_frame, base_frames_from_palm
-    from handtrack.kinematics import _PALM_DESIGN_RIGHT_MM, TYPICAL_LINK_LENGTHS_MM
+    from handtrack.model.geometry import _w0_frame, base_frames_from_palm
+    from handtrack.model.kinematics import _PALM_DESIGN_RIGHT_MM, TYPICAL_LINK_LENGTHS_MM
 
     palm = _PALM_DESIGN_RIGHT_MM + (0.0 if palm_offsets_mm is None else np.asarray(palm_offsets_mm, float))
     palm = palm * scale

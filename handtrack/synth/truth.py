@@ -1,6 +1,6 @@
 """Ground-truth files of a synthetic clip: ``clip.truth.h5``, ``clip.points.csv`` (conventions §5).
 
-``clip.truth.h5`` is a tracking-output file (:class:`handtrack.trackio.TrackWriter`
+``clip.truth.h5`` is a tracking-output file (:class:`handtrack.io.trackio.TrackWriter`
 layout) holding the TRUE values: ``joints/angles`` (std 0), ``wrist/*`` (WRIST
 in the camera frame, its velocity ``R_w0c dT/dt``, Euler angles relative to
 W0), ``markers/position`` (all 21 by forward kinematics), ``markers/observed``
@@ -17,7 +17,7 @@ Each carries ``units`` and the 21 marker ``names`` (§1), as ``markers/*`` do.
 The root attribute ``calibration`` is the TRUE calibration (§5 JSON: frame-0
 pixels and 3D points, g_w0c, chain geometry, initial angles, the detector's
 blue prior and default area limits; it loads with
-:func:`handtrack.calibration.load_calibration`) and ``synthetic`` the scene
+:func:`handtrack.calib.calibration.load_calibration`) and ``synthetic`` the scene
 configuration (JSON). ``clip.truth.calibration.json`` is the same text as a
 file, for ``handtrack track --calibration``.
 
@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from handtrack.conventions import MARKER_NAMES, N_MARKERS
-from handtrack.trackio import TrackWriter
+from handtrack.model.conventions import MARKER_NAMES, N_MARKERS
+from handtrack.io.trackio import TrackWriter
 
 TRUTH_EXTRA = {
     "truth/pixels": ((N_MARKERS, 2), "float64", "px"),
@@ -83,8 +83,8 @@ def calibration_dict(clip, recording: str) -> dict:
 
 def true_detector_settings(width_px: int) -> dict:
     """The §5 ``detector`` block of the true calibration: the built-in blue prior and the default blob-area
-    limits for the image width (what :func:`handtrack.calibration.load_calibration` requires)."""
-    from handtrack.detector import ColorModel, default_area_limits_px
+    limits for the image width (what :func:`handtrack.calib.calibration.load_calibration` requires)."""
+    from handtrack.detect.detector import ColorModel, default_area_limits_px
     lo, hi = default_area_limits_px(int(width_px))
     return {"color_model": ColorModel().to_dict(), "min_area_px": float(lo), "max_area_px": float(hi)}
 
@@ -99,7 +99,7 @@ def marker_geometry(clip):
     """The chain geometry a perfect calibration measures from the frame-0 markers (§3: lengths between
     markers). It equals the subject's skeleton ``clip.hand.geometry`` unless the markers are stuck off the
     joint line (``marker_offset_mm``); then it is what the tracker's model can know."""
-    from handtrack.geometry import HandGeometry
+    from handtrack.model.geometry import HandGeometry
     return HandGeometry.from_points_w0(clip.g_w0c.inverse().apply(clip.truth.markers_cam_mm[0]),
                                        clip.hand.handedness)
 

@@ -26,10 +26,10 @@ from typing import Any, Iterator
 import cv2
 import numpy as np
 
-from handtrack.conventions import CHAIN_MARKERS, MARKER_NAMES
+from handtrack.model.conventions import CHAIN_MARKERS, MARKER_NAMES
 from handtrack.errors import InputFileError, TrackFileError
-from handtrack.export import atomic_output
-from handtrack.trackio import TrackData, read_track, status_names
+from handtrack.io.export import atomic_output
+from handtrack.io.trackio import TrackData, read_track, status_names
 
 CLUTTER_DATASET = "quality/clutter_px"
 # bones: WRIST -> chain base -> ... -> tip, and the knuckle line index..little MCP

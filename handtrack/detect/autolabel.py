@@ -8,7 +8,7 @@ one subset of 21 blobs that forms such a hand, and which blob is which marker:
    blobs without depth cannot be markers of the calibration frame.
 2. Hypotheses: every pair (WRIST candidate w, MIDDLE_MCP candidate m) at a
    hand-like distance, for each allowed handedness. A hypothesis places a
-   template hand (:func:`handtrack.kinematics.synthetic_calibration_points`)
+   template hand (:func:`handtrack.model.kinematics.synthetic_calibration_points`)
    in the plane facing the camera, X along w → m,
    scaled by |m − w|, mirrored for a left hand. Hypotheses are ranked by a
    vectorised, gated nearest-neighbour score in which the rigid palm markers
@@ -36,9 +36,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from drivers.base import Intrinsics
-from handtrack.calibration import backproject, marker_depths_mm
-from handtrack.conventions import CHAIN_MARKERS, LONG_FINGERS, N_MARKERS, PALM_MARKERS
-from handtrack.detector import Detections
+from handtrack.model.camera import backproject, marker_depths_mm
+from handtrack.model.conventions import CHAIN_MARKERS, LONG_FINGERS, N_MARKERS, PALM_MARKERS
+from handtrack.detect.detector import Detections
 from handtrack.errors import DetectionError
 
 PALM = np.array(PALM_MARKERS)  # WRIST, THUMB_TM, the four MCPs
@@ -65,7 +65,7 @@ class _Fit:
 
 def _template_right_mm() -> np.ndarray:
     """(21, 3) mm in W0: the model's adult right hand in the calibration posture."""
-    from handtrack.kinematics import synthetic_calibration_points
+    from handtrack.model.kinematics import synthetic_calibration_points
     return synthetic_calibration_points(1.0, "right")
 
 

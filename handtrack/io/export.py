@@ -1,7 +1,7 @@
 """Exports of a tracking file for spreadsheets and biomechanics tools: CSV, C3D, OpenSim TRC.
 
 - CSV: one row per tracked frame; joint angles in *clinical* names and signs
-  (:mod:`handtrack.clinical`), their posterior std, derived DIP angles, wrist
+  (:mod:`handtrack.model.clinical`), their posterior std, derived DIP angles, wrist
   position/velocity (camera frame), wrist orientation relative to W0 in clinical
   names and signs (``wrist_radial_deviation_deg``, ``wrist_flexion_deg``,
   ``wrist_supination_deg``; from ``wrist/euler`` aa, fe, ps), quality counts. The
@@ -31,11 +31,11 @@ from typing import Iterator
 
 import numpy as np
 
-from handtrack.clinical import CLINICAL_NAMES, WRIST_CLINICAL_NAMES, clinical_signs, wrist_signs
-from handtrack.conventions import DIP_NAMES, MARKER_NAMES
+from handtrack.model.clinical import CLINICAL_NAMES, WRIST_CLINICAL_NAMES, clinical_signs, wrist_signs
+from handtrack.model.conventions import DIP_NAMES, MARKER_NAMES
 from handtrack.errors import HandtrackError, OutputExistsError
 from drivers.fileio import publish
-from handtrack.trackio import TrackData, read_track
+from handtrack.io.trackio import TrackData, read_track
 
 FORMATS = ("csv", "c3d", "trc")
 

@@ -3,7 +3,7 @@
 For a replay the estimate at frame k may use the frames after it. With the
 filtered x_k, P_k, and from the predict step k → k+1 the prior x⁻_{k+1},
 P⁻_{k+1} and the cross-covariance C_{k+1} = Cov(x_k, x⁻_{k+1}) (computed by
-the filter from the same sigma points, :class:`handtrack.ukf.PredictRecord`)::
+the filter from the same sigma points, :class:`handtrack.filter.ukf.PredictRecord`)::
 
     G_k  = C_{k+1} (P⁻_{k+1})⁻¹
     xs_k = x_k + G_k (xs_{k+1} ⊖ x⁻_{k+1})
@@ -21,7 +21,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from handtrack.ukf import PredictRecord
+from handtrack.filter.ukf import PredictRecord
 
 
 def rts_smooth(x_post: np.ndarray, P_post: np.ndarray, predicts: Sequence[PredictRecord],

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from handtrack.conventions import EULER_NAMES, JOINT_NAMES, N_JOINTS
+from handtrack.model.conventions import EULER_NAMES, JOINT_NAMES, N_JOINTS
 
 AAOS = "AAOS 1965"
 EATON = "Eaton, Electronic Textbook of Hand Surgery (typical range)"

@@ -37,16 +37,16 @@ import numpy as np
 
 from drivers.base import Frame, Intrinsics
 from handtrack import __version__
-from handtrack.conventions import (CHAIN_MARKERS, CHAIN_NAMES, JOINT_NAMES, LONG_FINGERS, MARKER_INDEX,
+from handtrack.model.conventions import (CHAIN_MARKERS, CHAIN_NAMES, JOINT_NAMES, LONG_FINGERS, MARKER_INDEX,
                                    MARKER_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS)
-from handtrack.detector import ColorModel, default_area_limits_px, detect_markers
+from handtrack.detect.detector import ColorModel, default_area_limits_px, detect_markers
 from handtrack.errors import CalibrationError, InputFileError
-from handtrack.geometry import HandGeometry, RigidTransform, w0_from_points
+from handtrack.model.camera import (DEFAULT_DEPTH_WINDOW_PX, backproject, marker_depths_mm,
+                                    marker_depths_multi_mm)
+from handtrack.model.geometry import HandGeometry, RigidTransform, w0_from_points
 
 FORMAT_NAME = "handtrack-calibration"
 FORMAT_VERSION = 1
-DEFAULT_DEPTH_WINDOW_PX = 2
-DEPTH_INLIER_MM = 6.0
 # A marker in a hole of the depth image (a reflection, the edge of the projector's shadow) takes
 # the depth of the skin around it, from a window this wide (px), with a warning.
 WIDE_DEPTH_WINDOW_PX = 6
@@ -146,77 +146,13 @@ class Calibration:
 # Depth and 3D points
 
 
-def marker_depths_mm(depth_mm: np.ndarray, pixels_uv: np.ndarray, *,
-                     window_px: int = DEFAULT_DEPTH_WINDOW_PX, inlier_mm: float = DEPTH_INLIER_MM) -> np.ndarray:
-    """Robust depth at each pixel → (n,) mm, NaN where the window has no valid reading.
-
-    In the ``(2w+1)²`` window (clipped at the border) of ``depth_mm`` (H, W)
-    uint16, 0 = no reading: the median ``m`` of the valid readings, then the
-    mean of the readings within ``inlier_mm`` of ``m``. The median rejects a
-    background or neighbouring surface at a finger's edge; the trimmed mean
-    averages the sensor's quantisation steps to sub-millimetre depth.
-    """
-    depth = np.asarray(depth_mm)
-    h, w = depth.shape
-    pix = np.rint(np.asarray(pixels_uv, dtype=float)).astype(int).reshape(-1, 2)
-    off = np.arange(-window_px, window_px + 1)
-    du, dv = np.meshgrid(off, off)
-    u = pix[:, 0:1] + du.ravel()[None, :]
-    v = pix[:, 1:2] + dv.ravel()[None, :]
-    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    vals = depth[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)].astype(float)
-    vals[~inside | (vals <= 0)] = np.nan
-    out = np.full(len(pix), np.nan)
-    has = np.any(np.isfinite(vals), axis=1)
-    if np.any(has):
-        vh = vals[has]
-        med = np.nanmedian(vh, axis=1, keepdims=True)
-        near = np.abs(vh - med) <= inlier_mm
-        out[has] = np.sum(np.where(near, vh, 0.0), axis=1) / np.sum(near, axis=1)
-    return out
-
-
-def marker_depths_multi_mm(depths_mm: Sequence[np.ndarray], pixels_uv: np.ndarray, *,
-                           window_px: int = DEFAULT_DEPTH_WINDOW_PX,
-                           inlier_mm: float = DEPTH_INLIER_MM) -> tuple[np.ndarray, np.ndarray]:
-    """Robust depth over several depth images of a still hand → ((n,) mm, (n,) spread mm).
-
-    Per image :func:`marker_depths_mm`; then, per marker, the median over the
-    images that have a reading and the mean of those within ``inlier_mm`` of it
-    (averaging the sensor noise over time). ``spread`` is the standard
-    deviation of the per-image values (large when the hand moved); NaN where no
-    image has a reading.
-    """
-    per = np.stack([marker_depths_mm(d, pixels_uv, window_px=window_px, inlier_mm=inlier_mm)
-                    for d in depths_mm])                                      # (F, n)
-    out = np.full(per.shape[1], np.nan)
-    spread = np.full(per.shape[1], np.nan)
-    has = np.any(np.isfinite(per), axis=0)
-    if np.any(has):
-        ph = per[:, has]
-        med = np.nanmedian(ph, axis=0)
-        near = np.abs(ph - med) <= inlier_mm
-        out[has] = np.sum(np.where(near, ph, 0.0), axis=0) / np.sum(near, axis=0)
-        spread[has] = np.nanstd(ph, axis=0)
-    return out, spread
-
-
-def backproject(pixels_uv: np.ndarray, z_mm: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-    """Camera-frame points (n, 3) mm: ``X = (u − cx) Z / fx``, ``Y = (v − cy) Z / fy``, ``Z = z``."""
-    pix = np.asarray(pixels_uv, dtype=float).reshape(-1, 2)
-    z = np.asarray(z_mm, dtype=float).reshape(-1)
-    x = (pix[:, 0] - intrinsics.cx) * z / intrinsics.fx
-    y = (pix[:, 1] - intrinsics.cy) * z / intrinsics.fy
-    return np.stack([x, y, z], axis=1)
-
-
 def infer_handedness(points_mm: np.ndarray) -> str:
     """"right" when THUMB_TM lies on +Y of W0 (Y = Z × X, Z towards the camera), else "left".
 
     In the palm-down calibration posture +Y of W0 points to the thumb's side of a
     right hand (conventions §3: abduction towards +y0 is radial for a right hand).
     """
-    from handtrack.geometry import w0_from_points
+    from handtrack.model.geometry import w0_from_points
     p = np.asarray(points_mm, dtype=float)
     g = w0_from_points(p)
     return "right" if g.inverse().apply(p[MARKER_INDEX["THUMB_TM"]])[1] > 0 else "left"
@@ -377,7 +313,7 @@ def calibrate_from_pixels(frame: Frame, pixels: np.ndarray, intrinsics: Intrinsi
     outside the image or coinciding, and links no hand has; softer problems
     become ``Calibration.warnings``.
     """
-    from handtrack.ik import solve_ik
+    from handtrack.model.ik import solve_ik
 
     if handedness not in ("right", "left"):
         raise CalibrationError(f"handedness: expected 'right' or 'left', got {handedness!r}")

@@ -16,7 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from handtrack.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, MARKER_NAMES, N_MARKERS, PALM_MARKERS
+from handtrack.model.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, MARKER_NAMES, N_MARKERS, PALM_MARKERS
 from handtrack.errors import CalibrationError
 
 HANDEDNESS = ("right", "left")

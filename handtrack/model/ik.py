@@ -17,11 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from handtrack.conventions import CHAIN_JOINTS, CHAIN_MARKERS, CHAIN_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS
+from handtrack.model.conventions import CHAIN_JOINTS, CHAIN_MARKERS, CHAIN_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS
 from handtrack.errors import HandtrackError
-from handtrack.geometry import HandGeometry, RigidTransform
-from handtrack.kinematics import chain_frames, markers_in_w0, named_pose_deg
-from handtrack.rotations import euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp, wrap_angle
+from handtrack.model.geometry import HandGeometry, RigidTransform
+from handtrack.model.kinematics import chain_frames, markers_in_w0, named_pose_deg
+from handtrack.model.rotations import euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp, wrap_angle
 
 PRIOR_WEIGHT = 1e-3          # mm of residual per rad (or mm) away from the start
 _FD_STEP = 1e-6

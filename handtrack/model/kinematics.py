@@ -19,18 +19,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from handtrack.conventions import (
+from handtrack.model.conventions import (
     CHAIN_MARKERS, CHAIN_NAMES, DIP_PIP_RATIO, JOINT_INDEX, JOINT_NAMES, N_JOINTS,
     N_MARKERS,
 )
-from drivers.base import Intrinsics
-from handtrack.geometry import HandGeometry, RigidTransform, _w0_frame, base_frames_from_palm
-from handtrack.rotations import euler_zyx_to_matrix
+from handtrack.model.geometry import HandGeometry, RigidTransform, _w0_frame, base_frames_from_palm
+from handtrack.model.rotations import euler_zyx_to_matrix
 
 __all__ = [
     "DHRow", "ChainModel", "CHAINS", "JOINT_LIMITS_DEG", "NAMED_POSES_DEG", "ABDUCTION_JOINTS",
     "joint_limits_deg", "named_pose_deg", "mirror_angles", "dip_from_pip", "chain_frames",
-    "markers_in_w0", "markers_in_camera", "project", "synthetic_calibration_points",
+    "markers_in_w0", "markers_in_camera", "synthetic_calibration_points",
     "TYPICAL_LINK_LENGTHS_MM",
 ]
 
@@ -353,20 +352,6 @@ def markers_in_camera(geometry: HandGeometry | _FKTables, g_w0c: RigidTransform,
     t += g_w0c.T_mm                                                  # (K, 3)
     out = p @ Mt
     out += t[:, None, :]
-    return out
-
-
-def project(points_cam_mm: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-    """Pinhole ``u = fx X/Z + cx``, ``v = fy Y/Z + cy``: ``(..., 3)`` → ``(..., 2)`` px; NaN where Z ≤ 0."""
-    P = np.asarray(points_cam_mm, dtype=float)
-    Z = P[..., 2]
-    Zs = np.where(Z > 0, Z, np.nan)
-    out = np.empty(P.shape[:-1] + (2,))
-    for c, f, c0 in ((0, intrinsics.fx, intrinsics.cx), (1, intrinsics.fy, intrinsics.cy)):
-        o = out[..., c]
-        np.multiply(f, P[..., c], out=o)
-        o /= Zs
-        o += c0
     return out
 
 

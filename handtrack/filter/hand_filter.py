@@ -12,7 +12,7 @@ Process model, dt in seconds::
     θ ← θ + u dt + η_θ dt       η_θ ~ N(0, Σ_θ)         (rad/s)
 
 u (17,) rad/s is a known input, zero except for joints the tracker cannot see
-(``HandFilter.theta_input_rad_s``, set by :class:`handtrack.tracker.Tracker`):
+(``HandFilter.theta_input_rad_s``, set by :class:`handtrack.tracking.tracker.Tracker`):
 a hidden joint carries on with the velocity it had just before it was hidden,
 decaying (a finger that disappears mid-flexion keeps flexing, it does not
 freeze). The state stays the 26 of conventions §4.
@@ -54,12 +54,13 @@ from typing import Literal
 
 import numpy as np
 
-from handtrack.association import MarkerPrediction, predict_markers
-from handtrack.conventions import CHAIN_JOINTS, CHAIN_MARKERS, N_JOINTS, N_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V, STATE_DIM
-from handtrack.geometry import HandGeometry, RigidTransform
-from handtrack.kinematics import ABDUCTION_JOINTS, _fk_tables, joint_limits_deg, markers_in_camera, project
-from handtrack.rotations import _wrap_in_place, euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp
-from handtrack.ukf import AugmentedUKF, MerweScaledSigmaPoints
+from handtrack.filter.marker_prediction import MarkerPrediction, predict_markers
+from handtrack.model.conventions import CHAIN_JOINTS, CHAIN_MARKERS, N_JOINTS, N_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V, STATE_DIM
+from handtrack.model.geometry import HandGeometry, RigidTransform
+from handtrack.model.kinematics import ABDUCTION_JOINTS, _fk_tables, joint_limits_deg, markers_in_camera
+from handtrack.model.camera import project
+from handtrack.model.rotations import _wrap_in_place, euler_zyx_to_matrix, matrix_to_euler_zyx, so3_exp
+from handtrack.filter.ukf import AugmentedUKF, MerweScaledSigmaPoints
 
 Augment = Literal["rotation", "all"]
 
@@ -157,52 +158,6 @@ def depth_sigma_mm(z_mm: np.ndarray, config: HandFilterConfig) -> np.ndarray:
     """σ_z(Z) = σ_z0 + k Z² (mm)."""
     z = np.asarray(z_mm, dtype=float)
     return config.depth_sigma0_mm + config.depth_sigma_k_per_mm * z * z
-
-
-def sample_depth(depth_mm: np.ndarray, uv_px: np.ndarray, *, window_px: int = 2,
-                 edge_mm: float = 25.0, min_valid_share: float = 0.5) -> np.ndarray:
-    """Depth (mm) at blob centroids ``uv_px (m, 2)``: median of the valid (non-zero) pixels of a
-    (2w+1)² window; NaN where fewer than ``min_valid_share`` are valid (holes, outside the image)
-    or the valid readings span more than ``edge_mm`` (a depth edge: finger over background)."""
-    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
-    if len(uv) == 0:
-        return np.zeros(0)
-    H, W = depth_mm.shape
-    off = np.arange(-window_px, window_px + 1)
-    c = np.rint(uv).astype(np.int64)
-    cu, cv = c[:, 0], c[:, 1]
-    uu = cu[:, None, None] + off[None, None, :]
-    vv = cv[:, None, None] + off[None, :, None]
-    lo, hi = c.min(axis=0), c.max(axis=0)
-    if lo[0] >= window_px and lo[1] >= window_px and hi[0] < W - window_px and hi[1] < H - window_px:
-        patch = depth_mm[vv, uu]                        # every window inside the image
-        valid = patch > 0
-    else:
-        inside = (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
-        patch = depth_mm[np.clip(vv, 0, H - 1), np.clip(uu, 0, W - 1)]
-        valid = inside & (patch > 0)
-    patch = np.where(valid, patch, np.nan).reshape(len(uv), -1)
-    if np.issubdtype(depth_mm.dtype, np.integer):
-        n_valid = valid.reshape(len(uv), -1).sum(axis=1)             # = count_nonzero, without its wrapper
-    else:
-        n_valid = np.isfinite(patch).sum(axis=1)
-    ok = n_valid >= min_valid_share * patch.shape[1]
-    if ok.all():                                      # the usual case: no rows to select
-        p = np.sort(patch, axis=1)                    # NaN sort last
-        rows = np.arange(len(p))
-        med = 0.5 * (p[rows, (n_valid - 1) // 2] + p[rows, n_valid // 2])
-        spread = p[rows, n_valid - 1] - p[:, 0]
-        return np.where(spread <= edge_mm, med, np.nan)
-    out = np.full(len(uv), np.nan)
-    if ok.any():
-        p = np.sort(patch[ok], axis=1)               # NaN sort last
-        n = n_valid[ok]
-        rows = np.arange(len(p))
-        lo, hi = p[rows, (n - 1) // 2], p[rows, n // 2]
-        med = 0.5 * (lo + hi)
-        spread = p[rows, n - 1] - p[:, 0]
-        out[np.flatnonzero(ok)] = np.where(spread <= edge_mm, med, np.nan)
-    return out
 
 
 def _circular_mean(a: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """The click page: label the 21 markers of the calibration frame in a browser.
 
 A stdlib HTTP server bound to 127.0.0.1 on a random port serves a static page
-(``handtrack/static/calibrate.*``), the frame as PNG, the detected blobs and a
+(``handtrack/calib/static/calibrate.*``), the frame as PNG, the detected blobs and a
 small JSON API. Security: every request must carry the unguessable token
 (``secrets.token_urlsafe``) as ``?t=`` or header ``X-Handtrack-Token``; the
 ``Host`` header must name this server (127.0.0.1 or localhost with its port),
@@ -31,10 +31,10 @@ import cv2
 import numpy as np
 
 from drivers.base import Frame, Intrinsics
-from handtrack.calibration import (Calibration, calibrate_from_pixels, infer_handedness_from_pixels,
-                                   marker_depths_mm)
-from handtrack.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_NAMES, N_MARKERS
-from handtrack.detector import Detections
+from handtrack.calib.calibration import Calibration, calibrate_from_pixels, infer_handedness_from_pixels
+from handtrack.model.camera import marker_depths_mm
+from handtrack.model.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_NAMES, N_MARKERS
+from handtrack.detect.detector import Detections
 from handtrack.errors import HandtrackError
 
 MAX_BODY_BYTES = 64 * 1024
@@ -131,7 +131,7 @@ def summary(cal: Calibration) -> dict[str, Any]:
 
 
 def _read_static(name: str) -> bytes:
-    return resources.files("handtrack").joinpath("static", name).read_bytes()
+    return resources.files("handtrack.calib").joinpath("static", name).read_bytes()
 
 
 class _Handler(BaseHTTPRequestHandler):

@@ -1,6 +1,6 @@
 """The per-frame tracking loop: predict → associate → correct, with divergence detection and recovery.
 
-:class:`Tracker` owns the state (a :class:`~handtrack.hand_filter.HandFilter`);
+:class:`Tracker` owns the state (a :class:`~handtrack.filter.hand_filter.HandFilter`);
 each call of :meth:`Tracker.step` takes the blob centroids of one frame (and
 optionally its registered depth image) and returns a :class:`FrameEstimate`
 whose arrays are always finite. A frame the filter could not use is flagged in
@@ -58,22 +58,18 @@ from typing import Any
 
 import numpy as np
 
-from handtrack.association import AssociationConfig, associate
-from handtrack.calibration import backproject
-from handtrack.conventions import CHAIN_JOINTS, CHAIN_MARKERS, CHAIN_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
-from handtrack.hand_filter import MARKER_DEPENDS, HandFilter, HandFilterConfig, sample_depth, state_residual
-from handtrack.kinematics import dip_from_pip, markers_in_w0, project
-from handtrack.rotations import matrix_to_euler_zyx
-from handtrack.smoother import rts_smooth
-from handtrack.ukf import FilterNumericalError, PredictRecord
-
-STATUS_OK = 0
-STATUS_PREDICTED = 1
-STATUS_REACQUIRING = 2
-STATUS_RESET = 3
-STATUS_NUMERICAL = 4
-STATUS_NAMES: tuple[str, ...] = ("ok", "predicted", "reacquiring", "reset", "numerical")
-
+from handtrack.tracking.association import AssociationConfig, associate
+from handtrack.tracking.estimate import (STATUS_NUMERICAL, STATUS_OK, STATUS_PREDICTED, STATUS_REACQUIRING,
+                                         STATUS_RESET, FrameEstimate)
+from handtrack.model.camera import backproject
+from handtrack.model.conventions import CHAIN_JOINTS, CHAIN_MARKERS, CHAIN_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
+from handtrack.filter.hand_filter import MARKER_DEPENDS, HandFilter, HandFilterConfig, state_residual
+from handtrack.model.camera import sample_depth
+from handtrack.model.kinematics import dip_from_pip, markers_in_w0
+from handtrack.model.camera import project
+from handtrack.model.rotations import matrix_to_euler_zyx
+from handtrack.filter.smoother import rts_smooth
+from handtrack.filter.ukf import FilterNumericalError, PredictRecord
 
 @dataclass(frozen=True)
 class TrackerConfig:
@@ -143,41 +139,9 @@ class TrackerConfig:
     joint_noise_release: float = 0.1
 
 
-@dataclass(frozen=True)
-class FrameEstimate:
-    """The tracker's answer for one frame (camera-frame outputs per conventions §5).
-
-    ``x`` (26,) and ``P`` (26, 26) the posterior; ``angles_deg``/``angles_std_deg`` (17,);
-    ``dip_deg`` (4,); ``wrist_position_mm``/``wrist_velocity_mm_s`` (3,) camera frame;
-    ``wrist_euler_deg`` (3,); ``markers_position_mm`` (21, 3) by FK;
-    ``markers_observed_px`` (21, 2) associated measurement (NaN where none);
-    ``labels`` (M,) association labels of the frame's blobs (0 clutter, j+1 marker j).
-    """
-
-    frame_index: int
-    timestamp_us: int
-    status: int
-    x: np.ndarray
-    P: np.ndarray
-    angles_deg: np.ndarray
-    angles_std_deg: np.ndarray
-    dip_deg: np.ndarray
-    wrist_position_mm: np.ndarray
-    wrist_velocity_mm_s: np.ndarray
-    wrist_euler_deg: np.ndarray
-    markers_position_mm: np.ndarray
-    markers_observed_px: np.ndarray
-    labels: np.ndarray
-    n_associated: int
-    n_clutter: int
-    n_depth: int
-    nis: float
-    nis_dof: int
-
-
 @dataclass
 class _StepHistory:
-    """What the smoother needs per frame (see :mod:`handtrack.smoother`)."""
+    """What the smoother needs per frame (see :mod:`handtrack.filter.smoother`)."""
 
     predict: list[PredictRecord] = field(default_factory=list)
     x_post: list[np.ndarray] = field(default_factory=list)
@@ -366,7 +330,7 @@ class Tracker:
 
     @classmethod
     def from_calibration(cls, calibration: Any, config: TrackerConfig = TrackerConfig()) -> "Tracker":
-        """From a :class:`handtrack.calibration.Calibration` (geometry, g_w0c, intrinsics, initial angles)."""
+        """From a :class:`handtrack.calib.calibration.Calibration` (geometry, g_w0c, intrinsics, initial angles)."""
         return cls(calibration.geometry, calibration.g_w0c, calibration.intrinsics,
                    initial_angles_rad=np.deg2rad(np.asarray(calibration.initial_angles_deg, dtype=float)),
                    config=config)
@@ -1032,20 +996,3 @@ class Tracker:
 
 
 # Per-frame quality datasets the track command adds to the §5 layout (TrackWriter ``extra``).
-QUALITY_EXTRA: dict[str, tuple[tuple[int, ...], str, str]] = {
-    "quality/status": ((), "int8", "1"),
-    "quality/nis": ((), "float32", "1"),
-    "quality/nis_dof": ((), "int32", "1"),
-    "quality/n_depth": ((), "int32", "1"),
-}
-
-
-def writer_values(est: FrameEstimate) -> dict[str, Any]:
-    """Keyword arguments of ``TrackWriter.append`` for one estimate (with the quality extras)."""
-    return dict(frame_index=est.frame_index, timestamp_us=est.timestamp_us, angles_deg=est.angles_deg,
-                angles_std_deg=est.angles_std_deg, wrist_position_mm=est.wrist_position_mm,
-                wrist_velocity_mm_s=est.wrist_velocity_mm_s, wrist_euler_deg=est.wrist_euler_deg,
-                markers_position_mm=est.markers_position_mm, markers_observed_px=est.markers_observed_px,
-                n_associated=est.n_associated, n_clutter=est.n_clutter,
-                extra_values={"quality/status": est.status, "quality/nis": est.nis,
-                              "quality/nis_dof": est.nis_dof, "quality/n_depth": est.n_depth})

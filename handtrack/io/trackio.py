@@ -43,7 +43,7 @@ import h5py
 import numpy as np
 
 from handtrack import __version__
-from handtrack.conventions import (
+from handtrack.model.conventions import (
     DIP_NAMES,
     DIP_PIP_RATIO,
     EULER_NAMES,
@@ -52,6 +52,7 @@ from handtrack.conventions import (
     MARKER_NAMES,
 )
 from handtrack.errors import HandtrackError, OutputExistsError, TrackFileError
+from handtrack.tracking.estimate import STATUS_NAMES
 
 FORMAT_NAME = "handtrack-track"
 FORMAT_VERSION = 1
@@ -376,11 +377,7 @@ class TrackData:
 
 
 def status_names() -> tuple[str, ...]:
-    """Names of the ``quality/status`` codes the tracker writes (empty if the tracker is absent)."""
-    try:
-        from handtrack.tracker import STATUS_NAMES
-    except ImportError:
-        return ()
+    """Names of the ``quality/status`` codes the tracker writes."""
     return tuple(STATUS_NAMES)
 
 
