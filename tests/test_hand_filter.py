@@ -366,3 +366,37 @@ def test_set_joint_noise_changes_the_joint_random_walk_variance(augment):
     d_cov = f_set.P[th, th] - f_def.P[th, th]
     expected = (C * np.outer(sigma, sigma) - C * np.outer(*[cfg.theta_sigma_rad_s()] * 2)) * dt ** 2
     np.testing.assert_allclose(d_cov, expected, rtol=1e-6, atol=1e-12)
+
+
+def test_snapshot_and_restore_bring_back_state_and_sigma_points():
+    """A correction undone by ``restore`` leaves the filter as it was: mean, covariance and the
+    sigma points the next update uses; the snapshot itself is not changed by what follows."""
+    clip = make_fk_clip(2, amount=0.3)
+    f = HandFilter(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad)
+    f.predict(1 / 30)
+    pm = f.predict_measurements()
+    snap = f.snapshot()
+    x0, P0, sig0 = f.x.copy(), f.P.copy(), f.ukf.sigmas_f.copy()
+    idx = np.arange(21)
+    f.update(pm, idx, clip.measurements[1][:21] + 5.0)
+    f.ukf.redraw_sigma_points()
+    assert not np.allclose(f.x, x0)
+    f.restore(snap)
+    np.testing.assert_array_equal(f.x, x0)
+    np.testing.assert_array_equal(f.P, P0)
+    np.testing.assert_array_equal(f.ukf.sigmas_f, sig0)
+    f.ukf.x[SLICE_V] *= 0.5                     # in-place edits after a restore do not reach the snapshot
+    np.testing.assert_array_equal(snap.x, x0)
+    with pytest.raises(AttributeError):
+        snap.x = x0                             # frozen record
+
+
+def test_set_state_constrains_the_mean():
+    clip = make_fk_clip(1)
+    f = HandFilter(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad)
+    x = f.x.copy()
+    x[SLICE_THETA] = 10.0                        # far beyond every joint limit
+    P2 = f.P * 2.0
+    f.set_state(x, P2)
+    assert np.all(f.x[SLICE_THETA] <= f.theta_max_rad + 1e-12) and np.all(f.x[SLICE_THETA] < 10.0)
+    np.testing.assert_array_equal(f.P, P2)

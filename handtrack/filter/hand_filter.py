@@ -205,6 +205,17 @@ class UpdateInfo:
     dof: int
 
 
+@dataclass(frozen=True)
+class FilterSnapshot:
+    """What :meth:`HandFilter.restore` puts back: the mean ``x`` (26,), covariance ``P`` (26, 26) and
+    the current sigma points ``sigmas_f``/``sigmas_x`` of the UKF (those the next update uses)."""
+
+    x: np.ndarray
+    P: np.ndarray
+    sigmas_f: np.ndarray
+    sigmas_x: np.ndarray | None
+
+
 class HandFilter:
     """Augmented UKF over the hand state (see module docstring).
 
@@ -247,6 +258,21 @@ class HandFilter:
     @property
     def P(self) -> np.ndarray:
         return self.ukf.P
+
+    def snapshot(self) -> FilterSnapshot:
+        """The state to come back to after a correction that is undone (copies of x and P)."""
+        ukf = self.ukf
+        return FilterSnapshot(ukf.x.copy(), ukf.P.copy(), ukf.sigmas_f, ukf.sigmas_x)
+
+    def restore(self, snapshot: FilterSnapshot) -> None:
+        """Put back the mean, covariance and sigma points of ``snapshot`` (which stays unchanged)."""
+        ukf = self.ukf
+        ukf.x, ukf.P = snapshot.x.copy(), snapshot.P.copy()
+        ukf.sigmas_f, ukf.sigmas_x = snapshot.sigmas_f, snapshot.sigmas_x
+
+    def set_state(self, x: np.ndarray, P: np.ndarray) -> None:
+        """Replace mean and covariance (``x`` is constrained to the joint limits; sigma points unchanged)."""
+        self.ukf.x, self.ukf.P = self.constrain(np.asarray(x, dtype=float)[None])[0], P
 
     def initial_covariance(self, scale: float = 1.0, *, theta_sigma_deg: float | None = None,
                            T_sigma_mm: float | None = None) -> np.ndarray:
