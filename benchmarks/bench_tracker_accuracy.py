@@ -63,6 +63,11 @@ from handtrack.model.ik import solve_ik  # noqa: E402
 from handtrack.synth.clip import SyntheticClip  # noqa: E402
 from handtrack.synth.scene import MOTION_NAMES, SceneConfig  # noqa: E402
 from handtrack.tracking.estimate import STATUS_OK  # noqa: E402
+from handtrack.tracking.carry import CarryConfig  # noqa: E402
+from handtrack.tracking.clutter import ClutterConfig  # noqa: E402
+from handtrack.tracking.divergence import DivergenceConfig  # noqa: E402
+from handtrack.tracking.joint_noise import JointNoiseConfig  # noqa: E402
+from handtrack.tracking.search_region import SearchRegionConfig  # noqa: E402
 from handtrack.tracking.tracker import Tracker, TrackerConfig  # noqa: E402
 
 # Marker at the distal end of the link each joint moves (conventions §3).
@@ -246,10 +251,11 @@ def main() -> None:
         "nn": lambda c: run_tracker(c, TrackerConfig(association=AssociationConfig(method="nn"))),
         "2d": lambda c: run_tracker(c, TrackerConfig(filter=HandFilterConfig(use_depth=False))),
         "smooth": lambda c: run_tracker(c, base, smooth=True),
-        "carry": lambda c: run_tracker(c, TrackerConfig(occlusion_carry=True)),
-        "fixedq": lambda c: run_tracker(c, TrackerConfig(adaptive_joint_noise=False)),
-        "nomap": lambda c: run_tracker(c, TrackerConfig(static_clutter=False, finger_reset=False)),
-        "fullimg": lambda c: run_tracker(c, TrackerConfig(roi_search=False)),
+        "carry": lambda c: run_tracker(c, TrackerConfig(carry=CarryConfig(enabled=True))),
+        "fixedq": lambda c: run_tracker(c, TrackerConfig(joint_noise=JointNoiseConfig(adaptive=False))),
+        "nomap": lambda c: run_tracker(c, TrackerConfig(clutter=ClutterConfig(static_map=False),
+                                                          divergence=DivergenceConfig(finger_reset=False))),
+        "fullimg": lambda c: run_tracker(c, TrackerConfig(search=SearchRegionConfig(enabled=False))),
         "ik": run_ik,
     }
     cols = ("mean", "worst", "unobs", "hold", "hold_est", "wrist_mm", "euler", "rom", "prec", "rec", "tracked",

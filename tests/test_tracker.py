@@ -11,6 +11,13 @@ from handtrack.model.conventions import PALM_MARKERS, SLICE_THETA
 from handtrack.tracking.estimate import (
     QUALITY_EXTRA, STATUS_NUMERICAL, STATUS_OK, STATUS_PREDICTED, STATUS_REACQUIRING, STATUS_RESET, writer_values,
 )
+from handtrack.tracking.carry import CarryConfig
+from handtrack.tracking.clock import FrameClock
+from handtrack.tracking.clutter import ClutterConfig
+from handtrack.tracking.divergence import REACQUIRE, RESET_FINGERS, DivergenceConfig
+from handtrack.tracking.joint_noise import JointNoiseConfig
+from handtrack.tracking.links import LinkConfig
+from handtrack.tracking.search_region import SearchRegionConfig
 from handtrack.tracking.tracker import Tracker, TrackerConfig
 from handtrack.filter.hand_filter import HandFilterConfig
 from handtrack.model.kinematics import named_pose_deg
@@ -85,7 +92,7 @@ def test_all_markers_hidden_then_back_recovers():
     clip = make_fk_clip(100, amount=0.4, seed=4)
     meas = [m if not (20 <= k < 45) else np.array([[30.0, 30.0], [600.0, 400.0]])
             for k, m in enumerate(clip.measurements)]
-    cfg = TrackerConfig(lost_frames=15)
+    cfg = TrackerConfig(divergence=DivergenceConfig(lost_frames=15))
     _, est = _track(clip, cfg, measurements=meas)
     status = np.array([e.status for e in est])
     assert np.all(status[20:34] == STATUS_PREDICTED)
@@ -104,7 +111,7 @@ def test_jump_of_the_hand_is_detected_and_reacquired(adaptive_clutter):
     prior; with the adaptive one (a clean scene: blobs are markers) it may re-lock at once."""
     clip = make_fk_clip(90, amount=0.3, seed=5, with_depth=False)
     meas = [m + ([25.0, 15.0] if k >= 30 else [0.0, 0.0]) for k, m in enumerate(clip.measurements)]
-    cfg = TrackerConfig(filter=HandFilterConfig(use_depth=False), adaptive_clutter=adaptive_clutter)
+    cfg = TrackerConfig(filter=HandFilterConfig(use_depth=False), clutter=ClutterConfig(adaptive=adaptive_clutter))
     _, est = _track(clip, cfg, measurements=meas)
     status = np.array([e.status for e in est])
     assert np.all(status[:30] == STATUS_OK)
@@ -122,7 +129,7 @@ def test_adaptive_clutter_prior_follows_the_clutter_seen():
     rates = {}
     for name, clip in (("clean", clean), ("busy", busy)):
         tr, est = _track(clip)
-        rates[name] = tr._association_config(np.ones(21, bool))[0].p_clutter
+        rates[name] = tr.clutter_prior.association_config(np.ones(21, bool), reacquiring=tr.reacquiring)[0].p_clutter
         assert _precision(est, clip) > 0.98
     assert rates["clean"] < 0.07 and rates["busy"] > 0.2, rates
 
@@ -143,14 +150,12 @@ def test_numerical_failure_restores_last_good_state_and_flags_it():
 
 
 def test_dt_from_timestamps_with_nominal_fallback():
-    clip = make_fk_clip(3)
-    tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad)
-    assert tr._dt(1_000_000) == 0.0
-    tr._n_steps = 1
-    assert np.isclose(tr._dt(1_050_000), 0.05)
-    assert np.isclose(tr._dt(1_050_000), 1 / 30)   # not increasing
-    assert np.isclose(tr._dt(None), 1 / 30)        # missing
-    assert np.isclose(tr._dt(9_000_000), 0.5)      # capped gap
+    clock = FrameClock(fps=30.0, max_dt_s=0.5)
+    assert clock.dt(1_000_000) == 0.0                 # the first frame
+    assert np.isclose(clock.dt(1_050_000), 0.05)
+    assert np.isclose(clock.dt(1_050_000), 1 / 30)   # not increasing
+    assert np.isclose(clock.dt(None), 1 / 30)        # missing
+    assert np.isclose(clock.dt(9_000_000), 0.5)      # capped gap
 
 
 def test_smoother_reduces_joint_error():
@@ -182,7 +187,7 @@ def test_alternative_association_rules_run(method):
 
 def test_fit_palm_pose_finds_the_palm_among_clutter():
     from handtrack.model.rotations import euler_zyx_to_matrix
-    from handtrack.tracking.tracker import fit_palm_pose
+    from handtrack.tracking.palm_fit import fit_palm_pose
     from test_hand_filter import hand_setup
 
     geometry, g, _ = hand_setup()
@@ -211,7 +216,7 @@ def test_hand_coming_back_is_found_from_its_fingers_when_the_palm_is_out_of_view
     fingers first): the palm alone cannot be fitted, the whole hand as one rigid body can."""
     from handtrack.model.kinematics import markers_in_w0
     from handtrack.model.rotations import euler_zyx_to_matrix
-    from handtrack.tracking.tracker import fit_palm_pose
+    from handtrack.tracking.palm_fit import fit_palm_pose
     from test_hand_filter import hand_setup
 
     geometry, g, _ = hand_setup()
@@ -430,7 +435,7 @@ def test_hidden_finger_carries_on_with_its_velocity():
     j = [9 + 6, 9 + 7]                              # index_mcp_flex, index_pip_flex in the state
     err = {}
     for carry in (False, True):
-        _, est = _track(clip, TrackerConfig(occlusion_carry=carry), measurements=meas)
+        _, est = _track(clip, TrackerConfig(carry=CarryConfig(enabled=carry)), measurements=meas)
         x = np.array([e.x for e in est])
         err[carry] = np.abs(np.rad2deg(x[22, j] - clip.theta_rad[22, [6, 7]]))
         assert all(e.status == STATUS_OK for e in est)
@@ -446,7 +451,7 @@ def test_hidden_resting_finger_does_not_drift_with_the_carry_over():
     clip = make_fk_clip(40, amount=0.0, wrist_amp=0.3)
     meas = _hide(clip, [6, 7, 8], range(10, 40))
     for carry in (False, True):
-        _, est = _track(clip, TrackerConfig(occlusion_carry=carry), measurements=meas)
+        _, est = _track(clip, TrackerConfig(carry=CarryConfig(enabled=carry)), measurements=meas)
         x = np.array([e.x for e in est])
         assert np.all(np.abs(np.rad2deg(x[-1, [15, 16]] - clip.theta_rad[-1, [6, 7]])) < 3.0), carry
 
@@ -459,7 +464,7 @@ def _true_blobs(config=TrackerConfig()):
                  config=config)
     Y, z = clip.pixels[0].copy(), clip.markers_cam_mm[0, :, 2].copy()
     idx, m2 = np.arange(21), np.ones((21, 21))
-    assert np.all(tr._link_consistent(Y, z, idx, idx, m2))
+    assert np.all(tr.links.keep(Y, z, idx, idx, m2))
     return tr, clip, Y, z, idx, m2
 
 
@@ -469,9 +474,9 @@ def test_chain_check_drops_a_blob_that_is_not_a_link_length_away():
     tr, _, Y, z, idx, m2 = _true_blobs()
     z_bad = z.copy()
     z_bad[8] += 80.0
-    keep = tr._link_consistent(Y, z_bad, idx, idx, m2 + 5.0 * (np.arange(21) == 8)[None, :])
+    keep = tr.links.keep(Y, z_bad, idx, idx, m2 + 5.0 * (np.arange(21) == 8)[None, :])
     assert not keep[8] and keep.sum() == 20
-    assert np.all(tr._link_consistent(Y, np.where(np.arange(21) == 8, np.nan, z_bad), idx, idx, m2))
+    assert np.all(tr.links.keep(Y, np.where(np.arange(21) == 8, np.nan, z_bad), idx, idx, m2))
 
 
 def test_reach_check_drops_a_fingertip_out_of_reach_of_its_finger():
@@ -488,7 +493,7 @@ def test_reach_check_drops_a_fingertip_out_of_reach_of_its_finger():
         Y_t[8] = tip[:2] / tip[2] * [intr.fx, intr.fy] + [intr.cx, intr.cy]
         z_t[8] = tip[2]
         m2_t = m2 + 5.0 * (np.arange(21) == 8)[None, :]       # the tip fits its prediction worse
-        keep = tr._link_consistent(Y_t, z_t, idx[sel], idx[sel], m2_t)
+        keep = tr.links.keep(Y_t, z_t, idx[sel], idx[sel], m2_t)
         assert keep[list(idx[sel]).index(8)] == kept and keep.sum() == sel.sum() - (not kept)
 
 
@@ -499,10 +504,10 @@ def test_palm_check_drops_a_wrist_blob_off_the_rigid_palm_by_vote():
     tr, clip, Y, z, idx, m2 = _true_blobs()
     Y_bad = Y.copy()
     Y_bad[0, 0] += 25.0 * clip.intrinsics.fx / z[0]     # WRIST blob 25 mm to the side
-    keep = tr._link_consistent(Y_bad, z, idx, idx, m2)
+    keep = tr.links.keep(Y_bad, z, idx, idx, m2)
     assert not keep[0] and keep.sum() == 20
-    no_palm = _true_blobs(TrackerConfig(palm_check=False))[0]
-    assert no_palm._link_consistent(Y_bad, z, idx, idx, m2)[0]   # WRIST is in no finger chain's pair
+    no_palm = _true_blobs(TrackerConfig(links=LinkConfig(palm_check=False)))[0]
+    assert no_palm.links.keep(Y_bad, z, idx, idx, m2)[0]   # WRIST is in no finger chain's pair
 
 
 def test_search_roi_boxes_the_tracked_hand_and_falls_back_to_the_whole_image():
@@ -510,7 +515,7 @@ def test_search_roi_boxes_the_tracked_hand_and_falls_back_to_the_whole_image():
     smaller than the image; it is None at the start, every roi_full_every frames and while
     re-acquiring. Tracking with the box gives the same answer as searching the whole image."""
     clip = make_fk_clip(20, amount=0.5, wrist_amp=0.3)
-    cfg = TrackerConfig(roi_full_every=8)
+    cfg = TrackerConfig(search=SearchRegionConfig(full_every=8))
     tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
                  config=cfg)
     assert tr.search_roi() is None
@@ -525,11 +530,11 @@ def test_search_roi_boxes_the_tracked_hand_and_falls_back_to_the_whole_image():
             inside = (meas[:, 0] >= u0) & (meas[:, 0] < u1) & (meas[:, 1] >= v0) & (meas[:, 1] < v1)
             assert np.all(inside), (k, roi)                            # no marker left outside
             assert 0 <= u0 < u1 <= W and 0 <= v0 < v1 <= H
-            assert (u1 - u0) * (v1 - v0) < cfg.roi_max_share * W * H
+            assert (u1 - u0) * (v1 - v0) < cfg.search.max_share * W * H
             meas = meas[inside]
         est.append(tr.step(meas, depth_mm=clip.depth[k], timestamp_us=int(clip.timestamps_us[k]), roi=roi))
     assert [k for k, b in enumerate(boxes) if b is None] == [0, 8, 16]
-    _, est_full = _track(clip, replace(cfg, roi_search=False))
+    _, est_full = _track(clip, replace(cfg, search=replace(cfg.search, enabled=False)))
     np.testing.assert_allclose([e.angles_deg for e in est], [e.angles_deg for e in est_full], atol=1e-9)
     tr.reacquire()
     assert tr.search_roi() is None
@@ -550,7 +555,7 @@ def test_static_clutter_map_keeps_a_blob_on_the_table_off_a_hidden_fingertip():
     cfg = TrackerConfig(filter=HandFilterConfig(use_depth=False))
     wrong = {}
     for static in (False, True):
-        _, est = _track(clip, replace(cfg, static_clutter=static), measurements=meas)
+        _, est = _track(clip, replace(cfg, clutter=ClutterConfig(static_map=static)), measurements=meas)
         wrong[static] = sum(int(np.any(e.labels[-1:] > 0)) for e in est[20:])
         assert all(np.all(np.isfinite(e.angles_deg)) for e in est)
     assert wrong[False] > 0 and wrong[True] == 0, wrong
@@ -559,28 +564,35 @@ def test_static_clutter_map_keeps_a_blob_on_the_table_off_a_hidden_fingertip():
 def test_static_clutter_map_learns_only_unambiguous_clutter_and_forgets_moved_items():
     clip = make_fk_clip(3, amount=0.0, wrist_amp=0.0)
     tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
-                 config=TrackerConfig(static_forget_frames=2))
+                 config=TrackerConfig(clutter=ClutterConfig(static_forget_frames=2)))
     far = np.array([600.0, 40.0])
     for k in range(3):
         tr.step(np.vstack([clip.measurements[k], far]), depth_mm=clip.depth[k])
-    assert len(tr._static_n) == 1 and tr._static_n[0] == 3
-    np.testing.assert_allclose(tr._static_px[0], far)
+    assert len(tr.static_map.n_certified) == 1 and tr.static_map.n_certified[0] == 3
+    np.testing.assert_allclose(tr.static_map.positions_px[0], far)
     box = (0.0, 100.0, 640.0, 480.0)                    # a search box that leaves it out: not forgotten
     for k in range(3):
         tr.step(clip.measurements[k], depth_mm=clip.depth[k], roi=box)
-    assert len(tr._static_n) == 1
+    assert len(tr.static_map.n_certified) == 1
     for k in range(3):                                  # the object was taken away
         tr.step(clip.measurements[k], depth_mm=clip.depth[k])
-    assert len(tr._static_n) == 0
+    assert len(tr.static_map.n_certified) == 0
+
+
+def _verdict_after_bad_frames(tr, scores):
+    """The monitor's verdict after nis_frames frames of NIS/dof 10 whose per-chain scores are ``scores``."""
+    for _ in range(tr.config.divergence.nis_frames):
+        verdict = tr.monitor.observe(STATUS_OK, 21, 10.0 * 42, 42, lambda: np.array(scores))
+    return verdict
 
 
 def test_divergence_of_one_finger_resets_only_that_finger():
     clip = make_fk_clip(3, amount=0.5, wrist_amp=0.0)
     tr, _ = _track(clip)
     x0 = tr.filter.x.copy()
-    tr._bad_chain_sum[:] = [0.5, 0.5, 30.0, 0.5, 0.5, 0.5]      # palm, thumb, index … little
-    tr._bad_chain_n[:] = 3
-    assert tr._reset_diverged_fingers(2.0)
+    verdict = _verdict_after_bad_frames(tr, [0.5, 0.5, 30.0, 0.5, 0.5, 0.5])     # palm, thumb, index … little
+    assert verdict.action == RESET_FINGERS and verdict.fingers == ("index",) and verdict.status == STATUS_RESET
+    tr.reset_fingers(verdict.fingers)
     x = tr.filter.x
     index = [9 + j for j in (5, 6, 7)]
     np.testing.assert_allclose(x[index], tr.filter.initial_angles_rad[[5, 6, 7]])
@@ -589,9 +601,8 @@ def test_divergence_of_one_finger_resets_only_that_finger():
     P = tr.filter.P
     assert np.allclose(P[index][:, others], 0.0) and np.all(np.diag(P)[index] > np.deg2rad(20) ** 2)
     assert not tr.reacquiring
-    tr._bad_chain_sum[:] = [30.0, 0.5, 30.0, 0.5, 0.5, 0.5]     # the palm too: the whole hand
-    tr._bad_chain_n[:] = 3
-    assert not tr._reset_diverged_fingers(2.0)
+    verdict = _verdict_after_bad_frames(tr, [30.0, 0.5, 30.0, 0.5, 0.5, 0.5])     # the palm too: the whole hand
+    assert verdict.action == REACQUIRE
 
 
 def test_reacquisition_keeps_a_pose_that_explains_the_hand_over_a_decoy_palm():
@@ -627,13 +638,13 @@ def test_adaptive_joint_noise_steadies_still_fingers_and_follows_moving_ones():
     clip = make_fk_clip(60, amount=0.0, wrist_amp=1.0, sigma_px=1.5, seed=1)
     spread, rmse = {}, {}
     for adaptive in (False, True):
-        _, est = _track(clip, TrackerConfig(adaptive_joint_noise=adaptive))
+        _, est = _track(clip, TrackerConfig(joint_noise=JointNoiseConfig(adaptive=adaptive)))
         ang = np.array([e.angles_deg for e in est])[15:]
         spread[adaptive] = np.ptp(ang, axis=0).mean()
         rmse[adaptive] = _rmse_deg(est, clip, slice(15, None)).mean()
     assert spread[True] < 0.85 * spread[False], spread
     assert rmse[True] < rmse[False], rmse
     fast = make_fk_clip(60, amount=0.9, period_s=1.0, sigma_px=1.0, seed=1)
-    moving = {a: _rmse_deg(_track(fast, TrackerConfig(adaptive_joint_noise=a))[1], fast).mean()
+    moving = {a: _rmse_deg(_track(fast, TrackerConfig(joint_noise=JointNoiseConfig(adaptive=a)))[1], fast).mean()
               for a in (False, True)}
     assert moving[True] < 3.0 and moving[True] < moving[False] + 0.3, moving
