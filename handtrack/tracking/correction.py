@@ -51,8 +51,8 @@ def correct(f: HandFilter, pm: PredictedMeasurements, Y: np.ndarray, blob_depth:
     ``velocity_decay`` (a hand that is not seen comes to rest; its covariance keeps growing). A
     correction with NIS/dof above ``reject_nis_ratio`` (no consistent filter produces it, a wrong
     association does) is undone and retried with the palm markers alone (rigid, the most reliable);
-    after it ``reassociate(markers)`` associates the blobs again with the new prediction and the fingers are corrected chain by
-    chain (:func:`_correct_fingers`). If the palm fails too, the frame keeps the prediction.
+    after it ``reassociate(markers)`` associates the blobs again with the new prediction and the
+    fingers are corrected chain by chain. If the palm fails too, the frame keeps the prediction.
     """
     uv = Y[meas_idx]
     depth = None if blob_depth is None else blob_depth[meas_idx]

@@ -3,19 +3,20 @@
 :class:`Tracker` owns the state (a :class:`~handtrack.filter.hand_filter.HandFilter`) and composes
 the parts of the method, each with its own state and sub-config of :class:`TrackerConfig`:
 
-=====================  ====================================  ==========================================
-step                   part (module)                         config
-=====================  ====================================  ==========================================
-predict                joint-noise adaptation (joint_noise)  ``joint_noise``
-associate              clutter prior + static map (clutter)  ``clutter``, ``association``
-gate                   link / reach / palm check (links)     ``links``
-update                 correction, palm retry (correction)   ``reject_nis_ratio``, ``min_associated``
-learn                  occlusion carry-over (carry)          ``carry``
-verdict                divergence monitor (divergence)       ``divergence``
-recovery               re-acquisition, palm search           ``recovery``
-                       (recovery, palm_fit)
-next frame             search box (search_region)            ``search``
-=====================  ====================================  ==========================================
+==========  =========================================================  ======================================
+step        part (module)                                              config
+==========  =========================================================  ======================================
+predict     interval (clock), adapted joint σ (joint_noise)            ``fps``, ``max_dt_s``, ``joint_noise``
+associate   clutter prior + static clutter map (clutter)               ``clutter``, ``association``
+gate        link / reach / palm distances in 3D (links)                ``links``
+update      correction with palm retry, a ``Correction`` (correction)  ``reject_nis_ratio``, ``min_associated``
+learn       joint σ, occlusion carry-over (carry), clutter model,      ``joint_noise``, ``carry``, ``clutter``
+            smoother history (history)                                 ``keep_history``
+verdict     divergence monitor, a ``Verdict`` (divergence); recovery   ``divergence``, ``recovery``
+            (recovery: re-acquisition, palm search with palm_fit)
+estimate    ``FrameEstimate`` (outputs); next search box               ``search``
+            (search_region)
+==========  =========================================================  ======================================
 
 Each call of :meth:`Tracker.step` takes the blob centroids of one frame (and optionally its
 registered depth image) and returns a :class:`FrameEstimate` whose arrays are always finite. A frame
