@@ -1,13 +1,18 @@
 """Writing files so that a crash leaves either the complete file or none.
 
 Everything handtrack writes goes to a hidden temporary name in the target
-folder first and is moved into place with :func:`publish` once complete.
+folder first (:func:`atomic_path`) and is moved into place with :func:`publish` once complete.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+__all__ = ["atomic_path", "default_file_mode", "publish"]
 
 
 def default_file_mode() -> int:
@@ -22,3 +27,29 @@ def publish(tmp: str | os.PathLike[str], path: str | os.PathLike[str]) -> None:
     with contextlib.suppress(OSError):
         os.chmod(tmp, default_file_mode())
     os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str], *, prefix: str | None = None, suffix: str = ".tmp",
+                mode: int | None = None) -> Iterator[Path]:
+    """Yield an exclusive temporary file beside ``path`` (created empty); when the block succeeds it
+    is renamed to ``path`` (with :func:`publish`, or given ``mode`` first if not None), and when the
+    block fails it is removed.
+
+    The temporary name is ``<prefix><random><suffix>`` in ``path``'s folder (default prefix
+    ``.<name>.``), so the rename never crosses a file system.
+    """
+    path = Path(path)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}." if prefix is None else prefix, suffix=suffix,
+                                    dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        if mode is None:
+            publish(tmp, path)
+        else:
+            os.chmod(tmp, mode)
+            os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

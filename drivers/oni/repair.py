@@ -14,11 +14,11 @@ renamed over the original, so it is never left half-written.
 from __future__ import annotations
 
 import os
-import tempfile
 
 import numpy as np
 
 from drivers.errors import OniFormatError, RecordingError
+from drivers.fileio import atomic_path
 from drivers.oni import records as R
 
 CROPPING_DISABLED = R.CROPPING.pack(0, 0, 0, 0, 0)
@@ -82,39 +82,34 @@ def ensure_playable(path: str | os.PathLike[str]) -> list[str]:
         shift = np.where(k > 0, added[np.maximum(k - 1, 0)], 0)
         return np.where(o == 0, 0, o + shift)
 
-    folder = os.path.dirname(os.path.abspath(p))
-    fd, tmp = tempfile.mkstemp(prefix=".repair-", suffix=".oni.tmp", dir=folder)
     try:
-        with os.fdopen(fd, "wb") as out, open(p, "rb") as src:
-            out.write(header.pack())
-            for rh, fields in recs:
-                for rec in inserts.get(rh.offset, []):
-                    out.write(rec)
-                out.write(_rewrite(rh, fields, moved, header, p))
-                if rh.type == R.RecordType.SEEK_TABLE:
-                    table = R.read_seek_table(src, rh, header.old32, p).copy()
-                    table["pos"] = moved(table["pos"].astype(np.int64)).astype(np.uint64)
-                    out.write(table.tobytes() if not header.old32 else
-                              table.astype(R.SEEK_ENTRY_OLD32).tobytes())
-                elif rh.payload_size:
-                    src.seek(rh.payload_offset)
-                    left = rh.payload_size
-                    while left:
-                        chunk = src.read(min(left, _COPY_CHUNK))
-                        if not chunk:
-                            raise OniFormatError("file ends inside a payload", path=p, offset=rh.offset,
-                                                 record=rh.describe())
-                        out.write(chunk)
-                        left -= len(chunk)
-            out.flush()
-            os.fsync(out.fileno())
-        os.chmod(tmp, os.stat(p).st_mode & 0o7777)  # keep the recording's own permissions
-        os.replace(tmp, p)
+        # keep the recording's own permissions
+        with atomic_path(p, prefix=".repair-", suffix=".oni.tmp", mode=os.stat(p).st_mode & 0o7777) as tmp:
+            with open(tmp, "wb") as out, open(p, "rb") as src:
+                out.write(header.pack())
+                for rh, fields in recs:
+                    for rec in inserts.get(rh.offset, []):
+                        out.write(rec)
+                    out.write(_rewrite(rh, fields, moved, header, p))
+                    if rh.type == R.RecordType.SEEK_TABLE:
+                        table = R.read_seek_table(src, rh, header.old32, p).copy()
+                        table["pos"] = moved(table["pos"].astype(np.int64)).astype(np.uint64)
+                        out.write(table.tobytes() if not header.old32 else
+                                  table.astype(R.SEEK_ENTRY_OLD32).tobytes())
+                    elif rh.payload_size:
+                        src.seek(rh.payload_offset)
+                        left = rh.payload_size
+                        while left:
+                            chunk = src.read(min(left, _COPY_CHUNK))
+                            if not chunk:
+                                raise OniFormatError("file ends inside a payload", path=p, offset=rh.offset,
+                                                     record=rh.describe())
+                            out.write(chunk)
+                            left -= len(chunk)
+                out.flush()
+                os.fsync(out.fileno())
     except OSError as exc:
         raise RecordingError(f"{p}: cannot rewrite the recording: {exc.strerror or exc}") from exc
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return messages
 
 

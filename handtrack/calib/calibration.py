@@ -27,7 +27,6 @@ import io
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -36,6 +35,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from drivers.base import Frame, Intrinsics
+from drivers.fileio import atomic_path
 from handtrack import __version__
 from handtrack.model.conventions import (CHAIN_MARKERS, CHAIN_NAMES, JOINT_NAMES, LONG_FINGERS, MARKER_INDEX,
                                    MARKER_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS)
@@ -360,18 +360,9 @@ def calibrate_from_pixels(frame: Frame, pixels: np.ndarray, intrinsics: Intrinsi
 
 def _atomic_write_text(path: str | os.PathLike, text: str) -> None:
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)          # mkstemp makes it private; a calibration is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    # a calibration is an ordinary file (mkstemp makes it private)
+    with atomic_path(path, prefix=f".{path.name}.", suffix=".tmp", mode=0o644) as tmp:
+        tmp.write_text(text, encoding="utf-8", newline="")
 
 
 def save_calibration(cal: Calibration, path: str | os.PathLike) -> None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import os
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -187,9 +187,8 @@ def command(output: Path, motion: str, seconds: float | None, seed: int, clutter
         click.echo(f"warning: {problem}", err=True)
     n = config.n_frames
     progress = _Progress(n)
-    tmp = {p: p.with_name(f".{p.name}.{os.getpid()}.tmp") for p in (truth_path, points_path, cal_path)}
     try:
-        _write(output, clip, tmp, truth_path, points_path, cal_path, lossless, progress)
+        _write(output, clip, truth_path, points_path, cal_path, lossless, progress)
     except OSError as exc:
         raise SynthError(f"{exc.filename or output}: cannot write ({exc.strerror or exc})") from None
     vis = clip.truth.visible
@@ -197,15 +196,17 @@ def command(output: Path, motion: str, seconds: float | None, seed: int, clutter
                f"{points_path.name}, {cal_path.name}; markers visible in {100.0 * vis.mean():.0f}% of marker-frames")
 
 
-def _write(output: Path, clip, tmp: dict[Path, Path], truth_path: Path, points_path: Path, cal_path: Path,
+def _write(output: Path, clip, truth_path: Path, points_path: Path, cal_path: Path,
            lossless: bool, progress: _Progress) -> None:
     """Frames through OniWriter (temp file, renamed at close), then truth, points and the true
-    calibration (temp, renamed)."""
+    calibration (temp files, renamed once all are written)."""
+    from drivers.fileio import atomic_path
     from drivers.oni.writer import OniWriter
     from handtrack.synth.truth import calibration_json, write_points_csv, write_truth
 
     K = clip.intrinsics
-    try:
+    with contextlib.ExitStack() as temps:
+        tmp = {p: temps.enter_context(atomic_path(p)) for p in (truth_path, points_path, cal_path)}
         with OniWriter(output, width=K.width, height=K.height, fps=clip.config.fps, hfov_rad=K.hfov_rad,
                        vfov_rad=K.vfov_rad, depth_codec="16zT", color_codec="none" if lossless else "jpeg",
                        jpeg_quality=85) as writer:
@@ -215,9 +216,3 @@ def _write(output: Path, clip, tmp: dict[Path, Path], truth_path: Path, points_p
             write_truth(tmp[truth_path], clip, recording=output.name)
             write_points_csv(tmp[points_path], clip.truth.pixels[0])
             tmp[cal_path].write_text(calibration_json(clip, output.name), encoding="utf-8")
-        for final, temp in tmp.items():
-            os.replace(temp, final)
-    finally:
-        for temp in tmp.values():
-            if temp.exists():
-                temp.unlink()

@@ -24,7 +24,6 @@ import contextlib
 import csv
 import io
 import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Iterator
@@ -34,7 +33,7 @@ import numpy as np
 from handtrack.model.clinical import CLINICAL_NAMES, WRIST_CLINICAL_NAMES, clinical_signs, wrist_signs
 from handtrack.model.conventions import DIP_NAMES, MARKER_NAMES
 from handtrack.errors import HandtrackError, OutputExistsError
-from drivers.fileio import publish
+from drivers.fileio import atomic_path
 from handtrack.io.trackio import TrackData, read_track
 
 FORMATS = ("csv", "c3d", "trc")
@@ -55,14 +54,8 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False) -> Iterat
         raise OutputExistsError(f"{path} already exists (use --force to overwrite)")
     if not path.parent.is_dir():
         raise ExportError(f"{path}: folder {path.parent} does not exist")
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
+    with atomic_path(path, prefix=f".{path.stem}.", suffix=path.suffix) as tmp:
         yield tmp
-        publish(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 # -- CSV ---------------------------------------------------------------------------------------
