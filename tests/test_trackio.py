@@ -56,7 +56,7 @@ def test_round_trip_per_frame_and_batch(tmp_path):
     with TrackWriter(b, source="session.oni", calibration_json="{}", fps=30.0, handedness="left",
                      flush_every=7) as w:
         for i in range(75):
-            w.append(**{k: v[i] for k, v in frames.items()})
+            w.append({k: v[i] for k, v in frames.items()})
     for p in (a, b):
         t = read_track(p)
         assert t.n_frames == 75
@@ -141,7 +141,7 @@ def test_wrong_shape_names_the_field(tmp_path):
         frame = {k: v[0] for k, v in synthetic_frames(1).items()}
         frame["markers_observed_px"] = np.zeros((20, 2))
         with pytest.raises(ValueError, match="markers_observed_px"):
-            w.append(**frame)
+            w.append(frame)
 
 
 WRITER_SCRIPT = textwrap.dedent("""
@@ -155,7 +155,7 @@ WRITER_SCRIPT = textwrap.dedent("""
                     flush_every=10)
     i = 0
     while True:
-        w.append(**{{k: v[i % len(v)] for k, v in frames.items()}})
+        w.append({{k: v[i % len(v)] for k, v in frames.items()}})
         i += 1
         if i % 10 == 0:
             print(i, flush=True)  # frames flushed so far
@@ -239,7 +239,7 @@ FULL_DISK_SCRIPT = textwrap.dedent("""
                     flush_every=10)
     try:
         for i in range(2000):
-            w.append(**{{k: v[i] for k, v in frames.items()}})
+            w.append({{k: v[i] for k, v in frames.items()}})
     except TrackWriteError as exc:
         print(exc, flush=True)
         w.close()

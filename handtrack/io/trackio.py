@@ -37,64 +37,41 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence, Union
 
 import h5py
 import numpy as np
 
+from drivers.fileio import atomic_path
 from handtrack import __version__
-from handtrack.model.conventions import (
-    DIP_NAMES,
-    DIP_PIP_RATIO,
-    EULER_NAMES,
-    JOINT_INDEX,
-    JOINT_NAMES,
-    MARKER_NAMES,
-)
 from handtrack.errors import HandtrackError, OutputExistsError, TrackFileError
-from handtrack.tracking.estimate import STATUS_NAMES
+from handtrack.model.conventions import JOINT_NAMES, N_JOINTS
+from handtrack.model.kinematics import dip_from_pip
+from handtrack.tracking.estimate import (DERIVED_FIELDS, QUALITY_FIELDS, STATUS_NAMES, TRACK_FIELDS, OutputField)
+
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "ROM_PATHS", "ROOT_ATTRS", "TrackData", "TrackWriteError", "TrackWriter",
+           "open_track_writer", "read_track", "status_names", "write_smoothed_track"]
 
 FORMAT_NAME = "handtrack-track"
 FORMAT_VERSION = 1
 ROOT_ATTRS: tuple[str, ...] = ("format", "format_version", "handtrack_version", "source",
                                "calibration", "fps", "handedness")
-PIP_INDICES = tuple(JOINT_INDEX[f"{f}_pip_flex"] for f in ("index", "middle", "ring", "little"))
+ROM_PATHS: tuple[str, ...] = ("rom/min", "rom/max", "rom/range")
+_TRACK_NAMES = frozenset(f.name for f in TRACK_FIELDS)
+_GIVEN_NAMES = tuple(f.name for f in TRACK_FIELDS if f.name not in DERIVED_FIELDS)  # what a caller supplies
+_QUALITY_BY_PATH = {f.path: f for f in QUALITY_FIELDS}
+
+ExtraSpec = Union[Mapping[str, tuple[tuple[int, ...], str, str]], Sequence[OutputField]]
+
+
+def _key(spec: OutputField) -> str:
+    """Key of a dataset's values in a batch: the field name for track fields, the path for extras."""
+    return spec.name if spec.name in _TRACK_NAMES else spec.path
 
 
 class TrackWriteError(HandtrackError):
     """Writing the tracking file failed (disk full, file too large, I/O error); the message says
     how many frames the file still holds."""
-
-
-@dataclass(frozen=True)
-class _Spec:
-    """One per-frame dataset: HDF5 path, per-frame shape, dtype, units, names, append keyword."""
-
-    path: str
-    shape: tuple[int, ...]
-    dtype: str
-    units: str
-    names: tuple[str, ...] | None
-    key: str  # keyword of TrackWriter.append and field of TrackData
-
-
-FRAME_SPECS: tuple[_Spec, ...] = (
-    _Spec("time/timestamp", (), "int64", "us", None, "timestamp_us"),
-    _Spec("joints/angles", (17,), "float64", "deg", JOINT_NAMES, "angles_deg"),
-    _Spec("joints/angles_std", (17,), "float64", "deg", JOINT_NAMES, "angles_std_deg"),
-    _Spec("joints/dip", (4,), "float64", "deg", DIP_NAMES, "dip_deg"),
-    _Spec("wrist/position", (3,), "float64", "mm", None, "wrist_position_mm"),
-    _Spec("wrist/velocity", (3,), "float64", "mm/s", None, "wrist_velocity_mm_s"),
-    _Spec("wrist/euler", (3,), "float64", "deg", EULER_NAMES, "wrist_euler_deg"),
-    _Spec("markers/position", (21, 3), "float64", "mm", MARKER_NAMES, "markers_position_mm"),
-    _Spec("markers/observed", (21, 2), "float64", "px", MARKER_NAMES, "markers_observed_px"),
-    _Spec("quality/n_associated", (), "int32", "1", None, "n_associated"),
-    _Spec("quality/n_clutter", (), "int32", "1", None, "n_clutter"),
-    # written last at every flush: its length is the number of complete frames
-    _Spec("time/frame_index", (), "int64", "1", None, "frame_index"),
-)
-ROM_PATHS: tuple[str, ...] = ("rom/min", "rom/max", "rom/range")
-_AXIS_NAMES = {"wrist/position": ("x", "y", "z"), "wrist/velocity": ("x", "y", "z")}
 
 
 def _fill_value(dtype: np.dtype) -> Any:
@@ -107,22 +84,37 @@ def _fill_value(dtype: np.dtype) -> Any:
     return None
 
 
-def _dip_from_angles(angles_deg: np.ndarray) -> np.ndarray:
-    """(N,17) -> (N,4): f_dip_flex = 2/3 f_pip_flex (§3), index..little."""
-    return DIP_PIP_RATIO * angles_deg[:, list(PIP_INDICES)]
+def _extra_fields(extra: ExtraSpec | None) -> list[OutputField]:
+    """The declared extra datasets as fields: a mapping path -> (shape, dtype, units) or fields.
+
+    A path of :data:`QUALITY_FIELDS` keeps that field's name, so :meth:`TrackWriter.append`
+    takes its value from the estimate's attribute (``quality/status`` <- ``status``).
+    """
+    if extra is None:
+        return []
+    if isinstance(extra, Mapping):
+        out = []
+        for path, (shape, dtype, units) in extra.items():
+            name = _QUALITY_BY_PATH[path].name if path in _QUALITY_BY_PATH else path
+            out.append(OutputField(name, path, tuple(int(n) for n in shape), str(np.dtype(dtype)), str(units)))
+        return out
+    return [OutputField(f.name, f.path, tuple(int(n) for n in f.shape), str(np.dtype(f.dtype)), str(f.units),
+                        f.names) for f in extra]
 
 
 class TrackWriter:
     """Append tracked frames to a §5 HDF5 file, crash-safe (SWMR, flushed every ``flush_every`` frames).
 
-    ``extra`` declares more per-frame datasets: ``{"quality/status": ((), "int8", "1")}``
-    maps an HDF5 path to (per-frame shape, dtype, units); values come through
-    ``extra_values`` of :meth:`append` keyed by the same path (missing -> NaN/-1/False).
-    An existing ``path`` is refused (:class:`OutputExistsError`) unless ``overwrite``.
+    The datasets are :data:`~handtrack.tracking.estimate.TRACK_FIELDS`; ``extra`` declares more
+    per-frame datasets, either as fields (``extra=QUALITY_FIELDS``) or as a mapping
+    ``{"quality/status": ((), "int8", "1")}`` from HDF5 path to (per-frame shape, dtype, units).
+    An extra's value comes from the frame (its field name) or from ``extra_values`` keyed by path;
+    missing -> NaN/-1/False. An existing ``path`` is refused (:class:`OutputExistsError`) unless
+    ``overwrite``.
     """
 
     def __init__(self, path: str | os.PathLike, *, source: str, calibration_json: str, fps: float,
-                 handedness: str, extra: Mapping[str, tuple[tuple[int, ...], str, str]] | None = None,
+                 handedness: str, extra: ExtraSpec | None = None,
                  flush_every: int = 30, overwrite: bool = False,
                  attrs: Mapping[str, Any] | None = None) -> None:
         self.path = Path(path)
@@ -133,122 +125,132 @@ class TrackWriter:
         if self.path.exists() and not overwrite:
             raise OutputExistsError(f"{self.path} already exists (use --force to overwrite)")
         self.flush_every = int(flush_every)
-        specs = list(FRAME_SPECS)
-        reserved = {s.path for s in specs} | set(ROM_PATHS)
-        self._extra_specs: list[_Spec] = []
-        for name, (shape, dtype, units) in (extra or {}).items():
-            if name in reserved:
-                raise ValueError(f"extra dataset {name!r} clashes with a required dataset")
-            spec = _Spec(name, tuple(int(n) for n in shape), str(np.dtype(dtype)), str(units), None, name)
-            self._extra_specs.append(spec)
+        reserved = {f.path for f in TRACK_FIELDS} | set(ROM_PATHS)
+        self._extra_specs = _extra_fields(extra)
+        for spec in self._extra_specs:
+            if spec.path in reserved or spec.name in _TRACK_NAMES:
+                raise ValueError(f"extra dataset {spec.path!r} clashes with a required dataset")
         # extra first so the required frame_index stays the last dataset written
-        self._specs = self._extra_specs + specs
+        self._specs: list[OutputField] = self._extra_specs + list(TRACK_FIELDS)
         self._buffer: list[dict[str, np.ndarray]] = []
         self._n_written = 0
         self._n_durable = 0   # frames on disk as of the last successful flush
         self._failed = False
-        self._rom_min = np.full(17, np.inf)
-        self._rom_max = np.full(17, -np.inf)
-        chunk = max(16, min(256, self.flush_every))
-
+        self._rom_min = np.full(N_JOINTS, np.inf)
+        self._rom_max = np.full(N_JOINTS, -np.inf)
         try:
             self._file = h5py.File(self.path, "w", libver="latest")
         except OSError as exc:
             raise TrackWriteError(f"{self.path}: cannot create the file ({str(exc).splitlines()[0]})") from exc
         try:
-            f = self._file
-            f.attrs["format"] = FORMAT_NAME
-            f.attrs["format_version"] = FORMAT_VERSION
-            f.attrs["handtrack_version"] = __version__
-            f.attrs["source"] = str(source)
-            f.attrs["calibration"] = str(calibration_json)
-            f.attrs["fps"] = float(fps)
-            f.attrs["handedness"] = handedness
-            f.attrs["created_utc"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-            for key, value in (attrs or {}).items():
-                if key in f.attrs:
-                    raise ValueError(f"attribute {key!r} is set by TrackWriter itself")
-                f.attrs[key] = value
-            self._ds: dict[str, h5py.Dataset] = {}
-            for spec in self._specs:
-                dtype = np.dtype(spec.dtype)
-                ds = f.create_dataset(spec.path, shape=(0, *spec.shape), maxshape=(None, *spec.shape),
-                                      dtype=dtype, chunks=(chunk, *spec.shape),
-                                      fillvalue=_fill_value(dtype))
-                ds.attrs["units"] = spec.units
-                names = spec.names or _AXIS_NAMES.get(spec.path)
-                if names is not None:
-                    ds.attrs["names"] = list(names)
-                self._ds[spec.path] = ds
-            for rom_path in ROM_PATHS:
-                ds = f.create_dataset(rom_path, data=np.full(17, np.nan))
-                ds.attrs["units"] = "deg"
-                ds.attrs["names"] = list(JOINT_NAMES)
-            f.swmr_mode = True  # from here on no new objects/attributes; readers always see a valid file
+            self._ds = self._create_layout(source, calibration_json, fps, handedness, attrs or {})
+            self._file.swmr_mode = True  # from here on no new objects/attributes; readers always see a valid file
         except BaseException:
             self._file.close()
             raise
 
+    def _create_layout(self, source: str, calibration_json: str, fps: float, handedness: str,
+                       attrs: Mapping[str, Any]) -> dict[str, h5py.Dataset]:
+        """Every attribute and dataset, created up front (SWMR adds none later)."""
+        f = self._file
+        f.attrs["format"] = FORMAT_NAME
+        f.attrs["format_version"] = FORMAT_VERSION
+        f.attrs["handtrack_version"] = __version__
+        f.attrs["source"] = str(source)
+        f.attrs["calibration"] = str(calibration_json)
+        f.attrs["fps"] = float(fps)
+        f.attrs["handedness"] = handedness
+        f.attrs["created_utc"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+        for key, value in attrs.items():
+            if key in f.attrs:
+                raise ValueError(f"attribute {key!r} is set by TrackWriter itself")
+            f.attrs[key] = value
+        chunk = max(16, min(256, self.flush_every))
+        datasets: dict[str, h5py.Dataset] = {}
+        for spec in self._specs:
+            dtype = np.dtype(spec.dtype)
+            ds = f.create_dataset(spec.path, shape=(0, *spec.shape), maxshape=(None, *spec.shape),
+                                  dtype=dtype, chunks=(chunk, *spec.shape), fillvalue=_fill_value(dtype))
+            ds.attrs["units"] = spec.units
+            if spec.names is not None:
+                ds.attrs["names"] = list(spec.names)
+            datasets[spec.path] = ds
+        for rom_path in ROM_PATHS:
+            ds = f.create_dataset(rom_path, data=np.full(N_JOINTS, np.nan))
+            ds.attrs["units"] = "deg"
+            ds.attrs["names"] = list(JOINT_NAMES)
+        return datasets
+
     # -- appending -----------------------------------------------------------------------------
-    def append(self, *, frame_index: int, timestamp_us: int, angles_deg, angles_std_deg,
-               wrist_position_mm, wrist_velocity_mm_s, wrist_euler_deg, markers_position_mm,
-               markers_observed_px, n_associated: int, n_clutter: int,
-               extra_values: Mapping[str, Any] | None = None) -> None:
-        """Append one frame (shapes as in the module docstring, without the leading N)."""
-        batch = dict(frame_index=frame_index, timestamp_us=timestamp_us, angles_deg=angles_deg,
-                     angles_std_deg=angles_std_deg, wrist_position_mm=wrist_position_mm,
-                     wrist_velocity_mm_s=wrist_velocity_mm_s, wrist_euler_deg=wrist_euler_deg,
-                     markers_position_mm=markers_position_mm, markers_observed_px=markers_observed_px,
-                     n_associated=n_associated, n_clutter=n_clutter)
-        batch = {k: np.asarray(v)[None] for k, v in batch.items()}
+    def append(self, frame: Any, /, *, extra_values: Mapping[str, Any] | None = None) -> None:
+        """Append one frame: a :class:`~handtrack.tracking.estimate.FrameEstimate` (or any object,
+        or a mapping, with the field names of :data:`TRACK_FIELDS`; shapes without the leading N).
+
+        Declared extras are taken from the frame's field of that name when it has one, else
+        from ``extra_values`` by path.
+        """
+        if isinstance(frame, Mapping):
+            has, get = frame.__contains__, frame.__getitem__
+        else:
+            has, get = (lambda k: hasattr(frame, k)), (lambda k: getattr(frame, k))
+        missing = [k for k in _GIVEN_NAMES if not has(k)]
+        if missing:
+            raise ValueError(f"frame lacks field(s) {missing}")
+        batch = {k: np.asarray(get(k))[None] for k in _GIVEN_NAMES}
         ev = {k: np.asarray(v)[None] for k, v in (extra_values or {}).items()}
+        for spec in self._extra_specs:
+            if spec.path not in ev and has(spec.name):
+                ev[spec.path] = np.asarray(get(spec.name))[None]
         self._append(batch, ev)
 
-    def append_batch(self, *, frame_index, timestamp_us, angles_deg, angles_std_deg,
-                     wrist_position_mm, wrist_velocity_mm_s, wrist_euler_deg, markers_position_mm,
-                     markers_observed_px, n_associated, n_clutter,
-                     extra_values: Mapping[str, Any] | None = None) -> None:
-        """Append N frames at once: every argument with a leading N axis."""
-        batch = dict(frame_index=frame_index, timestamp_us=timestamp_us, angles_deg=angles_deg,
-                     angles_std_deg=angles_std_deg, wrist_position_mm=wrist_position_mm,
-                     wrist_velocity_mm_s=wrist_velocity_mm_s, wrist_euler_deg=wrist_euler_deg,
-                     markers_position_mm=markers_position_mm, markers_observed_px=markers_observed_px,
-                     n_associated=n_associated, n_clutter=n_clutter)
-        self._append({k: np.asarray(v) for k, v in batch.items()},
-                     {k: np.asarray(v) for k, v in (extra_values or {}).items()})
+    def append_batch(self, *, extra_values: Mapping[str, Any] | None = None, **fields: Any) -> None:
+        """Append N frames at once: every :data:`TRACK_FIELDS` name (but ``dip_deg``, derived) as a
+        keyword with a leading N axis; declared extras by their field name or in ``extra_values``
+        by path."""
+        extra_names = {s.name: s.path for s in self._extra_specs}
+        unknown = set(fields) - set(_GIVEN_NAMES) - set(extra_names)
+        missing = set(_GIVEN_NAMES) - set(fields)
+        if unknown or missing:
+            raise TypeError(f"append_batch: unknown field(s) {sorted(unknown)}, missing {sorted(missing)}")
+        ev = {k: np.asarray(v) for k, v in (extra_values or {}).items()}
+        ev.update({extra_names[k]: np.asarray(v) for k, v in fields.items() if k in extra_names})
+        self._append({k: np.asarray(fields[k]) for k in _GIVEN_NAMES}, ev)
 
     def _append(self, batch: dict[str, np.ndarray], extra_values: dict[str, np.ndarray]) -> None:
         if self._file is None:
             raise ValueError(f"{self.path}: writer is closed")
         n = batch["frame_index"].shape[0] if batch["frame_index"].ndim else 1
-        unknown = set(extra_values) - {s.key for s in self._extra_specs}
+        unknown = set(extra_values) - {s.path for s in self._extra_specs}
         if unknown:
             raise ValueError(f"extra value(s) {sorted(unknown)} were not declared in extra=")
-        if batch["angles_deg"].shape != (n, 17):
-            raise ValueError(f"angles_deg: expected shape {(n, 17)}, got {batch['angles_deg'].shape}")
-        batch["dip_deg"] = _dip_from_angles(batch["angles_deg"].astype(float))
+        if batch["angles_deg"].shape != (n, N_JOINTS):
+            raise ValueError(f"angles_deg: expected shape {(n, N_JOINTS)}, got {batch['angles_deg'].shape}")
+        batch["dip_deg"] = dip_from_pip(batch["angles_deg"].astype(float))
         for spec in self._extra_specs:
-            if spec.key in extra_values:
-                batch[spec.key] = extra_values[spec.key]
+            if spec.path in extra_values:
+                batch[spec.path] = extra_values[spec.path]
             else:
                 dtype = np.dtype(spec.dtype)
-                batch[spec.key] = np.full((n, *spec.shape), _fill_value(dtype), dtype=dtype)
+                batch[spec.path] = np.full((n, *spec.shape), _fill_value(dtype), dtype=dtype)
         for spec in self._specs:
-            value = batch[spec.key]
+            value = batch[_key(spec)]
             if value.shape != (n, *spec.shape):
-                raise ValueError(f"{spec.key}: expected shape {(n, *spec.shape)}, got {value.shape}")
-        self._buffer.append({s.key: batch[s.key].astype(s.dtype, copy=False) for s in self._specs})
+                raise ValueError(f"{_key(spec)}: expected shape {(n, *spec.shape)}, got {value.shape}")
+        self._buffer.append({s.path: batch[_key(s)].astype(s.dtype, copy=False) for s in self._specs})
         angles = batch["angles_deg"].astype(float)
         with np.errstate(invalid="ignore"):
             self._rom_min = np.fmin(self._rom_min, np.nanmin(angles, axis=0, initial=np.inf))
             self._rom_max = np.fmax(self._rom_max, np.nanmax(angles, axis=0, initial=-np.inf))
-        if sum(b["frame_index"].shape[0] for b in self._buffer) >= self.flush_every:
+        if self._n_buffered() >= self.flush_every:
             self.flush()
+
+    def _n_buffered(self) -> int:
+        return sum(b["time/frame_index"].shape[0] for b in self._buffer)
 
     @property
     def n_frames(self) -> int:
         """Frames appended so far (flushed or buffered)."""
-        return self._n_written + sum(b["frame_index"].shape[0] for b in self._buffer)
+        return self._n_written + self._n_buffered()
 
     def flush(self) -> None:
         """Write buffered frames and ROM to disk and flush HDF5 (the file on disk then holds them).
@@ -272,13 +274,13 @@ class TrackWriter:
 
     def _flush(self) -> None:
         if self._buffer:
-            joined = {s.key: np.concatenate([b[s.key] for b in self._buffer]) for s in self._specs}
-            n_new = joined["frame_index"].shape[0]
+            joined = {s.path: np.concatenate([b[s.path] for b in self._buffer]) for s in self._specs}
+            n_new = joined["time/frame_index"].shape[0]
             start, stop = self._n_written, self._n_written + n_new
             for spec in self._specs:  # frame_index last
                 ds = self._ds[spec.path]
                 ds.resize(stop, axis=0)
-                ds[start:stop] = joined[spec.key]
+                ds[start:stop] = joined[spec.path]
             self._buffer.clear()
             self._n_written = stop
         lo, hi = self.rom_deg()
@@ -314,6 +316,27 @@ class TrackWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def open_track_writer(path: str | os.PathLike, calibration: Any, *, source: str, fps: float,
+                      attrs: Mapping[str, Any], flush_every: int = 30, overwrite: bool = False) -> TrackWriter:
+    """A :class:`TrackWriter` for the tracker's estimates: the calibration's JSON and handedness, the
+    quality fields as extras, ``attrs`` as further root attributes."""
+    return TrackWriter(path, source=source, calibration_json=calibration.to_json(), fps=float(fps),
+                       handedness=calibration.handedness, extra=QUALITY_FIELDS, flush_every=flush_every,
+                       overwrite=overwrite, attrs=attrs)
+
+
+def write_smoothed_track(path: str | os.PathLike, fields: Mapping[str, np.ndarray], calibration: Any, *,
+                         source: str, fps: float, attrs: Mapping[str, Any]) -> None:
+    """Replace ``path`` by the smoothed track ``fields`` (``append_batch`` fields of every frame,
+    e.g. ``TrackingRun.smoothed_fields()``), written beside it first and renamed into place."""
+    path = Path(path)
+    n = int(np.asarray(fields["frame_index"]).shape[0])
+    with atomic_path(path, prefix=f".{path.name}.", suffix=".smoothing.tmp") as tmp:
+        with open_track_writer(tmp, calibration, source=source, fps=fps, attrs=attrs, flush_every=max(n, 1),
+                               overwrite=True) as writer:
+            writer.append_batch(**fields)
 
 
 # -- reading -----------------------------------------------------------------------------------
@@ -428,7 +451,7 @@ def read_track(path: str | os.PathLike) -> TrackData:
         if attrs["format_version"] != FORMAT_VERSION:
             raise TrackFileError(f"{path}: format_version {attrs['format_version']} is not supported "
                                  f"(this handtrack {__version__} reads version {FORMAT_VERSION})")
-        for spec in FRAME_SPECS:
+        for spec in TRACK_FIELDS:
             if spec.path not in f or not isinstance(f[spec.path], h5py.Dataset):
                 raise TrackFileError(f"{path}: dataset '{spec.path}' is missing")
             ds = f[spec.path]
@@ -448,16 +471,16 @@ def read_track(path: str | os.PathLike) -> TrackData:
             if names is None or list(names) != list(JOINT_NAMES):
                 raise TrackFileError(f"{path}: dataset '{p}' lacks the 17 joint 'names' of §3")
         n = f["time/frame_index"].shape[0]
-        n = min([n] + [f[s.path].shape[0] for s in FRAME_SPECS])
+        n = min([n] + [f[s.path].shape[0] for s in TRACK_FIELDS])
         frame_index = f["time/frame_index"][:n]
         # trailing fill (-1) = resized but never written before a cut
         valid = np.nonzero(frame_index >= 0)[0]
         n = int(valid[-1]) + 1 if valid.size else 0
-        values = {s.key: f[s.path][:n] for s in FRAME_SPECS}
+        values = {s.name: f[s.path][:n] for s in TRACK_FIELDS}
         extra: dict[str, np.ndarray] = {}
 
         def visit(name: str, obj: Any) -> None:
-            if isinstance(obj, h5py.Dataset) and name not in {s.path for s in FRAME_SPECS} \
+            if isinstance(obj, h5py.Dataset) and name not in {s.path for s in TRACK_FIELDS} \
                     and name not in ROM_PATHS:
                 extra[name] = obj[:n] if obj.ndim and obj.shape[0] >= n else obj[()]
 
