@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
 import sys
 import time
 from pathlib import Path
 
 import click
-import numpy as np
 
 from handtrack.model.conventions import JOINT_NAMES, N_MARKERS
 from handtrack.errors import InputFileError, OutputExistsError, TrackingError
@@ -44,27 +42,6 @@ def _check_streams(src, where: str) -> None:
         for kind, label in (("color", "colour"), ("depth", "depth")):
             if kind not in streams:
                 raise TrackingError(f"{where} has no {label} stream; tracking needs colour and depth")
-
-
-def _check_frame(frame, where: str) -> None:
-    if frame.rgb is None or frame.depth is None:
-        raise TrackingError(f"{where}: frame {frame.index} lacks {'colour' if frame.rgb is None else 'depth'}")
-
-
-# Frames whose depth is averaged for the automatic calibration (as `calibrate --depth-frames`):
-# one frame of sensor depth noise tilts g_w0c by up to ~3 deg, ten bring it under 1 deg.
-AUTO_CALIBRATION_DEPTH_FRAMES = 10
-
-
-def _auto_calibrate(frame, following: list, intrinsics, *, source: str):
-    """``calibrate --auto`` on ``frame``, marker depths averaged over it and the ``following`` frames."""
-    from handtrack.detect.autolabel import auto_label
-    from handtrack.calib.calibration import calibrate_from_pixels
-    from handtrack.detect.detector import detect_markers
-
-    pixels, handedness = auto_label(detect_markers(frame.rgb), frame.depth, intrinsics)
-    return calibrate_from_pixels(frame, np.asarray(pixels), intrinsics, handedness=handedness, source=source,
-                                 extra_depths=[f.depth for f in following if f.depth is not None])
 
 
 class _Prefetch:
@@ -217,14 +194,48 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
       handtrack track --replay session.oni -o session.h5 --smooth
       handtrack track --device first --calibration calibration.json -o live.h5 --duration 60
     """
-    from handtrack.tracking.association import AssociationConfig
-    from handtrack.calib.calibration import load_calibration, save_calibration
-    from handtrack.detect.detector import detect_markers
-    from handtrack.filter.hand_filter import HandFilterConfig
-    from handtrack.tracking.estimate import QUALITY_EXTRA, STATUS_NAMES, writer_values
-    from handtrack.tracking.tracker import Tracker, TrackerConfig
-    from handtrack.io.trackio import TrackWriter
+    from handtrack.calib.calibration import load_calibration
 
+    _check_options(replay, device, output, start, duration, smooth, force)
+    auto_cal_path = _calibration_path_for(output)
+    if calibration_path is None and auto_cal_path.exists() and not force:
+        raise OutputExistsError(f"{auto_cal_path} exists (the automatic calibration would go there); "
+                                f"pass it with --calibration or use --force")
+    cal = load_calibration(calibration_path) if calibration_path is not None else None
+    src, where, source, decoded_ahead = _open_source(replay, device, player, start)
+    attrs = {"smoothed": 0, "association": association, "depth_used": int(not no_depth)}
+    with src:
+        _check_streams(src, where)
+        if cal is not None:
+            check_calibration_matches(cal, src.intrinsics, src.width, src.height, where=where)
+        total, first, frames = _first_frame(src, where, start, n_frames)
+        if cal is None:
+            cal, frames = _calibrate_automatically(src, first, frames, source, auto_cal_path)
+        for w in cal.warnings:
+            click.echo(f"Warning: {w}", err=True)
+        run = _new_run(cal, src, smooth=smooth, no_depth=no_depth, association=association,
+                       recording=str(replay) if replay is not None else None, where=where)
+        progress = _Progress(total, enabled=not quiet)
+        # frames a worker process decodes arrive ready; others are read ahead in a thread
+        reader = _Direct(itertools.chain([first], frames)) if decoded_ahead else _Prefetch(
+            itertools.chain([first], frames))
+        interrupted = _track_into(output, run, reader, cal, source, attrs, progress, n_frames, duration)
+        stats = getattr(src, "stats", None)
+        if device is not None and stats is not None:
+            run.gaps.skipped = max(run.gaps.skipped, int(getattr(stats, "dropped", 0)))
+    smoothed = smooth and not interrupted
+    if smoothed and run.stats.n_frames > 1:
+        from handtrack.io.trackio import write_smoothed_track
+
+        write_smoothed_track(output, run.smoothed_fields(), cal, source=source, fps=float(run.tracker.config.fps),
+                             attrs={**attrs, "smoothed": 1})
+    _summary(output, run, progress, device is not None, smoothed)
+    if interrupted:
+        raise KeyboardInterrupt
+
+
+def _check_options(replay, device, output: Path, start: int, duration, smooth: bool, force: bool) -> None:
+    """Usage errors, and an output that exists (without ``--force``) or has no folder."""
     if (replay is None) == (device is None):
         raise click.UsageError("give exactly one of --replay FILE or --device URI")
     if device is not None and (smooth or start):
@@ -235,175 +246,111 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
         raise OutputExistsError(f"{output} exists; use --force to overwrite it")
     if not output.parent.exists():
         raise InputFileError(f"{output.parent}: folder does not exist")
-    auto_cal_path = _calibration_path_for(output)
-    if calibration_path is None and auto_cal_path.exists() and not force:
-        raise OutputExistsError(f"{auto_cal_path} exists (the automatic calibration would go there); "
-                                f"pass it with --calibration or use --force")
-    cal = load_calibration(calibration_path) if calibration_path is not None else None
 
+
+def _open_source(replay, device, player: str, start: int):
+    """``(source, where, source name, decoded ahead)`` for ``--replay`` or ``--device``."""
     if replay is not None:
         if not replay.exists():
             raise InputFileError(f"{replay}: recording not found")
         from drivers.sources import open_replay
+
         # the built-in reader decodes in a worker process: decoding then runs on the other core
         decoded_ahead = player == "python"
         src = open_replay(str(replay), player=player, start=start, prefetch=decoded_ahead)
-        where, source = str(replay), str(replay)
-    else:
-        from drivers.sources import open_device
-        decoded_ahead = False
-        src = open_device(None if device == "first" else device)
-        where, source = f"device {device}", f"device:{device}"
+        return src, str(replay), str(replay), decoded_ahead
+    from drivers.sources import open_device
 
-    writer = None
-    tmp_smooth = None
-    interrupted = False
-    with src:
-        _check_streams(src, where)
-        if cal is not None:
-            check_calibration_matches(cal, src.intrinsics, src.width, src.height, where=where)
-        total = None
-        if src.frame_count is not None:
-            total = max(int(src.frame_count) - start, 0)
-            if n_frames is not None:
-                total = min(total, n_frames)
-            if total == 0:
-                raise InputFileError(f"{where}: no frames from --start {start} "
-                                     f"(the recording has {src.frame_count})")
-        frames = iter(src)
-        first = next(frames, None)
-        if first is None:
-            raise InputFileError(f"{where}: no frame to track")
-        _check_frame(first, where)
-        if cal is None:
-            following = list(itertools.islice(frames, AUTO_CALIBRATION_DEPTH_FRAMES - 1))
-            frames = itertools.chain(following, frames)   # they are tracked as well
-            cal = _auto_calibrate(first, following, src.intrinsics, source=source)
-            save_calibration(cal, auto_cal_path)
-            click.echo(f"Calibrated automatically on frame {first.index} ({cal.handedness} hand); "
-                       f"saved {auto_cal_path}", err=True)
-        for w in cal.warnings:
-            click.echo(f"Warning: {w}", err=True)
-        color_model = cal.color_model
-        config = TrackerConfig(filter=HandFilterConfig(use_depth=not no_depth),
-                               association=AssociationConfig(method=association),
-                               fps=float(src.fps or 30.0), keep_history=smooth)
-        tracker = Tracker.from_calibration(cal, config)
-        same_frame = (replay is not None and int(first.index) == int(cal.frame_index)
-                      and Path(str(cal.source)).name == Path(source).name)
-        if not same_frame:
-            # the calibration pose (g = identity) need not hold at this first frame: start by
-            # re-acquiring (palm search in 3D, wide gate) instead of trusting it
-            tracker.reacquire(neutral_fingers=False)
-        if output.exists():
-            output.unlink()
-        writer = TrackWriter(output, source=source, calibration_json=cal.to_json(), fps=float(src.fps or 30.0),
-                             handedness=cal.handedness, extra=QUALITY_EXTRA,
-                             attrs={"smoothed": 0, "association": association, "depth_used": int(not no_depth)})
-        progress = _Progress(total, enabled=not quiet)
-        status_counts = np.zeros(len(STATUS_NAMES), dtype=np.int64)
-        indices: list[int] = []
-        stamps: list[int] = []
-        assoc_counts: list[int] = []
-        clutter_counts: list[int] = []
-        observed: list[np.ndarray] = []
-        skipped = 0
-        last_index = last_ts = None
-        t_start = time.monotonic()
-        def all_frames():
-            yield first
-            yield from frames
-
-        # frames a worker process decodes arrive ready; others are read ahead in a thread
-        prefetch = _Direct(all_frames()) if decoded_ahead else _Prefetch(all_frames())
-        append = writer.append
-        step = tracker.step
-        try:
-            for frame in prefetch:
-                _check_frame(frame, where)
-                # search where the tracked hand can be (the whole image when it is not tracked)
-                roi = tracker.search_roi()
-                det = detect_markers(frame.rgb, color_model=color_model, min_area_px=cal.min_area_px,
-                                     max_area_px=cal.max_area_px, roi=roi)
-                est = step(det.centroids_px, depth_mm=frame.depth, timestamp_us=frame.timestamp_us,
-                           frame_index=frame.index, roi=roi)
-                append(**writer_values(est))
-                status_counts[est.status] += 1
-                if last_index is not None:
-                    # frames the source numbered but we never saw, or a timestamp gap of whole periods
-                    gap_frames = frame.index - last_index - 1
-                    if last_ts is not None and frame.timestamp_us > last_ts:
-                        periods = (frame.timestamp_us - last_ts) * 1e-6 * config.fps
-                        gap_frames = max(gap_frames, int(round(periods)) - 1 if periods > 1.5 else 0)
-                    skipped += max(gap_frames, 0)
-                last_index, last_ts = frame.index, frame.timestamp_us
-                if smooth:
-                    indices.append(est.frame_index)
-                    stamps.append(est.timestamp_us)
-                    assoc_counts.append(est.n_associated)
-                    clutter_counts.append(est.n_clutter)
-                    observed.append(est.markers_observed_px)
-                progress.update(est.n_associated)
-                if n_frames is not None and progress.n >= n_frames:
-                    break
-                if duration is not None and time.monotonic() - t_start >= duration:
-                    break
-        except KeyboardInterrupt:
-            interrupted = True
-        finally:
-            prefetch.close()
-            progress.done()
-            writer.close()
-        stats = getattr(src, "stats", None)
-        if device is not None and stats is not None:
-            skipped = max(skipped, int(getattr(stats, "dropped", 0)))
-    n = progress.n
-    if smooth and not interrupted and n > 1:
-        xs, Ps = tracker.smoothed_states()
-        out = tracker.outputs_from_states(xs, Ps)
-        tmp_smooth = output.with_name(output.name + ".smoothing.tmp")
-        if tmp_smooth.exists():
-            tmp_smooth.unlink()
-        try:
-            with TrackWriter(tmp_smooth, source=source, calibration_json=cal.to_json(),
-                             fps=float(config.fps), handedness=cal.handedness, extra=QUALITY_EXTRA,
-                             flush_every=max(n, 1),
-                             attrs={"smoothed": 1, "association": association,
-                                    "depth_used": int(not no_depth)}) as sw:
-                from handtrack.io.trackio import read_track
-                filt = read_track(output)
-                sw.append_batch(frame_index=np.asarray(indices), timestamp_us=np.asarray(stamps),
-                                markers_observed_px=np.asarray(observed), n_associated=np.asarray(assoc_counts),
-                                n_clutter=np.asarray(clutter_counts),
-                                extra_values={k: filt.extra[k] for k in QUALITY_EXTRA if k in filt.extra},
-                                **out)
-            os.replace(tmp_smooth, output)
-        except BaseException:
-            if tmp_smooth.exists():
-                tmp_smooth.unlink()
-            raise
-    _summary(output, n, progress, status_counts, skipped, device is not None, smooth and not interrupted,
-             STATUS_NAMES)
-    if interrupted:
-        raise KeyboardInterrupt
+    return open_device(None if device == "first" else device), f"device {device}", f"device:{device}", False
 
 
-def _summary(output: Path, n: int, progress: _Progress, status_counts, skipped: int, live: bool, smoothed: bool,
-             status_names) -> None:
+def _first_frame(src, where: str, start: int, n_frames: int | None):
+    """``(frames expected or None, first frame, iterator over the rest)``."""
+    from handtrack.tracking.pipeline import check_frame
+
+    total = None
+    if src.frame_count is not None:
+        total = max(int(src.frame_count) - start, 0)
+        if n_frames is not None:
+            total = min(total, n_frames)
+        if total == 0:
+            raise InputFileError(f"{where}: no frames from --start {start} "
+                                 f"(the recording has {src.frame_count})")
+    frames = iter(src)
+    first = next(frames, None)
+    if first is None:
+        raise InputFileError(f"{where}: no frame to track")
+    check_frame(first, where)
+    return total, first, frames
+
+
+def _calibrate_automatically(src, first, frames, source: str, path: Path):
+    """Calibrate on ``first`` (depth averaged over the next frames, which are tracked as well),
+    save it to ``path``; returns ``(calibration, the frames after first)``."""
+    from handtrack.calib.calibration import save_calibration
+
+    from handtrack.api import CALIBRATION_DEPTH_FRAMES, calibrate_frame
+
+    following = list(itertools.islice(frames, CALIBRATION_DEPTH_FRAMES - 1))
+    cal = calibrate_frame(first, following, src.intrinsics, source=source)
+    save_calibration(cal, path)
+    click.echo(f"Calibrated automatically on frame {first.index} ({cal.handedness} hand); saved {path}", err=True)
+    return cal, itertools.chain(following, frames)
+
+
+def _new_run(cal, src, *, smooth: bool, no_depth: bool, association: str, recording: str | None,
+             where: str):
+    """The tracking run with the command's options; re-acquires at the first frame unless it is the
+    calibration's own frame."""
+    from handtrack.filter.hand_filter import HandFilterConfig
+    from handtrack.tracking.association import AssociationConfig
+    from handtrack.tracking.pipeline import TrackingRun
+    from handtrack.tracking.tracker import TrackerConfig
+
+    config = TrackerConfig(filter=HandFilterConfig(use_depth=not no_depth),
+                           association=AssociationConfig(method=association),
+                           fps=float(src.fps or 30.0), keep_history=smooth)
+    return TrackingRun(cal, config, start="auto", recording=recording, where=where)
+
+
+def _track_into(output: Path, run, reader, cal, source: str, attrs: dict, progress: "_Progress",
+                n_frames: int | None, duration: float | None) -> bool:
+    """Track every frame of ``reader`` into ``output`` (written as tracked); True if interrupted."""
+    from handtrack.io.trackio import open_track_writer
+
+    if output.exists():
+        output.unlink()
+    writer = open_track_writer(output, cal, source=source, fps=float(run.tracker.config.fps), attrs=attrs)
+    try:
+        for est in run.track(reader, max_frames=n_frames, duration_s=duration):
+            writer.append(est)
+            progress.update(est.n_associated)
+    except KeyboardInterrupt:
+        return True
+    finally:
+        reader.close()
+        progress.done()
+        writer.close()
+    return False
+
+
+def _summary(output: Path, run, progress: _Progress, live: bool, smoothed: bool) -> None:
     from handtrack.io.trackio import read_track
+    from handtrack.tracking.estimate import STATUS_NAMES
 
+    n = run.stats.n_frames
     click.echo(f"Tracked {n} frames into {output}{' (smoothed)' if smoothed else ''} "
                f"at {progress.fps:.1f} frames/s")
     if n == 0:
         return
-    share = 100.0 * progress.assoc / (n * N_MARKERS)
+    share = 100.0 * run.stats.n_associated / (n * N_MARKERS)
     click.echo(f"Markers associated: {share:.1f}% on average")
-    flagged = ", ".join(f"{status_names[i]} {c}" for i, c in enumerate(status_counts) if i and c)
+    flagged = ", ".join(f"{STATUS_NAMES[i]} {c}" for i, c in enumerate(run.stats.status_counts) if i and c)
     if flagged:
         click.echo(f"Frames flagged (quality/status): {flagged}")
     if live:
-        if skipped:
-            click.echo(f"Could not keep up with the sensor: skipped {skipped} frames")
+        if run.gaps.skipped:
+            click.echo(f"Could not keep up with the sensor: skipped {run.gaps.skipped} frames")
         else:
             click.echo("Kept up with the sensor (no frame skipped)")
     data = read_track(output)
