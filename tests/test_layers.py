@@ -7,6 +7,9 @@ lazy import cannot hide an arrow that runs back up.
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -16,7 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 # bottom to top; a module may import from its own layer and any layer listed before it
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("drivers",),
-    ("handtrack", "handtrack.errors"),          # the package root holds __version__ only
+    ("handtrack", "handtrack.errors"),          # the package root: __version__, the lazy notebook API
     ("handtrack.model",),
     ("handtrack.detect",),
     ("handtrack.calib",),
@@ -26,6 +29,10 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("handtrack.report", "handtrack.synth"),
     ("handtrack.commands", "handtrack.cli", "handtrack.__main__", "handtrack.api"),
 )
+
+
+# the only import allowed up the layers: the root re-exports the notebook API on first use (PEP 562)
+ALLOWED_UPWARD: frozenset[tuple[str, str]] = frozenset({("handtrack", "handtrack.api")})
 
 
 def layer_of(module: str) -> int | None:
@@ -52,9 +59,10 @@ def imports_of(path: Path) -> list[tuple[int, str]]:
             out += [(node.lineno, a.name) for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             out.append((node.lineno, node.module))
-            # `from handtrack import report` imports the subpackage
+            # `from handtrack import report` / `from handtrack import api` imports the submodule
+            folder = REPO / node.module.replace(".", "/")
             out += [(node.lineno, f"{node.module}.{a.name}") for a in node.names
-                    if (REPO / node.module.replace(".", "/") / a.name).is_dir()]
+                    if (folder / a.name).is_dir() or (folder / f"{a.name}.py").is_file()]
     return out
 
 
@@ -69,8 +77,9 @@ def test_every_module_belongs_to_a_layer():
 @pytest.mark.parametrize("path", source_files(), ids=lambda p: str(p.relative_to(REPO)))
 def test_no_import_runs_back_up(path: Path):
     own = layer_of(module_name(path))
+    module = module_name(path)
     upward = [f"line {line}: {name}" for line, name in imports_of(path)
-              if (rank := layer_of(name)) is not None and rank > own]
+              if (rank := layer_of(name)) is not None and rank > own and (module, name) not in ALLOWED_UPWARD]
     assert upward == [], f"{module_name(path)} (layer {own}) imports from a higher layer"
 
 
@@ -78,4 +87,27 @@ def test_the_checker_sees_a_lazy_upward_import(tmp_path):
     probe = tmp_path / "probe.py"
     probe.write_text("def f():\n    from handtrack.tracking.tracker import Tracker\n")
     assert [name for _, name in imports_of(probe)] == ["handtrack.tracking.tracker"]
+    probe.write_text("from handtrack import api\n")
+    assert [name for _, name in imports_of(probe)] == ["handtrack", "handtrack.api"]
     assert layer_of("handtrack.tracking.tracker") > layer_of("handtrack.model.camera")
+
+
+def test_the_root_imports_the_api_only_lazily():
+    """The allowed arrow is one import, inside ``__getattr__``, not at module level."""
+    tree = ast.parse((REPO / "handtrack" / "__init__.py").read_text())
+    top_level = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
+    assert top_level == []
+    assert [name for _, name in imports_of(REPO / "handtrack" / "__init__.py")] == ["handtrack", "handtrack.api"]
+
+
+def test_a_low_layer_imports_nothing_above_it():
+    code = ("import sys, handtrack.model.rotations; "
+            "print(sorted(m for m in sys.modules if m.startswith('handtrack.') and m != 'handtrack.model' "
+            "and not m.startswith('handtrack.model.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(REPO)}).stdout
+    assert out.strip() == "[]"
+    import handtrack
+    assert callable(handtrack.track) and "track" in dir(handtrack)
+    with pytest.raises(AttributeError):
+        handtrack.no_such_name  # noqa: B018
