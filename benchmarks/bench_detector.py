@@ -199,7 +199,8 @@ def search_box_block(passes: int) -> None:
     from drivers.base import Frame
     from handtrack.synth.clip import SyntheticClip
     from handtrack.synth.scene import SceneConfig
-    from handtrack.tracking.tracker import Tracker, TrackerConfig
+    from handtrack.tracking.pipeline import TrackingRun
+    from handtrack.tracking.tracker import TrackerConfig
 
     clip = SyntheticClip(SceneConfig(motion="grasp", seconds=3, n_clutter=4, seed=2))
     frames = list(clip)
@@ -207,14 +208,12 @@ def search_box_block(passes: int) -> None:
     cal = calibrate_from_pixels(Frame(0, f0.timestamp_us, f0.rgb, f0.depth), clip.truth.pixels[0], clip.intrinsics,
                                 handedness="right", source="bench")
     kw = dict(color_model=cal.color_model, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
-    tracker = Tracker.from_calibration(cal, TrackerConfig())
+    run = TrackingRun(cal, TrackerConfig())          # the loop of `handtrack track`
     rois, n_blobs = [], []
     for f in frames:
-        roi = tracker.search_roi()
-        det = detect_markers(f.rgb, roi=roi, **kw)
-        tracker.step(det.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, roi=roi)
-        rois.append(roi)
-        n_blobs.append(len(det))
+        step = run.step(f)
+        rois.append(step.roi)
+        n_blobs.append(len(step.detections))
     boxed = [r for r in rois if r is not None]
     share = np.mean([(min(r[2], 640) - max(r[0], 0)) * (min(r[3], 480) - max(r[1], 0)) / (640 * 480) for r in boxed])
     print(f"Search box: grasp clip, {len(frames)} frames, 4 clutter blobs; the tracker searched a box in "

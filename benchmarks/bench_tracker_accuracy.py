@@ -63,7 +63,8 @@ from handtrack.model.ik import solve_ik  # noqa: E402
 from handtrack.synth.clip import SyntheticClip  # noqa: E402
 from handtrack.synth.scene import MOTION_NAMES, SceneConfig  # noqa: E402
 from handtrack.tracking.estimate import STATUS_OK  # noqa: E402
-from handtrack.tracking.tracker import Tracker, TrackerConfig  # noqa: E402
+from handtrack.tracking.pipeline import TrackingRun  # noqa: E402
+from handtrack.tracking.tracker import TrackerConfig  # noqa: E402
 
 # Marker at the distal end of the link each joint moves (conventions §3).
 DISTAL_MARKER = np.array([2, 2, 3, 3, 4, 6, 6, 7, 10, 10, 11, 14, 14, 15, 18, 18, 19])
@@ -126,17 +127,20 @@ def true_labels(d, tr, k: int) -> np.ndarray:
 
 
 def run_tracker(clip: Clip, config: TrackerConfig, smooth: bool = False):
-    """Track the clip as ``handtrack track`` does: each frame's blobs searched in the tracker's box."""
-    t = Tracker.from_calibration(clip.cal, config)
+    """Track the clip as ``handtrack track`` does (:class:`TrackingRun`): each frame's blobs searched
+    in the tracker's box (the whole image: the blobs detected once in :func:`render_scene`)."""
+    def detect_in(frame, roi):
+        return clip.dets[frame.index] if roi is None else detect(clip.cal, frame.rgb, roi)
+
+    run = TrackingRun(clip.cal, config, detect=detect_in)
     est, truth = [], []
-    for k, (d_full, f) in enumerate(zip(clip.dets, clip.frames)):
-        roi = t.search_roi()
-        d = d_full if roi is None else detect(clip.cal, f.rgb, roi)
-        est.append(t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, frame_index=k, roi=roi))
-        truth.append(clip.true_labels[k] if roi is None else true_labels(d, clip.truth, k))
+    for k, f in enumerate(clip.frames):   # a synthetic clip numbers its frames 0, 1, ...
+        step = run.step(f)
+        est.append(step.estimate)
+        truth.append(clip.true_labels[k] if step.roi is None else true_labels(step.detections, clip.truth, k))
     xs = np.array([e.x for e in est])
     if smooth:
-        xs, _ = t.smoothed_states()
+        xs, _ = run.tracker.smoothed_states()
     labels = [e.labels for e in est]
     ok = np.array([e.status == STATUS_OK for e in est])
     return xs, labels, ok, truth

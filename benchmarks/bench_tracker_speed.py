@@ -43,6 +43,7 @@ from handtrack.filter.hand_filter import state_mean, state_residual  # noqa: E40
 from handtrack.model.camera import project  # noqa: E402
 from handtrack.synth.clip import SyntheticClip  # noqa: E402
 from handtrack.synth.scene import SceneConfig  # noqa: E402
+from handtrack.tracking.pipeline import TrackingRun  # noqa: E402
 from handtrack.tracking.tracker import Tracker, TrackerConfig  # noqa: E402
 
 
@@ -59,20 +60,23 @@ def one_core():
 
 
 def time_tracker(cal, dets, frames, repeat: int, with_detector: bool) -> tuple[float, list]:
-    cm = cal.color_model
+    """Frames/s of the tracker alone (the full-image blobs of ``dets``), or of the loop of
+    ``handtrack track`` (:class:`TrackingRun`: search box, detection, step) with the detector."""
     best = np.inf
     labels_out = []
     for _ in range(repeat):
-        t = Tracker.from_calibration(cal, TrackerConfig())
+        if with_detector:
+            run = TrackingRun(cal, TrackerConfig())
+        else:
+            t = Tracker.from_calibration(cal, TrackerConfig())
         labels_out = []
         t0 = time.perf_counter()
         for d, f in zip(dets, frames):
-            roi = None
             if with_detector:   # as `handtrack track`: search the box around the tracked hand
-                roi = t.search_roi()
-                d = detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px,
-                                   roi=roi)
-            e = t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, roi=roi)
+                step = run.step(f)
+                d, e = step.detections, step.estimate
+            else:
+                e = t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, roi=None)
             labels_out.append((e.labels, d.centroids_px))
         best = min(best, time.perf_counter() - t0)
     return len(frames) / best, labels_out
