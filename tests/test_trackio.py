@@ -263,3 +263,67 @@ def test_full_disk_keeps_every_flushed_frame(tmp_path):
     np.testing.assert_array_equal(t.frame_index, expected["frame_index"][:t.n_frames])
     np.testing.assert_array_equal(t.angles_deg, expected["angles_deg"][:t.n_frames])
     np.testing.assert_array_equal(t.markers_position_mm, expected["markers_position_mm"][:t.n_frames])
+
+
+def test_the_file_and_track_data_follow_the_one_field_list(tmp_path):
+    import dataclasses as dc
+
+    from handtrack.io.trackio import TrackData
+    from handtrack.tracking.estimate import TRACK_FIELDS
+
+    p = tmp_path / "t.h5"
+    write_track(p, synthetic_frames(4))
+    with h5py.File(p, "r") as f:
+        for spec in TRACK_FIELDS:
+            assert f[spec.path].shape == (4, *spec.shape) and f[spec.path].dtype == np.dtype(spec.dtype)
+            assert f[spec.path].attrs["units"] == spec.units
+    assert {spec.name for spec in TRACK_FIELDS} <= {f.name for f in dc.fields(TrackData)}
+
+
+def test_append_takes_an_estimate_with_its_quality(tmp_path):
+    from types import SimpleNamespace
+
+    from handtrack.tracking.estimate import QUALITY_FIELDS
+
+    frames = synthetic_frames(3)
+    p = tmp_path / "t.h5"
+    with TrackWriter(p, source="s.oni", calibration_json="{}", fps=30.0, handedness="right",
+                     extra=QUALITY_FIELDS) as w:
+        for i in range(3):
+            w.append(SimpleNamespace(**{k: v[i] for k, v in frames.items()}, status=i, nis=0.5 + i,
+                                     nis_dof=10, n_depth=2, labels=np.zeros(0)))
+    t = read_track(p)
+    assert t.extra["quality/status"].tolist() == [0, 1, 2] and t.extra["quality/status"].dtype == np.int8
+    assert t.extra["quality/nis"].tolist() == [0.5, 1.5, 2.5]
+    np.testing.assert_array_equal(t.angles_deg, frames["angles_deg"])
+
+
+def test_append_and_append_batch_name_what_is_wrong(tmp_path):
+    frames = synthetic_frames(2)
+    with TrackWriter(tmp_path / "t.h5", source="s", calibration_json="{}", fps=30.0, handedness="right") as w:
+        with pytest.raises(ValueError, match="lacks field"):
+            w.append({k: v[0] for k, v in frames.items() if k != "n_clutter"})
+        with pytest.raises(TypeError, match=r"unknown field\(s\) \['angles'\]"):
+            w.append_batch(**frames, angles=frames["angles_deg"])
+        with pytest.raises(TypeError, match=r"missing \['n_clutter'\]"):
+            w.append_batch(**{k: v for k, v in frames.items() if k != "n_clutter"})
+
+
+def test_write_smoothed_track_replaces_the_file_only_when_complete(tmp_path):
+    from handtrack.io.trackio import write_smoothed_track
+
+    class Cal:
+        handedness = "right"
+
+        def to_json(self) -> str:
+            return "{}"
+
+    p = tmp_path / "t.h5"
+    write_track(p, synthetic_frames(5))
+    bad = {k: v for k, v in synthetic_frames(5).items() if k != "n_clutter"}
+    with pytest.raises(TypeError):
+        write_smoothed_track(p, bad, Cal(), source="s.oni", fps=30.0, attrs={"smoothed": 1})
+    assert read_track(p).attrs.get("smoothed") is None and sorted(x.name for x in tmp_path.iterdir()) == ["t.h5"]
+    write_smoothed_track(p, synthetic_frames(5, seed=1), Cal(), source="s.oni", fps=30.0, attrs={"smoothed": 1})
+    t = read_track(p)
+    assert t.attrs["smoothed"] == 1 and t.n_frames == 5 and sorted(x.name for x in tmp_path.iterdir()) == ["t.h5"]
