@@ -25,7 +25,7 @@ from handtrack.calib.calibration import (Calibration, calibrate_from_pixels, inf
 from handtrack.errors import InputFileError
 from handtrack.io.trackio import TrackData, open_track_writer, read_track, write_smoothed_track
 from handtrack.tracking.estimate import FrameEstimate
-from handtrack.tracking.pipeline import TrackingRun
+from handtrack.tracking.pipeline import TrackingRun, check_calibration_matches, check_streams
 from handtrack.tracking.tracker import TrackerConfig
 
 __all__ = ["Calibration", "FrameEstimate", "TrackData", "calibrate", "calibrate_frame", "load_calibration",
@@ -85,7 +85,8 @@ def track(recording: str | os.PathLike[str], calibration: Calibration | str | os
           max_frames: int | None = None, config: TrackerConfig | None = None,
           overwrite: bool = False) -> list[FrameEstimate]:
     """Track ``recording`` as ``handtrack track --replay`` does; returns every frame's estimate
-    (filtered, in memory: about 6 kB a frame).
+    (filtered, in memory: about 6 kB a frame). A calibration for another camera or image size is
+    refused (:class:`~handtrack.errors.TrackingError`).
 
     ``output``: also write the HDF5 track file (``smooth``: then replaced by the RTS-smoothed
     track, as ``--smooth``). ``config``: tracker options (its ``fps`` is the recording's).
@@ -96,6 +97,8 @@ def track(recording: str | os.PathLike[str], calibration: Calibration | str | os
         from handtrack.errors import OutputExistsError
         raise OutputExistsError(f"{out} exists; pass overwrite=True to replace it")
     with open_recording(recording, start=start) as src:
+        check_streams(src, str(recording))
+        check_calibration_matches(cal, src.intrinsics, src.width, src.height, where=str(recording))
         run_config = dataclasses.replace(config or TrackerConfig(), fps=float(src.fps or 30.0), keep_history=smooth)
         run = TrackingRun(cal, run_config, start="auto", recording=str(recording), where=str(recording))
         attrs = {"smoothed": 0, "association": run_config.association.method,

@@ -73,3 +73,13 @@ def test_open_recording_names_a_missing_file(tmp_path):
     from handtrack.errors import InputFileError
     with pytest.raises(InputFileError, match="not found"):
         handtrack.open_recording(tmp_path / "none.oni")
+
+
+def test_track_refuses_a_calibration_for_another_camera(tmp_path):
+    import dataclasses
+
+    from handtrack.errors import TrackingError
+    cal = handtrack.load_calibration(REPO / "recordings" / "sample_grasp.truth.calibration.json")
+    other = dataclasses.replace(cal, intrinsics=dataclasses.replace(cal.intrinsics, fx=cal.intrinsics.fx * 1.1))
+    with pytest.raises(TrackingError, match="fx="):
+        handtrack.track(SAMPLE, other, max_frames=1)

@@ -3,18 +3,14 @@
 from __future__ import annotations
 
 import itertools
-import math
 import sys
 import time
 from pathlib import Path
 
 import click
 
+from handtrack.errors import InputFileError, OutputExistsError
 from handtrack.model.conventions import JOINT_NAMES, N_MARKERS
-from handtrack.errors import InputFileError, OutputExistsError, TrackingError
-
-# Relative tolerance when comparing a calibration's intrinsics with the recording's.
-INTRINSICS_RTOL = 0.01
 
 
 def _calibration_path_for(output: Path) -> Path:
@@ -22,26 +18,10 @@ def _calibration_path_for(output: Path) -> Path:
     return output.with_name(output.stem + ".calibration.json")
 
 
-def check_calibration_matches(cal, intrinsics, width: int, height: int, *, where: str) -> None:
-    """Raise :class:`TrackingError` if the calibration's image size or intrinsics differ from the source's."""
-    cw, ch = (int(v) for v in cal.image_size)
-    if (cw, ch) != (int(width), int(height)):
-        raise TrackingError(f"calibration is for {cw}x{ch} images but {where} is {width}x{height}; "
-                            f"calibrate on this source")
-    ci = cal.intrinsics
-    for name in ("fx", "fy", "cx", "cy"):
-        a, b = float(getattr(ci, name)), float(getattr(intrinsics, name))
-        if not math.isclose(a, b, rel_tol=INTRINSICS_RTOL):
-            raise TrackingError(f"calibration intrinsics {name}={a:.2f} differ from {where}'s {name}={b:.2f}; "
-                                f"calibrate on this source")
-
-
 def _check_streams(src, where: str) -> None:
-    streams = getattr(src, "streams", None)
-    if isinstance(streams, dict):
-        for kind, label in (("color", "colour"), ("depth", "depth")):
-            if kind not in streams:
-                raise TrackingError(f"{where} has no {label} stream; tracking needs colour and depth")
+    from handtrack.tracking.pipeline import check_streams
+
+    check_streams(src, where)
 
 
 class _Prefetch:
@@ -195,6 +175,7 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
       handtrack track --device first --calibration calibration.json -o live.h5 --duration 60
     """
     from handtrack.calib.calibration import load_calibration
+    from handtrack.tracking.pipeline import check_calibration_matches
 
     _check_options(replay, device, output, start, duration, smooth, force)
     auto_cal_path = _calibration_path_for(output)

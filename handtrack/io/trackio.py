@@ -426,6 +426,47 @@ def _attr_str(value: Any) -> Any:
     return value
 
 
+def _checked_root_attrs(f: h5py.File, path: Path) -> dict[str, Any]:
+    """The root attributes, after checking that they name a readable handtrack tracking file."""
+    attrs = {k: _attr_str(v) for k, v in f.attrs.items()}
+    if "format" not in attrs and "handtrack_version" not in attrs:
+        raise TrackFileError(f"{path}: not a handtrack tracking file "
+                             f"(root attributes 'format' and 'handtrack_version' are missing)")
+    for name in ROOT_ATTRS:
+        if name not in attrs:
+            raise TrackFileError(f"{path}: root attribute '{name}' is missing")
+    if attrs["format"] != FORMAT_NAME:
+        raise TrackFileError(f"{path}: root attribute 'format' is {attrs['format']!r}, "
+                             f"expected {FORMAT_NAME!r}")
+    if attrs["format_version"] != FORMAT_VERSION:
+        raise TrackFileError(f"{path}: format_version {attrs['format_version']} is not supported "
+                             f"(this handtrack {__version__} reads version {FORMAT_VERSION})")
+    return attrs
+
+
+def _check_datasets(f: h5py.File, path: Path) -> None:
+    """Every track dataset and ROM present, with its per-frame shape, units and joint names."""
+    for spec in TRACK_FIELDS:
+        if spec.path not in f or not isinstance(f[spec.path], h5py.Dataset):
+            raise TrackFileError(f"{path}: dataset '{spec.path}' is missing")
+        ds = f[spec.path]
+        if ds.shape[1:] != spec.shape:
+            raise TrackFileError(f"{path}: dataset '{spec.path}' has shape {ds.shape}, "
+                                 f"expected (N, {', '.join(map(str, spec.shape))})")
+        if "units" not in ds.attrs:
+            raise TrackFileError(f"{path}: dataset '{spec.path}' has no 'units' attribute")
+    for rom_path in ROM_PATHS:
+        if rom_path not in f:
+            raise TrackFileError(f"{path}: dataset '{rom_path}' is missing")
+        if f[rom_path].shape != (N_JOINTS,):
+            raise TrackFileError(f"{path}: dataset '{rom_path}' has shape {f[rom_path].shape}, "
+                                 f"expected (17,)")
+    for p in ("joints/angles", "joints/angles_std", *ROM_PATHS):
+        names = _attr_str(f[p].attrs.get("names", None))
+        if names is None or list(names) != list(JOINT_NAMES):
+            raise TrackFileError(f"{path}: dataset '{p}' lacks the 17 joint 'names' of §3")
+
+
 def read_track(path: str | os.PathLike) -> TrackData:
     """Read and validate a §5 tracking file.
 
@@ -438,38 +479,8 @@ def read_track(path: str | os.PathLike) -> TrackData:
     if not path.is_file():
         raise TrackFileError(f"{path}: no such file")
     with _open_h5(path) as f:
-        attrs = {k: _attr_str(v) for k, v in f.attrs.items()}
-        if "format" not in attrs and "handtrack_version" not in attrs:
-            raise TrackFileError(f"{path}: not a handtrack tracking file "
-                                 f"(root attributes 'format' and 'handtrack_version' are missing)")
-        for name in ROOT_ATTRS:
-            if name not in attrs:
-                raise TrackFileError(f"{path}: root attribute '{name}' is missing")
-        if attrs["format"] != FORMAT_NAME:
-            raise TrackFileError(f"{path}: root attribute 'format' is {attrs['format']!r}, "
-                                 f"expected {FORMAT_NAME!r}")
-        if attrs["format_version"] != FORMAT_VERSION:
-            raise TrackFileError(f"{path}: format_version {attrs['format_version']} is not supported "
-                                 f"(this handtrack {__version__} reads version {FORMAT_VERSION})")
-        for spec in TRACK_FIELDS:
-            if spec.path not in f or not isinstance(f[spec.path], h5py.Dataset):
-                raise TrackFileError(f"{path}: dataset '{spec.path}' is missing")
-            ds = f[spec.path]
-            if ds.shape[1:] != spec.shape:
-                raise TrackFileError(f"{path}: dataset '{spec.path}' has shape {ds.shape}, "
-                                     f"expected (N, {', '.join(map(str, spec.shape))})")
-            if "units" not in ds.attrs:
-                raise TrackFileError(f"{path}: dataset '{spec.path}' has no 'units' attribute")
-        for rom_path in ROM_PATHS:
-            if rom_path not in f:
-                raise TrackFileError(f"{path}: dataset '{rom_path}' is missing")
-            if f[rom_path].shape != (17,):
-                raise TrackFileError(f"{path}: dataset '{rom_path}' has shape {f[rom_path].shape}, "
-                                     f"expected (17,)")
-        for p in ("joints/angles", "joints/angles_std", *ROM_PATHS):
-            names = _attr_str(f[p].attrs.get("names", None))
-            if names is None or list(names) != list(JOINT_NAMES):
-                raise TrackFileError(f"{path}: dataset '{p}' lacks the 17 joint 'names' of §3")
+        attrs = _checked_root_attrs(f, path)
+        _check_datasets(f, path)
         n = f["time/frame_index"].shape[0]
         n = min([n] + [f[s.path].shape[0] for s in TRACK_FIELDS])
         frame_index = f["time/frame_index"][:n]

@@ -8,6 +8,7 @@ files (a writer is anything with ``append(estimate)``).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,8 +22,9 @@ from handtrack.errors import TrackingError
 from handtrack.tracking.estimate import QUALITY_FIELDS, STATUS_NAMES, FrameEstimate
 from handtrack.tracking.tracker import Tracker, TrackerConfig
 
-__all__ = ["Detect", "FrameGaps", "RunStats", "StartPose", "TrackedFrame", "TrackingRun", "calibration_detector",
-           "calibration_pose_holds", "check_frame", "track_frames"]
+__all__ = ["Detect", "FrameGaps", "INTRINSICS_RTOL", "RunStats", "StartPose", "TrackedFrame", "TrackingRun",
+           "calibration_detector", "calibration_pose_holds", "check_calibration_matches", "check_frame",
+           "check_streams", "track_frames"]
 
 # (frame, search box or None) -> the frame's blobs
 Detect = Callable[[Frame, "tuple[float, float, float, float] | None"], Detections]
@@ -33,6 +35,33 @@ StartPose = Literal["calibration", "search", "auto"]
 # the per-frame values the smoothing pass copies from the filtered run (the rest it recomputes)
 _KEPT_FIELDS = ("frame_index", "timestamp_us", "markers_observed_px", "n_associated", "n_clutter",
                 *(f.name for f in QUALITY_FIELDS))
+
+
+# Relative tolerance when comparing a calibration's intrinsics with the recording's.
+INTRINSICS_RTOL = 0.01
+
+
+def check_calibration_matches(cal: Any, intrinsics: Any, width: int, height: int, *, where: str) -> None:
+    """Raise :class:`TrackingError` if the calibration's image size or intrinsics differ from the source's."""
+    cw, ch = (int(v) for v in cal.image_size)
+    if (cw, ch) != (int(width), int(height)):
+        raise TrackingError(f"calibration is for {cw}x{ch} images but {where} is {width}x{height}; "
+                            f"calibrate on this source")
+    ci = cal.intrinsics
+    for name in ("fx", "fy", "cx", "cy"):
+        a, b = float(getattr(ci, name)), float(getattr(intrinsics, name))
+        if not math.isclose(a, b, rel_tol=INTRINSICS_RTOL):
+            raise TrackingError(f"calibration intrinsics {name}={a:.2f} differ from {where}'s {name}={b:.2f}; "
+                                f"calibrate on this source")
+
+
+def check_streams(src: Any, where: str) -> None:
+    """Raise :class:`TrackingError` if the source declares streams and lacks colour or depth."""
+    streams = getattr(src, "streams", None)
+    if isinstance(streams, dict):
+        for kind, label in (("color", "colour"), ("depth", "depth")):
+            if kind not in streams:
+                raise TrackingError(f"{where} has no {label} stream; tracking needs colour and depth")
 
 
 def check_frame(frame: Frame, where: str) -> None:
