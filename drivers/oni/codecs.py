@@ -321,6 +321,44 @@ def decode_jpeg(data: bytes | memoryview, width: int, height: int) -> np.ndarray
     return rgb
 
 
+# --------------------------------------------------------------------------- YUV422
+
+# OpenNI's YUV422 is UYVY: U0 Y0 V0 Y1 for each pair of pixels (BT.601, limited range).
+
+
+def encode_yuv422(rgb: np.ndarray) -> bytes:
+    """UYVY bytes of an (H, W, 3) uint8 RGB image with even W (chroma averaged over each pixel pair)."""
+    h, w, _ = rgb.shape
+    if w % 2:
+        raise CodecError(f"YUV422 needs an even width, got {w}")
+    c = rgb.astype(np.float64)
+    y = 16.0 + (65.738 * c[..., 0] + 129.057 * c[..., 1] + 25.064 * c[..., 2]) / 256.0
+    u = 128.0 + (-37.945 * c[..., 0] - 74.494 * c[..., 1] + 112.439 * c[..., 2]) / 256.0
+    v = 128.0 + (112.439 * c[..., 0] - 94.154 * c[..., 1] - 18.285 * c[..., 2]) / 256.0
+    out = np.empty((h, w // 2, 4), np.uint8)
+    out[..., 0] = np.clip(np.rint((u[:, 0::2] + u[:, 1::2]) / 2), 0, 255)
+    out[..., 1] = np.clip(np.rint(y[:, 0::2]), 0, 255)
+    out[..., 2] = np.clip(np.rint((v[:, 0::2] + v[:, 1::2]) / 2), 0, 255)
+    out[..., 3] = np.clip(np.rint(y[:, 1::2]), 0, 255)
+    return out.tobytes()
+
+
+def decode_yuv422(data: bytes | memoryview, width: int, height: int) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of a UYVY payload, with OpenNI's integer conversion:
+    ``R = (298 C + 409 E + 128) >> 8``, ``G = (298 C - 100 D - 208 E + 128) >> 8``,
+    ``B = (298 C + 516 D + 128) >> 8`` with ``C = Y - 16, D = U - 128, E = V - 128``."""
+    if width % 2 or len(data) != 2 * width * height:
+        raise CodecError(f"YUV422 frame has {len(data)} bytes, expected {2 * width * height} "
+                         f"(and an even width, got {width})")
+    q = np.frombuffer(data, np.uint8).reshape(height, width // 2, 4).astype(np.int32)
+    c = q[..., [1, 3]].reshape(height, width) - 16
+    d = np.repeat(q[..., 0] - 128, 2, axis=1)
+    e = np.repeat(q[..., 2] - 128, 2, axis=1)
+    rgb = np.stack([(298 * c + 409 * e + 128) >> 8, (298 * c - 100 * d - 208 * e + 128) >> 8,
+                    (298 * c + 516 * d + 128) >> 8], axis=-1)
+    return np.clip(rgb, 0, 255).astype(np.uint8)
+
+
 # --------------------------------------------------------------------------- dispatch
 
 DEPTH_CODECS = ("none", "16z", "16zT")
@@ -343,6 +381,20 @@ def encode_color(rgb: np.ndarray, codec: str, quality: int = 90) -> bytes:
     if codec == "jpeg":
         return encode_jpeg(rgb, quality)
     raise ValueError(f"unknown colour codec {codec!r}; choose one of {', '.join(COLOR_CODECS)}")
+
+
+def decode_color(data: bytes | memoryview, codec_id: int, pixel_format: int, width: int,
+                 height: int) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of a colour payload in OpenNI pixel format ``pixel_format``
+    (RGB888 raw or JPEG-coded, YUV422 raw, JPEG/MJPEG raw)."""
+    if pixel_format == R.ONI_PIXEL_FORMAT_YUV422 and codec_id in (R.CODEC_NONE, R.CODEC_NULL):
+        return decode_yuv422(data, width, height)
+    if pixel_format == R.ONI_PIXEL_FORMAT_JPEG and codec_id in (R.CODEC_NONE, R.CODEC_NULL, R.CODEC_JPEG):
+        return decode_jpeg(data, width, height)
+    if pixel_format != R.ONI_PIXEL_FORMAT_RGB888:
+        raise CodecError(f"colour pixel format {R.PIXEL_FORMAT_NAMES.get(pixel_format, pixel_format)} "
+                         f"with codec {R.codec_name(codec_id)} is not supported")
+    return decode_payload(data, codec_id, width, height, 3)
 
 
 def decode_payload(data: bytes | memoryview, codec_id: int, width: int, height: int,

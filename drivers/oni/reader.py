@@ -16,7 +16,9 @@ the file is damaged. Reading a damaged frame raises
 
 from __future__ import annotations
 
+import math
 import os
+import struct
 import warnings
 from dataclasses import dataclass, field
 from typing import Any, Iterator
@@ -26,7 +28,7 @@ import numpy as np
 from drivers.base import DEFAULT_DEVICE, Frame, Intrinsics
 from drivers.errors import OniFormatError
 from drivers.oni import records as R
-from drivers.oni.codecs import CodecError, decode_payload
+from drivers.oni.codecs import CodecError, decode_color, decode_payload
 
 
 class OniWarning(UserWarning):
@@ -57,6 +59,11 @@ class StreamInfo:
     first_timestamp_us: int | None
     last_timestamp_us: int | None
     properties: dict[str, Any] = field(default_factory=dict, compare=False)
+    mirrored: bool = False    # recorded with xnMirror = 1; frames are un-mirrored on read
+
+    @property
+    def pixel_format_name(self) -> str:
+        return R.PIXEL_FORMAT_NAMES.get(self.pixel_format, str(self.pixel_format))
 
     @property
     def duration_s(self) -> float:
@@ -65,7 +72,77 @@ class StreamInfo:
         return (self.last_timestamp_us - self.first_timestamp_us) / 1e6 + (1.0 / self.fps if self.fps else 0.0)
 
 
+@dataclass(frozen=True)
+class Registration:
+    """Whether depth is registered to colour, as the recording says (``registered=None``: not said)."""
+
+    registered: bool | None
+    source: str               # the property it comes from, in words
+    registration_type: int | None = None   # PS1080 RegistrationType: how, not whether
+
+
 _KIND = {R.NodeType.IMAGE: "color", R.NodeType.DEPTH: "depth", R.NodeType.IR: "ir"}
+_DEFAULT_FORMAT = {"color": R.ONI_PIXEL_FORMAT_RGB888, "depth": R.ONI_PIXEL_FORMAT_DEPTH_1_MM,
+                   "ir": R.ONI_PIXEL_FORMAT_GRAY16}
+TRACKABLE_COLOR_FORMATS = (R.ONI_PIXEL_FORMAT_RGB888, R.ONI_PIXEL_FORMAT_YUV422, R.ONI_PIXEL_FORMAT_JPEG)
+DEPTH_FORMATS = (R.ONI_PIXEL_FORMAT_DEPTH_1_MM, R.ONI_PIXEL_FORMAT_DEPTH_100_UM)
+
+
+def pixel_format_of(kind: str, props: dict[str, Any]) -> int:
+    """OpenNI 2 pixel format of a stream: ``oniPixelFormat``, else the 1.x ``xnPixelFormat``
+    mapped as OpenNI2's player maps it (depth is always DEPTH_1_MM), else the stream's default."""
+    if "oniPixelFormat" in props:
+        return int(props["oniPixelFormat"])
+    if kind != "depth" and "xnPixelFormat" in props:
+        return R.XN_TO_ONI_PIXEL_FORMAT.get(int(props["xnPixelFormat"]), -int(props["xnPixelFormat"]))
+    return _DEFAULT_FORMAT.get(kind, 0)
+
+
+def registration_of(streams: dict[str, "StreamInfo"]) -> Registration:
+    """OpenNI 1.x: the depth node's ``AlternativeViewPoint`` (1: depth seen from the colour camera).
+    OpenNI 2: the depth stream's ``Registration`` flag when recorded. PS1080's ``RegistrationType``
+    says how registration is done (hardware/software), never whether it is on."""
+    props = streams["depth"].properties if "depth" in streams else {}
+    rtype = props.get("RegistrationType")
+    rtype = int.from_bytes(rtype[:4], "little") if isinstance(rtype, bytes) else rtype
+    for name, source in (("AlternativeViewPoint", "depth AlternativeViewPoint (OpenNI 1.x)"),
+                         ("Registration", "depth Registration flag")):
+        value = props.get(name)
+        if isinstance(value, bytes):
+            value = int.from_bytes(value[:4], "little")
+        if isinstance(value, int):
+            return Registration(bool(value), source, rtype)
+    return Registration(None, "not recorded", rtype)
+
+
+def _number(value: Any, wide: str) -> float | None:
+    """A recorded number: int/real properties as they are, general ones (OpenNI2's Recorder)
+    as a little-endian u32, or as ``wide`` when 8 bytes long."""
+    if value is None:
+        return None
+    if isinstance(value, bytes):
+        if len(value) == 4:
+            return float(int.from_bytes(value, "little"))
+        if len(value) == 8:
+            return float(struct.unpack(wide, value)[0])
+        return None
+    return float(value)
+
+
+def resample_depth(depth: np.ndarray, step: str, k: int) -> np.ndarray:
+    """Depth on the colour grid, nearest neighbour: ``"down"`` keeps every ``k``-th pixel
+    (``depth[k v, k u]``), ``"up"`` repeats each pixel ``k × k``; no value is invented."""
+    if step == "down":
+        return np.ascontiguousarray(depth[::k, ::k])
+    return np.repeat(np.repeat(depth, k, axis=0), k, axis=1)
+
+
+def _fov_from_translation(data: tuple[float, float, float], mode: dict[str, int]) -> tuple[float, float]:
+    """FOV of older recordings' ``xnRealWorldTranslationData`` (as OpenNI2's player derives it):
+    ``fov = 2 atan(pixel size · source-to-depth ratio · resolution / 2 / zero-plane distance)``."""
+    zpd, zpps, ratio = data
+    return (2 * math.atan(zpps * ratio * mode["width"] / 2 / zpd),
+            2 * math.atan(zpps * ratio * mode["height"] / 2 / zpd))
 
 
 def _decode_property(prop: R.Property) -> Any:
@@ -81,6 +158,8 @@ def _decode_property(prop: R.Property) -> Any:
         return {"enabled": bool(on), "x": x, "y": y, "width": w, "height": h}
     if prop.name == "xnFOV" and len(data) == R.FIELD_OF_VIEW.size:
         return R.FIELD_OF_VIEW.unpack(data)
+    if prop.name == "xnRealWorldTranslationData" and len(data) == R.REAL_WORLD_TRANSLATION.size:
+        return R.REAL_WORLD_TRANSLATION.unpack(data)
     return data
 
 
@@ -96,7 +175,7 @@ class OniFileReader:
     (an END record was reached and nothing was damaged), ``version``.
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, describe_only: bool = False) -> None:
         self.path = os.fspath(path)
         self.warnings: list[str] = []
         if not os.path.exists(self.path):
@@ -106,6 +185,8 @@ class OniFileReader:
         self._file = open(self.path, "rb")
         try:
             self._open()
+            if self.problem is not None and not describe_only:
+                raise OniFormatError(self.problem, path=self.path)
         except BaseException:
             self._file.close()
             raise
@@ -159,6 +240,9 @@ class OniFileReader:
             except OniFormatError as exc:
                 self._warn(f"seek table unusable ({bare_message(exc)}); indexing by scanning the file")
                 frames, damage, complete = self._scan_frames(data_start, hsize)
+        if damage is not None and self._header.old32:
+            damage = OniFormatError(f"older .oni layout {self.version} not read as expected: "
+                                    f"{bare_message(damage)}", path=p)
         self.damage = damage
         self.complete = complete and damage is None
         if damage is not None:
@@ -220,40 +304,16 @@ class OniFileReader:
             self.properties[node.name] = props.get(node_id, {})
             if kind is None or kind in streams:
                 continue
-            pr = props.get(node_id, {})
-            mode = pr.get("xnMapOutputMode")
-            if not isinstance(mode, dict):
-                raise OniFormatError(f"stream '{node.name}' has no video mode (xnMapOutputMode)", path=p)
-            fmt = int(pr.get("oniPixelFormat", {"color": R.ONI_PIXEL_FORMAT_RGB888,
-                                                 "depth": R.ONI_PIXEL_FORMAT_DEPTH_1_MM}.get(kind, 0)))
-            rows = frames.get(node_id, [])
-            arr = np.array(rows, dtype=np.int64).reshape(-1, 3)
-            self._index[kind] = (arr[:, 0], arr[:, 1], arr[:, 2])
-            streams[kind] = StreamInfo(
-                node_id=node_id, name=node.name, kind=kind, codec=R.codec_name(node.codec_id),
-                codec_id=node.codec_id, width=mode["width"], height=mode["height"], fps=float(mode["fps"]),
-                pixel_format=fmt, frame_count=len(rows),
-                first_timestamp_us=int(arr[0, 1]) if len(rows) else None,
-                last_timestamp_us=int(arr[-1, 1]) if len(rows) else None, properties=pr)
+            streams[kind] = self._stream_info(node_id, node, kind, props.get(node_id, {}),
+                                              frames.get(node_id, []))
         self.streams = streams
         color, depth = streams.get("color"), streams.get("depth")
         if color is None and depth is None:
             raise OniFormatError("the recording has neither a colour nor a depth stream", path=p)
-        if color is not None and color.pixel_format != R.ONI_PIXEL_FORMAT_RGB888:
-            raise OniFormatError(f"colour pixel format {color.pixel_format} is not supported (RGB888 only)", path=p)
-        if depth is not None and depth.pixel_format not in (R.ONI_PIXEL_FORMAT_DEPTH_1_MM, R.ONI_PIXEL_FORMAT_DEPTH_100_UM):
-            raise OniFormatError(f"depth pixel format {depth.pixel_format} is not supported", path=p)
-        if color is not None and depth is not None:
-            if (color.width, color.height) != (depth.width, depth.height):
-                raise OniFormatError(f"depth is {depth.width}x{depth.height} but colour is "
-                                     f"{color.width}x{color.height}; registered streams of one size are needed",
-                                     path=p)
-            if color.frame_count != depth.frame_count:
-                self._warn(f"colour has {color.frame_count} frames and depth {depth.frame_count}; "
-                           f"pairing by order, {min(color.frame_count, depth.frame_count)} pairs")
-        else:
-            self._warn(f"the recording has no {'depth' if depth is None else 'colour'} stream; "
-                       f"its frames are filled with zeros")
+        self.registration = registration_of(streams)
+        self._depth_step: tuple[str, int] | None = None
+        self.depth_resampled: str | None = None
+        self.problem = self._format_problem(color, depth) or self._pair_problem(color, depth)
         main = color or depth
         self.width, self.height, self.fps = main.width, main.height, main.fps
         self.frame_count = min(s.frame_count for s in streams.values() if s.kind in ("color", "depth"))
@@ -261,8 +321,8 @@ class OniFileReader:
         self.codecs = {k: s.codec for k, s in streams.items()}
         dp = depth.properties if depth is not None else {}
         self.max_depth_mm = int(dp["xnDeviceMaxDepth"]) if "xnDeviceMaxDepth" in dp else None
-        self.zpd_mm = float(dp["ZPD"]) if "ZPD" in dp else None
-        self.zpps_mm = float(dp["ZPPS"]) if "ZPPS" in dp else None
+        self.zpd_mm = _number(dp.get("ZPD"), "<Q")
+        self.zpps_mm = _number(dp.get("ZPPS"), "<d")
         self.intrinsics = self._intrinsics()
 
     def _intrinsics(self) -> Intrinsics:
@@ -273,6 +333,62 @@ class OniFileReader:
                 return Intrinsics.from_fov(self.width, self.height, fov[0], fov[1], source="recording")
         self._warn(f"no field of view recorded; using the documented {DEFAULT_DEVICE} default")
         return Intrinsics.default_for(self.width, self.height)
+
+    def _stream_info(self, node_id: int, node: R.NodeAdded, kind: str, pr: dict[str, Any],
+                     rows: list[tuple[int, int, int]]) -> StreamInfo:
+        mode = pr.get("xnMapOutputMode")
+        if not isinstance(mode, dict):
+            raise OniFormatError(f"stream '{node.name}' has no video mode (xnMapOutputMode)", path=self.path)
+        if "xnFOV" not in pr and isinstance(pr.get("xnRealWorldTranslationData"), tuple):
+            pr["xnFOV"] = _fov_from_translation(pr["xnRealWorldTranslationData"], mode)
+        arr = np.array(rows, dtype=np.int64).reshape(-1, 3)
+        self._index[kind] = (arr[:, 0], arr[:, 1], arr[:, 2])
+        return StreamInfo(
+            node_id=node_id, name=node.name, kind=kind, codec=R.codec_name(node.codec_id),
+            codec_id=node.codec_id, width=mode["width"], height=mode["height"], fps=float(mode["fps"]),
+            pixel_format=pixel_format_of(kind, pr), frame_count=len(rows),
+            first_timestamp_us=int(arr[0, 1]) if len(rows) else None,
+            last_timestamp_us=int(arr[-1, 1]) if len(rows) else None, properties=pr,
+            mirrored=bool(pr.get("xnMirror", 0)))
+
+    @staticmethod
+    def _format_problem(color: StreamInfo | None, depth: StreamInfo | None) -> str | None:
+        """Why the frames cannot be tracked because of a pixel format (``None``: they can)."""
+        if color is not None and color.pixel_format not in TRACKABLE_COLOR_FORMATS:
+            return (f"colour stream '{color.name}' is {color.pixel_format_name} (grey or infrared); "
+                    f"tracking needs colour (RGB888, YUV422 or JPEG)")
+        if depth is not None and depth.pixel_format not in DEPTH_FORMATS:
+            return f"depth pixel format {depth.pixel_format_name} is not supported"
+        return None
+
+    def _pair_problem(self, color: StreamInfo | None, depth: StreamInfo | None) -> str | None:
+        """Check colour against depth; sets the depth resampling when the sizes differ by an integer factor."""
+        if color is None or depth is None:
+            self._warn(f"the recording has no {'depth' if depth is None else 'colour'} stream "
+                       f"({'colour' if depth is None else 'depth'}-only); its frames are filled with zeros")
+            return None
+        if color.frame_count != depth.frame_count:
+            self._warn(f"colour has {color.frame_count} frames and depth {depth.frame_count}; "
+                       f"pairing by order, {min(color.frame_count, depth.frame_count)} pairs")
+        if self.registration.registered is False:
+            self._warn(f"depth is not registered to colour ({self.registration.source} is 0): "
+                       f"depth pixels do not line up with colour pixels")
+        size = f"depth is {depth.width}x{depth.height} but colour is {color.width}x{color.height}"
+        if (color.width, color.height) == (depth.width, depth.height):
+            return None
+        if self.registration.registered is False:
+            return f"{size} and depth is not registered to colour; they cannot be paired pixel by pixel"
+        for step, big, small in (("down", depth, color), ("up", color, depth)):
+            k = big.width // small.width
+            if k > 1 and (big.width, big.height) == (k * small.width, k * small.height):
+                self._depth_step = (step, k)
+                how = (f"the first depth pixel of each {k}x{k} block" if step == "down"
+                       else f"each depth pixel repeated {k}x{k}")
+                self.depth_resampled = f"{size}: depth is resampled onto the colour grid (nearest: {how})"
+                self._warn(self.depth_resampled + ("" if self.registration.registered else
+                                                   "; registration is not recorded, depth is assumed registered"))
+                return None
+        return f"{size}, not an integer factor apart; registered streams of one size are needed"
 
     # ------------------------------------------------------------------ frames
     def __len__(self) -> int:
@@ -297,18 +413,27 @@ class OniFileReader:
         self._file.seek(rh.payload_offset)
         payload = self._file.read(rh.payload_size)
         try:
-            image = decode_payload(payload, s.codec_id, s.width, s.height, 3 if kind == "color" else 1)
+            if kind == "color":
+                image = decode_color(payload, s.codec_id, s.pixel_format, s.width, s.height)
+            else:
+                image = decode_payload(payload, s.codec_id, s.width, s.height, 1)
         except CodecError as exc:
             raise OniFormatError(f"{s.codec} payload does not decode: {exc}", path=self.path,
                                  offset=offset, record=what) from exc
         if kind == "depth" and s.pixel_format == R.ONI_PIXEL_FORMAT_DEPTH_100_UM:
             image = (image // 10).astype(np.uint16)
+        if s.mirrored:
+            image = np.ascontiguousarray(image[:, ::-1])
+        if kind == "depth" and self._depth_step is not None:
+            image = resample_depth(image, *self._depth_step)
         return image, int(nd.timestamp), int(nd.frame_number)
 
     def read(self, k: int) -> Frame:
         """Frame ``k`` (0-based) by direct seek; ``IndexError`` outside ``0..len-1``."""
         if self._file.closed:
             raise ValueError(f"{self.path}: reader is closed")
+        if self.problem is not None:
+            raise OniFormatError(self.problem, path=self.path)
         if not 0 <= k < self.frame_count:
             raise IndexError(f"frame {k} outside 0..{self.frame_count - 1}")
         meta: dict[str, Any] = {}

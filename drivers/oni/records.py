@@ -4,13 +4,15 @@ Layout (all little-endian, packed)::
 
     file header  (24 B)  "NI10", version u8 major, u8 minor, u16 maintenance, u32 build,
                          u64 max timestamp, u32 max node id
-    record*              header (28 B; 24 B with a u32 undo position before 1.0.1.0):
+    record*              header (28 B; 24 B with a u32 undo position before 1.0.1.0, the "old32" layouts):
                            u32 magic "NIR\\0", u32 type, u32 node id,
                            u32 fields size (INCLUDING this header), u32 payload size,
                            u64 undo position (file offset of the record this one supersedes)
                          fields (fields size - header size bytes), then the payload
 
 Strings inside fields are ``u32 size`` (strlen + 1) followed by the bytes and a NUL.
+The old32 layouts (1.0.0.4 to 1.0.0.6) also store 32-bit file positions inside
+NODE_ADDED (the seek-table position) and in the seek-table entries.
 Every ``OniFormatError`` raised here names the byte offset and the record.
 """
 
@@ -29,6 +31,9 @@ from drivers.errors import OniFormatError
 FILE_MAGIC = b"NI10"
 FILE_VERSION = (1, 0, 1, 0)
 OLDEST_VERSION = (1, 0, 0, 4)
+# Layouts the writer can produce: 1.0.0.5 (NODE_ADDED_1_0_0_5, no seek tables),
+# 1.0.0.6 (NODE_ADDED with a u32 seek-table position, 16-byte seek entries), 1.0.1.0.
+WRITABLE_VERSIONS = ((1, 0, 0, 5), (1, 0, 0, 6), FILE_VERSION)
 FILE_HEADER = struct.Struct("<4sBBHIQI")
 RECORD_MAGIC = 0x0052494E  # "NIR\0"
 RECORD_HEADER = struct.Struct("<IIIIIQ")
@@ -111,8 +116,27 @@ ONI_PIXEL_FORMAT_RGB888 = 200
 ONI_PIXEL_FORMAT_YUV422 = 201
 ONI_PIXEL_FORMAT_GRAY8 = 202
 ONI_PIXEL_FORMAT_GRAY16 = 203
+ONI_PIXEL_FORMAT_JPEG = 204
+ONI_PIXEL_FORMAT_YUYV = 205
 XN_PIXEL_FORMAT_RGB24 = 1
+XN_PIXEL_FORMAT_YUV422 = 2
+XN_PIXEL_FORMAT_GRAYSCALE_8_BIT = 3
 XN_PIXEL_FORMAT_GRAYSCALE_16_BIT = 4
+XN_PIXEL_FORMAT_MJPEG = 5
+# The OpenNI 2 format an OpenNI 1.x ``xnPixelFormat`` stands for (what OpenNI2's player maps it to).
+XN_TO_ONI_PIXEL_FORMAT = {XN_PIXEL_FORMAT_RGB24: ONI_PIXEL_FORMAT_RGB888,
+                          XN_PIXEL_FORMAT_YUV422: ONI_PIXEL_FORMAT_YUV422,
+                          XN_PIXEL_FORMAT_GRAYSCALE_8_BIT: ONI_PIXEL_FORMAT_GRAY8,
+                          XN_PIXEL_FORMAT_GRAYSCALE_16_BIT: ONI_PIXEL_FORMAT_GRAY16,
+                          XN_PIXEL_FORMAT_MJPEG: ONI_PIXEL_FORMAT_JPEG}
+PIXEL_FORMAT_NAMES = {ONI_PIXEL_FORMAT_DEPTH_1_MM: "DEPTH_1_MM", ONI_PIXEL_FORMAT_DEPTH_100_UM: "DEPTH_100_UM",
+                      ONI_PIXEL_FORMAT_RGB888: "RGB888", ONI_PIXEL_FORMAT_YUV422: "YUV422",
+                      ONI_PIXEL_FORMAT_GRAY8: "GRAY8", ONI_PIXEL_FORMAT_GRAY16: "GRAY16",
+                      ONI_PIXEL_FORMAT_JPEG: "JPEG", ONI_PIXEL_FORMAT_YUYV: "YUYV"}
+
+
+def version_text(version: tuple[int, int, int, int]) -> str:
+    return ".".join(map(str, version))
 
 
 @dataclass(frozen=True)
@@ -146,9 +170,13 @@ class FileHeader:
             raise OniFormatError(f"not an .oni recording (file starts with {magic!r}, expected {FILE_MAGIC!r})",
                                  path=path, offset=0, record="file header")
         version = (major, minor, maintenance, build)
-        if not (OLDEST_VERSION <= version <= FILE_VERSION):
-            raise OniFormatError(f"unsupported .oni format version {'.'.join(map(str, version))}",
+        if version < OLDEST_VERSION:
+            raise OniFormatError(f"unsupported .oni format version {version_text(version)}: an older .oni layout "
+                                 f"(before 1.0.0.4) that neither this reader nor OpenNI2's player reads",
                                  path=path, offset=4, record="file header")
+        if version > FILE_VERSION:
+            raise OniFormatError(f"unsupported .oni format version {version_text(version)} (newer than "
+                                 f"{version_text(FILE_VERSION)})", path=path, offset=4, record="file header")
         return cls(version=version, max_timestamp=max_ts, max_node_id=max_node)
 
 
@@ -161,6 +189,11 @@ class RecordHeader:
     payload_size: int
     undo_pos: int
     header_size: int = RECORD_HEADER.size
+
+    @property
+    def old32(self) -> bool:
+        """The record belongs to an old32 layout (24-byte header, 32-bit positions in fields)."""
+        return self.header_size == RECORD_HEADER_OLD32.size
 
     @property
     def payload_offset(self) -> int:
@@ -194,10 +227,11 @@ class RecordHeader:
         return header
 
 
-def pack_record_header(rtype: int, node_id: int, fields_len: int, payload_size: int, undo_pos: int) -> bytes:
-    """28-byte record header; ``fields_len`` excludes the header itself."""
-    return RECORD_HEADER.pack(RECORD_MAGIC, int(rtype), node_id, RECORD_HEADER.size + fields_len,
-                              payload_size, undo_pos)
+def pack_record_header(rtype: int, node_id: int, fields_len: int, payload_size: int, undo_pos: int,
+                       old32: bool = False) -> bytes:
+    """Record header (28 bytes; 24 with ``old32``); ``fields_len`` excludes the header itself."""
+    layout = RECORD_HEADER_OLD32 if old32 else RECORD_HEADER
+    return layout.pack(RECORD_MAGIC, int(rtype), node_id, layout.size + fields_len, payload_size, undo_pos)
 
 
 # --------------------------------------------------------------------------- fields
@@ -280,7 +314,9 @@ def decode_fields(header: RecordHeader, fields: bytes, path: str | None = None):
         if t == RecordType.NODE_ADDED_1_0_0_4:
             return NodeAdded(name, node_type, codec)
         n_frames, min_ts, max_ts = r.u32(), r.u64(), r.u64()
-        seek = r.u64() if t == RecordType.NODE_ADDED else None
+        seek = None
+        if t == RecordType.NODE_ADDED:
+            seek = r.u32() if header.old32 else r.u64()
         return NodeAdded(name, node_type, codec, n_frames, min_ts, max_ts, seek)
     if t in PROPERTY_TYPES:
         name = r.string()
@@ -307,9 +343,16 @@ def decode_fields(header: RecordHeader, fields: bytes, path: str | None = None):
 
 
 def node_added_fields(name: str, node_type: int, codec_id: int, n_frames: int,
-                      min_ts: int, max_ts: int, seek_table_pos: int) -> bytes:
-    return pack_string(name) + struct.pack("<IIIQQQ", node_type, codec_id, n_frames, min_ts, max_ts,
-                                           seek_table_pos)
+                      min_ts: int, max_ts: int, seek_table_pos: int | None, old32: bool = False) -> bytes:
+    """NODE_ADDED fields; ``seek_table_pos=None`` gives the 1.0.0.5 record (no position)."""
+    head = pack_string(name) + struct.pack("<IIIQQ", node_type, codec_id, n_frames, min_ts, max_ts)
+    if seek_table_pos is None:
+        return head
+    return head + struct.pack("<I" if old32 else "<Q", seek_table_pos)
+
+
+def node_added_1_0_0_4_fields(name: str, node_type: int, codec_id: int) -> bytes:
+    return pack_string(name) + struct.pack("<II", node_type, codec_id)
 
 
 def int_property_fields(name: str, value: int) -> bytes:
@@ -336,6 +379,8 @@ def data_begin_fields(n_frames: int, max_timestamp: int) -> bytes:
 MAP_OUTPUT_MODE = struct.Struct("<III")      # xnMapOutputMode: width, height, fps
 CROPPING = struct.Struct("<iHHHH")           # xnCropping: enabled, x, y, width, height
 FIELD_OF_VIEW = struct.Struct("<dd")         # xnFOV: horizontal, vertical (radians)
+# Older recordings: zero-plane distance, pixel size at the zero plane, source-to-depth pixel ratio.
+REAL_WORLD_TRANSLATION = struct.Struct("<ddd")  # xnRealWorldTranslationData
 
 
 def is_finite_fov(hfov: float, vfov: float) -> bool:
@@ -399,10 +444,11 @@ def read_seek_table(f: BinaryIO, header: RecordHeader, old32: bool, path: str | 
     return table.astype(SEEK_ENTRY) if old32 else table
 
 
-def seek_table_payload(timestamps: np.ndarray, positions: np.ndarray, config_ids: np.ndarray | None = None) -> bytes:
+def seek_table_payload(timestamps: np.ndarray, positions: np.ndarray, config_ids: np.ndarray | None = None,
+                       old32: bool = False) -> bytes:
     """Seek table with the leading empty entry for frame 0, then one entry per frame."""
     n = len(timestamps)
-    table = np.zeros(n + 1, dtype=SEEK_ENTRY)
+    table = np.zeros(n + 1, dtype=SEEK_ENTRY_OLD32 if old32 else SEEK_ENTRY)
     table["timestamp"][1:] = timestamps
     table["pos"][1:] = positions
     if config_ids is not None:

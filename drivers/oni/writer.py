@@ -18,6 +18,15 @@ Layout written (the structure of OpenNI2's Recorder, plus what it leaves out)::
     timestamp range and the seek-table positions, and the file header with the
     max timestamp)
 
+Older layouts (``layout="1.0.0.6"`` or ``"1.0.0.5"``, for tests: what OpenNI
+1.x recorders wrote): 24-byte record headers with 32-bit undo positions; in
+1.0.0.6 NODE_ADDED holds a 32-bit seek-table position and the seek entries are
+16 bytes; 1.0.0.5 writes NODE_ADDED_1_0_0_5 records and no seek tables. These
+files carry ``xnPixelFormat`` only (no ``oniPixelFormat``), as 1.x tools did.
+``mirror=True`` stores every frame mirrored left-right with ``xnMirror = 1``
+(what a sensor with mirroring on records); ``color_format`` stores colour as
+RGB888, YUV422 (UYVY, codec NONE) or MJPEG (a JPEG per frame, codec NONE).
+
 The file is written under a temporary name in the target folder and renamed
 at :meth:`OniWriter.close`; an exception inside ``with OniWriter(...)`` (or
 Ctrl-C) removes the temporary file, so the target is complete or absent.
@@ -34,10 +43,15 @@ import numpy as np
 from drivers.errors import RecordingError
 from drivers.fileio import publish
 from drivers.oni import records as R
-from drivers.oni.codecs import COLOR_CODECS, DEPTH_CODECS, encode_color, encode_depth
+from drivers.oni.codecs import (COLOR_CODECS, DEPTH_CODECS, encode_color, encode_depth, encode_jpeg,
+                                encode_yuv422)
 
 _DEVICE, _COLOR, _DEPTH = 1, 2, 3
 _CODEC_IDS = {"none": R.CODEC_NONE, "16z": R.CODEC_16Z, "16zT": R.CODEC_16ZT, "jpeg": R.CODEC_JPEG}
+LAYOUTS = {R.version_text(v): v for v in R.WRITABLE_VERSIONS}
+COLOR_FORMATS = {"rgb888": (R.XN_PIXEL_FORMAT_RGB24, R.ONI_PIXEL_FORMAT_RGB888),
+                 "yuv422": (R.XN_PIXEL_FORMAT_YUV422, R.ONI_PIXEL_FORMAT_YUV422),
+                 "mjpeg": (R.XN_PIXEL_FORMAT_MJPEG, R.ONI_PIXEL_FORMAT_JPEG)}
 
 
 class OniWriter:
@@ -52,7 +66,14 @@ class OniWriter:
     def __init__(self, path: str | os.PathLike[str], *, width: int, height: int, fps: float = 30.0,
                  hfov_rad: float, vfov_rad: float, depth_codec: str = "16zT", color_codec: str = "jpeg",
                  jpeg_quality: int = 90, max_depth_mm: int = 10000,
-                 zpd_mm: int | None = None, zpps_mm: float | None = None) -> None:
+                 zpd_mm: int | None = None, zpps_mm: float | None = None, layout: str = "1.0.1.0",
+                 mirror: bool = False, color_format: str = "rgb888") -> None:
+        if layout not in LAYOUTS:
+            raise ValueError(f"layout {layout!r}: choose one of {', '.join(LAYOUTS)}")
+        if color_format not in COLOR_FORMATS:
+            raise ValueError(f"color_format {color_format!r}: choose one of {', '.join(COLOR_FORMATS)}")
+        if color_format != "rgb888" and color_codec != "none":
+            raise ValueError(f"color_format {color_format!r} is stored with color_codec 'none'")
         if depth_codec not in DEPTH_CODECS:
             raise ValueError(f"depth_codec {depth_codec!r}: choose one of {', '.join(DEPTH_CODECS)}")
         if color_codec not in COLOR_CODECS:
@@ -73,6 +94,11 @@ class OniWriter:
         self.jpeg_quality, self.max_depth_mm = int(jpeg_quality), int(max_depth_mm)
         self._hfov, self._vfov = float(hfov_rad), float(vfov_rad)
         self._zpd, self._zpps = zpd_mm, zpps_mm
+        self.version = LAYOUTS[layout]
+        self._old32 = self.version < R.FILE_VERSION
+        self._seek_tables = self.version >= (1, 0, 0, 6)
+        self._node_added_type = R.RecordType.NODE_ADDED if self._seek_tables else R.RecordType.NODE_ADDED_1_0_0_5
+        self.mirror, self.color_format = bool(mirror), color_format
         folder = os.path.dirname(os.path.abspath(self.path))
         self._closed = True
         try:
@@ -94,21 +120,24 @@ class OniWriter:
     # ------------------------------------------------------------------ records
     def _emit(self, rtype: int, node_id: int, fields: bytes = b"", payload: bytes = b"", undo: int = 0) -> int:
         pos = self._f.tell()
-        self._f.write(R.pack_record_header(rtype, node_id, len(fields), len(payload), undo) + fields)
+        self._f.write(R.pack_record_header(rtype, node_id, len(fields), len(payload), undo, self._old32) + fields)
         if payload:
             self._f.write(payload)
         return pos
 
     def _node_added(self, node_id: int, name: str, node_type: int, codec_id: int, n_frames: int,
                     min_ts: int, max_ts: int, seek_pos: int) -> bytes:
-        return R.node_added_fields(name, node_type, codec_id, n_frames, min_ts, max_ts, seek_pos)
+        return R.node_added_fields(name, node_type, codec_id, n_frames, min_ts, max_ts,
+                                   seek_pos if self._seek_tables else None, self._old32)
 
     def _stream_properties(self, node_id: int, depth: bool) -> None:
         w, h = self.width, self.height
         fps = int(round(self.fps))
         mode = R.MAP_OUTPUT_MODE.pack(w, h, fps)
         ints = self._int
-        ints(node_id, "oniRequiredFrameSize", w * h * (2 if depth else 3))
+        xn_format, oni_format = ((R.XN_PIXEL_FORMAT_GRAYSCALE_16_BIT, R.ONI_PIXEL_FORMAT_DEPTH_1_MM) if depth
+                                 else COLOR_FORMATS[self.color_format])
+        ints(node_id, "oniRequiredFrameSize", w * h * (2 if depth or xn_format == R.XN_PIXEL_FORMAT_YUV422 else 3))
         ints(node_id, "xnIsGenerating", 1)
         if depth:
             ints(node_id, "xnDeviceMaxDepth", self.max_depth_mm)
@@ -116,13 +145,14 @@ class OniWriter:
         self._general(node_id, "xnSupportedMapOutputModes", mode)
         self._general(node_id, "xnMapOutputMode", mode)
         self._general(node_id, "xnSupportedPixelFormats", (8 if depth else 1).to_bytes(4, "little"))
-        ints(node_id, "xnPixelFormat", R.XN_PIXEL_FORMAT_GRAYSCALE_16_BIT if depth else R.XN_PIXEL_FORMAT_RGB24)
-        ints(node_id, "oniPixelFormat", R.ONI_PIXEL_FORMAT_DEPTH_1_MM if depth else R.ONI_PIXEL_FORMAT_RGB888)
+        ints(node_id, "xnPixelFormat", xn_format)
+        if not self._old32:
+            ints(node_id, "oniPixelFormat", oni_format)
         self._general(node_id, "xnFOV", R.FIELD_OF_VIEW.pack(self._hfov, self._vfov))
         ints(node_id, "Cropping", 1)
         self._general(node_id, "xnCropping", R.CROPPING.pack(0, 0, 0, 0, 0))
         ints(node_id, "Mirror", 1)
-        ints(node_id, "xnMirror", 0)
+        ints(node_id, "xnMirror", int(self.mirror))
         if depth and self._zpd is not None:
             ints(node_id, "ZPD", int(self._zpd))
         if depth and self._zpps is not None:
@@ -135,15 +165,15 @@ class OniWriter:
         self._emit(R.RecordType.GENERAL_PROPERTY, node_id, R.general_property_fields(name, data))
 
     def _write_preamble(self) -> None:
-        self._f.write(R.FileHeader(R.FILE_VERSION, R.UINT64_MAX, _DEPTH).pack())
-        self._emit(R.RecordType.NODE_ADDED, _DEVICE,
+        self._f.write(R.FileHeader(self.version, R.UINT64_MAX, _DEPTH).pack())
+        self._emit(self._node_added_type, _DEVICE,
                    self._node_added(_DEVICE, "Device", R.NodeType.DEVICE, R.CODEC_NULL, 0, 0, 0, 0))
         self._emit(R.RecordType.NODE_STATE_READY, _DEVICE)
         for node_id, name, ntype, codec, depth in (
                 (_COLOR, "Image", R.NodeType.IMAGE, _CODEC_IDS[self.color_codec], False),
                 (_DEPTH, "Depth", R.NodeType.DEPTH, _CODEC_IDS[self.depth_codec], True)):
             self._node_added_pos[node_id] = self._emit(
-                R.RecordType.NODE_ADDED, node_id,
+                self._node_added_type, node_id,
                 self._node_added(node_id, name, ntype, codec, R.UINT32_MAX, 0, R.UINT64_MAX, 0))
             self._stream_properties(node_id, depth)
         for node_id in (_COLOR, _DEPTH):
@@ -170,7 +200,9 @@ class OniWriter:
             raise ValueError(f"timestamp {ts} µs is negative or earlier than the previous {self._last_ts} µs")
         if depth.size and int(depth.max()) > self.max_depth_mm:
             raise ValueError(f"depth value {int(depth.max())} mm above max_depth_mm={self.max_depth_mm}")
-        color_payload = encode_color(rgb, self.color_codec, self.jpeg_quality)
+        if self.mirror:
+            rgb, depth = rgb[:, ::-1], depth[:, ::-1]
+        color_payload = self._encode_color(rgb)
         depth_payload = encode_depth(depth, self.depth_codec, self.max_depth_mm)
         try:
             for node_id, payload in ((_COLOR, color_payload), (_DEPTH, depth_payload)):
@@ -184,6 +216,13 @@ class OniWriter:
             raise RecordingError(f"{self.path}: writing frame {self.frame_count + 1} failed "
                                  f"({exc.strerror or exc}); nothing was kept") from exc
         self._last_ts = ts
+
+    def _encode_color(self, rgb: np.ndarray) -> bytes:
+        if self.color_format == "yuv422":
+            return encode_yuv422(rgb)
+        if self.color_format == "mjpeg":
+            return encode_jpeg(rgb, self.jpeg_quality)
+        return encode_color(rgb, self.color_codec, self.jpeg_quality)
 
     # ------------------------------------------------------------------ lifetime
     def close(self) -> None:
@@ -212,8 +251,11 @@ class OniWriter:
         for node_id in (_COLOR, _DEPTH):
             self._emit(R.RecordType.NODE_REMOVED, node_id, undo=self._node_added_pos[node_id])
             rows = np.array(self._frames[node_id], dtype=np.int64).reshape(-1, 2)
-            payload = R.seek_table_payload(rows[:, 1], rows[:, 0])
-            seek_pos[node_id] = self._emit(R.RecordType.SEEK_TABLE, node_id, payload=payload)
+            if self._seek_tables:
+                payload = R.seek_table_payload(rows[:, 1], rows[:, 0], old32=self._old32)
+                seek_pos[node_id] = self._emit(R.RecordType.SEEK_TABLE, node_id, payload=payload)
+            else:
+                seek_pos[node_id] = 0
         self._emit(R.RecordType.END, 0)
         end = self._f.tell()
         for node_id, (name, ntype, codec) in names.items():
@@ -222,9 +264,10 @@ class OniWriter:
             last = frames[-1][1] if frames else 0
             self._f.seek(self._node_added_pos[node_id])
             fields = self._node_added(node_id, name, ntype, codec, len(frames), first, last, seek_pos[node_id])
-            self._f.write(R.pack_record_header(R.RecordType.NODE_ADDED, node_id, len(fields), 0, 0) + fields)
+            self._f.write(R.pack_record_header(self._node_added_type, node_id, len(fields), 0, 0, self._old32)
+                          + fields)
         self._f.seek(0)
-        self._f.write(R.FileHeader(R.FILE_VERSION, self._last_ts or 0, _DEPTH).pack())
+        self._f.write(R.FileHeader(self.version, self._last_ts or 0, _DEPTH).pack())
         self._f.seek(end)
 
     def abort(self) -> None:
