@@ -10,7 +10,9 @@ decodes, frame by frame. Run it in a subprocess (OpenNI2 may crash at exit)::
 ``OUT.npz`` holds ``color`` (N,H,W,3) uint8, ``depth`` (M,H,W) uint16,
 ``color_ts``/``depth_ts`` (µs), ``color_frame``/``depth_frame`` (frame
 numbers), ``color_count``/``depth_count`` (the player's frame counts) and
-``color_hfov``/``color_vfov`` (NaN when the player reports no FOV).
+``color_hfov``/``color_vfov`` (NaN when the player reports no FOV). A colour
+stream that is not RGB888 gives ``color_raw`` (N, bytes) uint8 padded with
+zeros, ``color_raw_size`` and ``color_format`` (OpenNI pixel format) instead.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+RGB888 = 200  # ONI_PIXEL_FORMAT_RGB888
 
 
 def _read_stream(openni2, path: str, kind: str, limit: int | None) -> dict[str, np.ndarray]:
@@ -45,7 +49,10 @@ def _read_stream(openni2, path: str, kind: str, limit: int | None) -> dict[str, 
             frame = stream.read_frame()
             h, w = frame.height, frame.width
             buf = np.frombuffer(bytes(frame.get_buffer_as_uint8()), dtype=np.uint8)
-            if kind == "color":
+            fmt = int(frame.videoMode.pixelFormat)
+            if kind == "color" and fmt != RGB888:
+                frames.append(buf[: frame.dataSize].copy())   # the player's bytes as they are
+            elif kind == "color":
                 frames.append(buf[: h * w * 3].reshape(h, w, 3).copy())
             else:
                 frames.append(buf[: h * w * 2].view("<u2").reshape(h, w).copy())
@@ -54,6 +61,12 @@ def _read_stream(openni2, path: str, kind: str, limit: int | None) -> dict[str, 
         stream.stop()
         time.sleep(0.1)
         stream.close()
+        if frames and frames[0].ndim == 1:      # not RGB888: raw bytes, padded to one length
+            size = max(f.size for f in frames)
+            out[f"{kind}_raw"] = np.stack([np.pad(f, (0, size - f.size)) for f in frames])
+            out[f"{kind}_raw_size"] = np.array([f.size for f in frames])
+            out[f"{kind}_format"] = np.array(fmt)
+            frames = []
         out[kind] = np.stack(frames) if frames else np.zeros((0, 1, 1, 3) if kind == "color" else (0, 1, 1))
         out[f"{kind}_ts"] = np.array(stamps, dtype=np.int64)
         out[f"{kind}_frame"] = np.array(numbers, dtype=np.int64)

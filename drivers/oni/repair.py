@@ -7,8 +7,11 @@ device answers the cropping query, which the ``Dummy`` device (and some
 others) does not. :func:`ensure_playable` inserts a disabled cropping record
 after each stream's NODE_ADDED record and shifts every file offset stored in
 the file (undo positions, seek-table positions, seek-table entries) by the
-bytes inserted before it. The file is rewritten to a temporary name and
-renamed over the original, so it is never left half-written.
+bytes inserted before it. Every layout is written back in its own form: the
+old32 layouts (before 1.0.1.0) get 24-byte record headers and 32-bit
+seek-table positions and entries, as OpenNI2's player reads them. The file is
+rewritten to a temporary name and renamed over the original, so it is never
+left half-written.
 """
 
 from __future__ import annotations
@@ -50,7 +53,8 @@ def plan_repairs(path: str | os.PathLike[str]) -> tuple[R.FileHeader, list[tuple
     for node_id, (rh, node) in nodes.items():
         if node.node_type in R.GENERATOR_TYPES and node_id not in has_cropping:
             fields = R.general_property_fields("xnCropping", CROPPING_DISABLED)
-            rec = R.pack_record_header(R.RecordType.GENERAL_PROPERTY, node_id, len(fields), 0, 0) + fields
+            rec = R.pack_record_header(R.RecordType.GENERAL_PROPERTY, node_id, len(fields), 0, 0,
+                                       header.old32) + fields
             inserts.setdefault(rh.end, []).append(rec)
             messages.append(f"stream '{node.name}' (node {node_id}) has no cropping property")
     return header, recs, inserts, messages
@@ -126,9 +130,14 @@ def _rewrite(rh: R.RecordHeader, fields: bytes, moved, header: R.FileHeader, pat
                                           rh.payload_size, undo)
     else:
         head = R.RECORD_HEADER.pack(R.RECORD_MAGIC, rh.type, rh.node_id, rh.fields_size, rh.payload_size, undo)
-    if rh.type == R.RecordType.NODE_ADDED:
+    if rh.type == R.RecordType.NODE_ADDED:   # the seek-table position: u32 in the old32 layouts
         node = R.decode_fields(rh, fields, path)
         at = 4 + int.from_bytes(fields[:4], "little") + 28  # name, type, codec, frames, min/max ts
+        width = 4 if header.old32 else 8
         seek = int(moved(node.seek_table_pos or 0))
-        fields = fields[:at] + seek.to_bytes(8, "little") + fields[at + 8:]
+        if seek >= 1 << (8 * width):
+            raise OniFormatError(f"after the repair the seek table would start at byte {seek}, past what "
+                                 f"the older .oni layout {R.version_text(header.version)} can store",
+                                 path=path, offset=rh.offset, record=rh.describe())
+        fields = fields[:at] + seek.to_bytes(width, "little") + fields[at + width:]
     return head + fields
