@@ -38,3 +38,16 @@ class OniFormatError(DriverError):
             parts.append(f"at byte {offset}")
         text = ", ".join(parts)
         super().__init__(f"{path}: {text}" if path else text)
+
+
+def plain_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  line: str | None = None) -> str:
+    """A warning as the console shows it: ``warning: <message>``, one line, no source location."""
+    return f"warning: {message}\n"
+
+
+def use_plain_warnings() -> None:
+    """Show every warning of this process as :func:`plain_warning` (for the command line only)."""
+    import warnings
+
+    warnings.formatwarning = plain_warning

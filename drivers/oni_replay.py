@@ -18,10 +18,16 @@ Contract (each point is a trap of Debian's OpenNI2 2.2.0.33 build):
   the k-th colour frame is paired with the k-th depth frame; pairs whose
   timestamps differ by more than ``pair_tolerance_us`` (half a frame period)
   are counted in ``disagreements`` and reported with a warning;
-* FOV properties error on playback: intrinsics come from the recorded
-  ``xnFOV`` property (read with the pure-Python reader when it is installed),
-  else from the documented default with a warning (``intrinsics.source``
-  says which).
+* FOV properties error on playback for a stream without ``xnFOV``: the FOV
+  is asked of colour, then of depth (OpenNI 1.x Kinect files record it on
+  depth only), then read with the pure-Python reader, else the documented
+  default with a warning (``intrinsics.source`` says which);
+* a stream recorded mirrored (``xnMirror = 1``, ``get_mirroring_enabled``)
+  is un-mirrored, as the pure-Python reader does, so a right hand stays right;
+  the player itself hands frames over as stored;
+* depth an integer factor larger or smaller than colour is resampled onto the
+  colour grid (nearest, :mod:`drivers.oni.grid`) with a warning; other sizes
+  are refused.
 
 ``frame_count`` is the number of pairs in the file, ``min(n_colour, n_depth)``;
 ``Frame.index`` is the pair's position in the file (so ``start=k`` yields
@@ -41,6 +47,7 @@ import numpy as np
 
 from drivers.base import Frame, Intrinsics
 from drivers.errors import DriverError, OniFormatError
+from drivers.oni.grid import depth_step, describe_step, resample_depth
 from drivers.openni2_device import DriverWarning, frame_to_numpy, stop_and_destroy
 from drivers.openni2_lib import load_openni2
 
@@ -91,6 +98,14 @@ def player_frame_counts(path: str | os.PathLike[str], *, redist: str | None = No
                     s.close()  # never started: no settle time needed
         with contextlib.suppress(Exception):
             device.close()
+
+
+def _mirrored(stream: Any) -> bool:
+    """Whether the player says the stream was recorded mirrored (``xnMirror = 1``)."""
+    try:
+        return bool(stream.get_mirroring_enabled())
+    except Exception:
+        return False
 
 
 def recorded_intrinsics(path: Path, width: int, height: int) -> Intrinsics | None:
@@ -161,10 +176,8 @@ class OniReplay:
         self.width, self.height = int(mode.resolutionX), int(mode.resolutionY)
         self.fps = float(mode.fps) if mode.fps else 30.0
         dmode = self._depth.get_video_mode()
-        if (dmode.resolutionX, dmode.resolutionY) != (self.width, self.height):
-            raise OniFormatError(f"colour {self.width}x{self.height} and depth "
-                                 f"{dmode.resolutionX}x{dmode.resolutionY} differ: depth is not registered "
-                                 "to colour", path=str(path))
+        self._depth_step = self._check_sizes((self.width, self.height), (dmode.resolutionX, dmode.resolutionY))
+        self.mirrored = (_mirrored(self._color), _mirrored(self._depth))
         self.frame_count = min(self.stream_frame_counts)
         if self.frame_count == 0:
             raise OniFormatError(f"the recording holds no frames (colour {self.stream_frame_counts[0]}, "
@@ -175,12 +188,24 @@ class OniReplay:
                           DriverWarning, stacklevel=3)
         self.intrinsics = self._intrinsics()
 
+    def _check_sizes(self, color: tuple[int, int], depth: tuple[int, int]) -> tuple[str, int] | None:
+        """Depth resampling onto the colour grid (``None``: same size); refuses other sizes."""
+        if color == depth:
+            return None
+        step = depth_step(color, depth)
+        if step is None:
+            raise OniFormatError(f"colour {color[0]}x{color[1]} and depth {depth[0]}x{depth[1]} differ, not by "
+                                 "an integer factor: depth cannot be put on the colour grid", path=str(self.path))
+        warnings.warn(f"{self.path}: {describe_step(color, depth, *step)}", DriverWarning, stacklevel=4)
+        return step
+
     def _intrinsics(self) -> Intrinsics:
-        try:
-            return Intrinsics.from_fov(self.width, self.height, float(self._color.get_horizontal_fov()),
-                                       float(self._color.get_vertical_fov()), source="recording")
-        except Exception:
-            pass  # Debian's player errors on FOV properties
+        for stream in (self._color, self._depth):   # 1.x Kinect files give the FOV on depth only
+            try:
+                return Intrinsics.from_fov(self.width, self.height, float(stream.get_horizontal_fov()),
+                                           float(stream.get_vertical_fov()), source="recording")
+            except Exception:
+                pass  # Debian's player errors on FOV properties a stream lacks
         intr = recorded_intrinsics(self.path, self.width, self.height)
         if intr is not None:
             return intr
@@ -233,8 +258,7 @@ class OniReplay:
                 raw = ready.read_frame()
                 try:
                     skip = delivered[kind] < self.start_index
-                    data = None if skip else (frame_to_numpy(raw, 3, np.uint8) if kind == "color"
-                                              else frame_to_numpy(raw, 1, np.uint16))
+                    data = None if skip else self._to_numpy(raw, kind)
                     queues[kind].append((int(raw.timestamp), int(raw.frameIndex), data))
                 finally:
                     raw.close()
@@ -258,6 +282,16 @@ class OniReplay:
                               f"{self.pair_tolerance_us / 1000:g} ms in {self.disagreements} pairs "
                               f"(up to {self.max_disagreement_us / 1000:g} ms); frames are paired by order",
                               DriverWarning, stacklevel=2)
+
+    def _to_numpy(self, raw: Any, kind: str) -> np.ndarray:
+        """The frame as numpy, un-mirrored when the stream was recorded mirrored, depth on the colour grid."""
+        if kind == "color":
+            image = frame_to_numpy(raw, 3, np.uint8)
+            return np.ascontiguousarray(image[:, ::-1]) if self.mirrored[0] else image
+        image = frame_to_numpy(raw, 1, np.uint16)
+        if self.mirrored[1]:
+            image = np.ascontiguousarray(image[:, ::-1])
+        return image if self._depth_step is None else resample_depth(image, *self._depth_step)
 
     def _stalled(self, delivered: dict[str, int], expected: dict[str, int]) -> None:
         self.complete = False

@@ -13,7 +13,7 @@ import sys
 
 import click
 
-from drivers.errors import DriverError
+from drivers.errors import DriverError, use_plain_warnings
 from handtrack import __version__
 from handtrack.errors import HandtrackError
 
@@ -87,6 +87,7 @@ def main(argv: list[str] | None = None) -> None:
     output and leave with ``os._exit`` so the exit code is the command's own.
     """
     code = 0
+    use_plain_warnings()
     try:
         rv = cli.main(args=argv, prog_name="handtrack", standalone_mode=False)
         if isinstance(rv, int):  # click returns Exit codes (e.g. of --help) here

@@ -13,7 +13,8 @@ from drivers.errors import OniFormatError
 from drivers.oni import records as R
 from drivers.oni.codecs import decode_yuv422, encode_yuv422
 from drivers.oni.player_dump import player_frames
-from drivers.oni.reader import OniFileReader, resample_depth
+from drivers.oni.grid import depth_step, resample_depth
+from drivers.oni.reader import OniFileReader
 from drivers.oni.writer import OniWriter
 from test_oni_writer import HFOV, VFOV, synthetic_frames, write_file
 
@@ -217,6 +218,9 @@ def test_resample_depth_is_nearest_and_invents_no_value():
     up = resample_depth(down, "up", 2)
     assert up.shape == (4, 4) and set(np.unique(up)) <= set(np.unique(depth))
     np.testing.assert_array_equal(up[:2, :2], 0)
+    assert depth_step((320, 240), (640, 480)) == ("down", 2)
+    assert depth_step((640, 480), (320, 240)) == ("up", 2)
+    assert depth_step((640, 480), (640, 480)) is None and depth_step((400, 300), (640, 480)) is None
 
 
 def _two_size_file(path, color_size, depth_size, frames_n=2):
@@ -291,3 +295,27 @@ def test_repair_writes_each_layout_in_its_own_form_and_the_player_reads_it(tmp_p
     with OniFileReader(path) as reader:
         assert reader.complete and not reader.warnings
         np.testing.assert_array_equal(reader.read(3).depth, frames[3][1])
+
+
+def _replay_frames(path):
+    from drivers.oni_replay import OniReplay
+
+    with OniReplay(path) as replay:
+        return replay, list(replay)
+
+
+def test_openni2_replay_unmirrors_and_resamples_like_our_reader(tmp_path, frames):
+    path = tmp_path / "mirrored.oni"
+    write_file(path, frames, layout="1.0.0.6", mirror=True, color_codec="none")
+    replay, got = _replay_frames(path)
+    assert replay.mirrored == (True, True) and len(got) == len(frames)
+    for fr, (rgb, depth, _) in zip(got, frames):
+        np.testing.assert_array_equal(fr.rgb, rgb)
+        np.testing.assert_array_equal(fr.depth, depth)
+    path = tmp_path / "sizes.oni"
+    rgb, depth = _two_size_file(path, (32, 24), (64, 48))
+    with pytest.warns(UserWarning, match="resampled onto the colour grid"):
+        replay, got = _replay_frames(path)
+    assert (replay.width, replay.height) == (32, 24)
+    np.testing.assert_array_equal(got[1].rgb, rgb)
+    np.testing.assert_array_equal(got[1].depth, depth[::2, ::2])

@@ -29,6 +29,7 @@ from drivers.base import DEFAULT_DEVICE, Frame, Intrinsics
 from drivers.errors import OniFormatError
 from drivers.oni import records as R
 from drivers.oni.codecs import CodecError, decode_color, decode_payload
+from drivers.oni.grid import depth_step, describe_step, resample_depth
 
 
 class OniWarning(UserWarning):
@@ -127,14 +128,6 @@ def _number(value: Any, wide: str) -> float | None:
             return float(struct.unpack(wide, value)[0])
         return None
     return float(value)
-
-
-def resample_depth(depth: np.ndarray, step: str, k: int) -> np.ndarray:
-    """Depth on the colour grid, nearest neighbour: ``"down"`` keeps every ``k``-th pixel
-    (``depth[k v, k u]``), ``"up"`` repeats each pixel ``k × k``; no value is invented."""
-    if step == "down":
-        return np.ascontiguousarray(depth[::k, ::k])
-    return np.repeat(np.repeat(depth, k, axis=0), k, axis=1)
 
 
 def _fov_from_translation(data: tuple[float, float, float], mode: dict[str, int]) -> tuple[float, float]:
@@ -378,16 +371,13 @@ class OniFileReader:
             return None
         if self.registration.registered is False:
             return f"{size} and depth is not registered to colour; they cannot be paired pixel by pixel"
-        for step, big, small in (("down", depth, color), ("up", color, depth)):
-            k = big.width // small.width
-            if k > 1 and (big.width, big.height) == (k * small.width, k * small.height):
-                self._depth_step = (step, k)
-                how = (f"the first depth pixel of each {k}x{k} block" if step == "down"
-                       else f"each depth pixel repeated {k}x{k}")
-                self.depth_resampled = f"{size}: depth is resampled onto the colour grid (nearest: {how})"
-                self._warn(self.depth_resampled + ("" if self.registration.registered else
-                                                   "; registration is not recorded, depth is assumed registered"))
-                return None
+        step = depth_step((color.width, color.height), (depth.width, depth.height))
+        if step is not None:
+            self._depth_step = step
+            self.depth_resampled = describe_step((color.width, color.height), (depth.width, depth.height), *step)
+            self._warn(self.depth_resampled + ("" if self.registration.registered else
+                                               "; registration is not recorded, depth is assumed registered"))
+            return None
         return f"{size}, not an integer factor apart; registered streams of one size are needed"
 
     # ------------------------------------------------------------------ frames
