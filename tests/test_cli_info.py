@@ -80,3 +80,79 @@ def test_info_on_an_openni2_recorder_file_says_what_is_missing(cli, tmp_path):
     assert "320x240 @ 30 fps, RGB888, codec jpeg, 4 frames" in r.stdout
     assert "NOT recorded in the file; documented default of xtion_pro_live" in r.stdout
     assert "would drop every frame" in r.stdout and "cropping" in r.stdout
+
+
+def _depth_only(src, dst) -> None:
+    """A copy of a writer-made file without its colour stream (node 2); seek positions zeroed."""
+    from drivers.oni import records as R
+
+    data = src.read_bytes()
+    with open(src, "rb") as f:
+        header = R.read_file_header(f)
+        recs = list(R.iter_records(f, len(data), header.record_header_size))
+    out = bytearray(data[:R.FILE_HEADER.size])
+    for rh, _ in recs:
+        if rh.node_id == 2:
+            continue
+        body = bytearray(data[rh.offset:rh.end])
+        if rh.type == R.RecordType.NODE_ADDED:
+            body[rh.fields_size - 8:rh.fields_size] = bytes(8)
+        out += body
+    dst.write_bytes(bytes(out))
+
+
+def test_info_shows_an_older_mirrored_layout_and_truthful_registration(cli, tmp_path):
+    path = tmp_path / "old.oni"
+    write_file(path, synthetic_frames(64, 48, 3), layout="1.0.0.6", mirror=True)
+    r = cli("info", "--json", path)
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    assert info["format_version"] == "1.0.0.6" and info["frame_pairs"] == 3
+    assert all(s["mirrored"] for s in info["streams"]) and info["registered"] is None
+    r = cli("info", path)
+    assert "recorded mirrored (un-mirrored on read)" in r.stdout
+    assert "Registration:  not recorded" in r.stdout and r.stderr == ""
+
+
+def test_info_describes_a_depth_only_file_as_such(cli, oni, tmp_path):
+    path = tmp_path / "depth_only.oni"
+    _depth_only(oni, path)
+    r = cli("info", path)
+    assert r.returncode == 0, r.stderr
+    assert "5 depth frames (depth-only recording: no colour stream)" in r.stdout
+    assert "colour+depth pairs" not in r.stdout and r.stderr == ""
+
+
+def test_info_describes_sizes_it_cannot_track(cli, tmp_path):
+    from test_oni_layouts import _two_size_file
+
+    path = tmp_path / "odd.oni"
+    _two_size_file(path, (40, 30), (64, 48))
+    r = cli("info", path)
+    assert r.returncode == 0, r.stderr
+    assert "Tracking:      not possible" in r.stdout and "not an integer factor" in r.stdout
+    assert "40x30" in r.stdout and "64x48" in r.stdout
+
+
+def test_reader_warnings_on_the_console_are_one_plain_line(oni, tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "depth_only.oni"
+    _depth_only(oni, path)
+    code = ("import sys; from drivers.errors import use_plain_warnings; use_plain_warnings(); "
+            "from drivers.oni.reader import OniFileReader; OniFileReader(sys.argv[1]).close()")
+    r = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("warning: ") and "depth-only" in lines[0]
+    assert "reader.py" not in r.stderr and "OniWarning" not in r.stderr
+
+
+@pytest.mark.slow
+def test_info_through_openni2_player_describes_a_depth_only_file(cli, oni, tmp_path):
+    path = tmp_path / "depth_only.oni"
+    _depth_only(oni, path)
+    r = cli("info", "--player", "openni2", path)
+    assert r.returncode == 0, r.stderr
+    assert "OpenNI2's own player" in r.stdout and "depth-only recording" in r.stdout

@@ -12,8 +12,6 @@ import click
 
 from drivers.errors import OniFormatError
 
-_PIXEL_FORMATS = {100: "DEPTH_1_MM", 101: "DEPTH_100_UM", 200: "RGB888", 201: "YUV422", 202: "GRAY8",
-                  203: "GRAY16", 204: "JPEG", 205: "YUYV"}
 _KIND_LABEL = {"color": "colour", "depth": "depth", "ir": "infrared"}
 
 
@@ -31,32 +29,26 @@ def _describe(path: str) -> dict[str, Any]:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        reader = OniFileReader(path)
+        reader = OniFileReader(path, describe_only=True)
     try:
-        intr = reader.intrinsics
-        streams = []
-        for kind, s in reader.streams.items():
-            streams.append({
-                "kind": kind, "name": s.name, "width": s.width, "height": s.height, "fps": s.fps,
-                "pixel_format": _PIXEL_FORMATS.get(s.pixel_format, str(s.pixel_format)),
-                "codec": s.codec, "frames": s.frame_count,
-                "first_timestamp_us": s.first_timestamp_us, "last_timestamp_us": s.last_timestamp_us,
-                "duration_s": s.duration_s})
-        registration = None
-        for s in reader.streams.values():
-            if "RegistrationType" in s.properties:
-                registration = int(s.properties["RegistrationType"])
+        streams = [{
+            "kind": kind, "name": s.name, "width": s.width, "height": s.height, "fps": s.fps,
+            "pixel_format": s.pixel_format_name, "codec": s.codec, "frames": s.frame_count,
+            "mirrored": s.mirrored, "first_timestamp_us": s.first_timestamp_us,
+            "last_timestamp_us": s.last_timestamp_us, "duration_s": s.duration_s}
+            for kind, s in reader.streams.items()]
+        reg = reader.registration
         info: dict[str, Any] = {
             "file": path, "size_bytes": reader.file_size, "format_version": reader.version,
             "player": "python", "streams": streams, "frame_pairs": reader.frame_count,
             "fps": reader.fps, "width": reader.width, "height": reader.height,
             "duration_s": max((s["duration_s"] for s in streams), default=0.0),
-            "intrinsics": {"fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy,
-                           "hfov_rad": intr.hfov_rad, "vfov_rad": intr.vfov_rad, "source": intr.source},
-            "registration_type": registration,
+            "intrinsics": _intrinsics(reader.intrinsics),
+            "registered": reg.registered, "registration_source": reg.source,
+            "registration_type": reg.registration_type, "depth_resampled": reader.depth_resampled,
             "max_depth_mm": reader.max_depth_mm, "zpd_mm": reader.zpd_mm, "zpps_mm": reader.zpps_mm,
-            "codecs": dict(reader.codecs), "complete": reader.complete,
-            "warnings": list(reader.warnings),
+            "codecs": dict(reader.codecs), "complete": reader.complete, "trackable": reader.problem is None,
+            "problem": reader.problem, "warnings": list(reader.warnings),
             "damage": bare_message(reader.damage) if reader.damage is not None else None,
         }
     finally:
@@ -74,30 +66,84 @@ def _describe(path: str) -> dict[str, Any]:
     return info
 
 
-def _openni2_view(path: str, info: dict[str, Any]) -> None:
-    """Replace counts, mode and intrinsics with what OpenNI2's own player reports."""
-    from drivers.oni_replay import OniReplay
+def _intrinsics(intr: Any) -> dict[str, Any]:
+    return {"fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy,
+            "hfov_rad": intr.hfov_rad, "vfov_rad": intr.vfov_rad, "source": intr.source}
 
+
+def _openni2_view(path: str, info: dict[str, Any]) -> None:
+    """Replace counts, mode and intrinsics with what OpenNI2's own player reports.
+
+    When the player cannot replay the file as colour + depth pairs (a depth-only
+    file, say), its per-stream frame counts are still shown and the reason is a note.
+    """
+    from drivers.oni_replay import OniReplay, player_frame_counts
+
+    info["player"] = "openni2"
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        replay = OniReplay(path)
         try:
-            info["player"] = "openni2"
-            info["width"], info["height"], info["fps"] = replay.width, replay.height, replay.fps
-            info["openni2_frame_counts"] = {"color": replay.stream_frame_counts[0],
-                                            "depth": replay.stream_frame_counts[1]}
-            info["frame_pairs"] = replay.frame_count
-            intr = replay.intrinsics
-            info["intrinsics"] = {"fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy,
-                                  "hfov_rad": intr.hfov_rad, "vfov_rad": intr.vfov_rad, "source": intr.source}
-        finally:
-            replay.close()
+            replay = OniReplay(path)
+        except OniFormatError as exc:
+            counts = player_frame_counts(path)
+            info["openni2_frame_counts"] = {"color": counts[0], "depth": counts[1]}
+            info["warnings"].append(f"OpenNI2's player does not replay it as colour+depth pairs: "
+                                    f"{_bare(path, str(exc))}")
+            replay = None
+        if replay is not None:
+            try:
+                info["width"], info["height"], info["fps"] = replay.width, replay.height, replay.fps
+                info["openni2_frame_counts"] = {"color": replay.stream_frame_counts[0],
+                                                "depth": replay.stream_frame_counts[1]}
+                info["frame_pairs"] = replay.frame_count
+                info["intrinsics"] = _intrinsics(replay.intrinsics)
+            finally:
+                replay.close()
     for w in caught:
-        text = str(w.message)
-        text = text[len(path) + 2:] if text.startswith(f"{path}: ") else text
+        text = _bare(path, str(w.message))
         if "field of view" in text and any("field of view" in t for t in info["warnings"]):
             continue  # already said by the file's own properties
-        info["warnings"].append(text)
+        if text not in info["warnings"]:
+            info["warnings"].append(text)
+
+
+def _bare(path: str, text: str) -> str:
+    return text[len(path) + 2:] if text.startswith(f"{path}: ") else text
+
+
+def _player_only(path: str, reason: OniFormatError) -> dict[str, Any]:
+    """What ``--player openni2`` reports when the pure-Python reader cannot parse the file."""
+    from drivers.oni.reader import bare_message
+
+    info: dict[str, Any] = {
+        "file": path, "size_bytes": os.path.getsize(path), "format_version": "unknown", "player": "openni2",
+        "streams": [], "frame_pairs": 0, "duration_s": 0.0, "intrinsics": None, "registered": None,
+        "registration_source": "not read", "registration_type": None, "depth_resampled": None,
+        "max_depth_mm": None, "zpd_mm": None, "zpps_mm": None, "codecs": {}, "complete": None,
+        "trackable": None, "problem": None, "openni2_playable": True, "openni2_missing": [], "damage": None,
+        "warnings": [f"handtrack's reader cannot parse it ({bare_message(reason)}); showing what OpenNI2's "
+                     f"player reports"]}
+    _openni2_view(path, info)
+    return info
+
+
+def _frames_line(info: dict[str, Any]) -> str:
+    kinds = {s["kind"] for s in info["streams"]} or {k for k, n in info.get("openni2_frame_counts", {}).items() if n}
+    if {"color", "depth"} <= kinds:
+        return f"{info['frame_pairs']} colour+depth pairs"
+    if kinds:
+        kind = "depth" if "depth" in kinds else "colour"
+        return f"{info['frame_pairs']} {kind} frames ({kind}-only recording: no {'colour' if kind == 'depth' else 'depth'} stream)"
+    return "none"
+
+
+def _registration_line(info: dict[str, Any]) -> str:
+    rtype = info["registration_type"]
+    how = f" (PS1080 registration type {rtype}: how it is done, not whether)" if rtype is not None else ""
+    if info["registered"] is None:
+        return f"not recorded{how}; a replayed .oni is assumed to hold depth registered to colour"
+    state = "on: depth is registered to colour" if info["registered"] else "OFF: depth is not registered to colour"
+    return f"{state}, from {info['registration_source']}{how}"
 
 
 def _print(info: dict[str, Any]) -> None:
@@ -113,10 +159,25 @@ def _print(info: dict[str, Any]) -> None:
         span = ""
         if s["first_timestamp_us"] is not None:
             span = f", timestamps {s['first_timestamp_us'] / 1e6:.3f}-{s['last_timestamp_us'] / 1e6:.3f} s"
+        mirror = ", recorded mirrored (un-mirrored on read)" if s["mirrored"] else ""
         echo(f"  {_KIND_LABEL.get(s['kind'], s['kind']):<7} '{s['name']}': {s['width']}x{s['height']} @ "
-             f"{s['fps']:g} fps, {s['pixel_format']}, codec {s['codec']}, {frames} frames{span}")
-    echo(f"Frames:        {info['frame_pairs']} colour+depth pairs")
+             f"{s['fps']:g} fps, {s['pixel_format']}, codec {s['codec']}, {frames} frames{span}{mirror}")
+    for kind, n in counts.items():
+        if n and kind not in {s["kind"] for s in info["streams"]}:
+            echo(f"  {_KIND_LABEL.get(kind, kind):<7} {n} frames (OpenNI2's player)")
+    echo(f"Frames:        {_frames_line(info)}")
     echo(f"Duration:      {info['duration_s']:.2f} s")
+    if info["intrinsics"] is not None:
+        _print_camera(info)
+    if info["depth_resampled"]:
+        echo(f"Depth grid:    {info['depth_resampled']}")
+    if info["problem"]:
+        echo(f"Tracking:      not possible: {info['problem']}")
+    _print_depth_and_codecs(info)
+
+
+def _print_camera(info: dict[str, Any]) -> None:
+    echo = click.echo
     intr = info["intrinsics"]
     source = intr["source"]
     where = ("recorded in the file" if source == "recording"
@@ -125,11 +186,11 @@ def _print(info: dict[str, Any]) -> None:
     echo(f"Field of view: {intr['hfov_rad']:.4f} x {intr['vfov_rad']:.4f} rad "
          f"({math.degrees(intr['hfov_rad']):.1f} x {math.degrees(intr['vfov_rad']):.1f} deg), {where}")
     echo(f"Intrinsics:    fx={intr['fx']:.2f} fy={intr['fy']:.2f} cx={intr['cx']:.1f} cy={intr['cy']:.1f} px")
-    if info["registration_type"] is not None:
-        echo(f"Registration:  recorded registration type {info['registration_type']}; "
-             "depth is taken as registered to colour")
-    else:
-        echo("Registration:  not recorded; a replayed .oni is assumed to hold depth registered to colour")
+    echo(f"Registration:  {_registration_line(info)}")
+
+
+def _print_depth_and_codecs(info: dict[str, Any]) -> None:
+    echo = click.echo
     depth_bits = []
     if info["max_depth_mm"] is not None:
         depth_bits.append(f"max depth {info['max_depth_mm']} mm")
@@ -139,12 +200,14 @@ def _print(info: dict[str, Any]) -> None:
         depth_bits.append(f"zero-plane pixel size {info['zpps_mm']:.6g} mm")
     if depth_bits:
         echo("Depth sensor:  " + ", ".join(depth_bits))
-    echo("Codecs:        " + ", ".join(f"{_KIND_LABEL.get(k, k)} {v}" for k, v in info["codecs"].items()))
+    if info["codecs"]:
+        echo("Codecs:        " + ", ".join(f"{_KIND_LABEL.get(k, k)} {v}" for k, v in info["codecs"].items()))
     if not info["openni2_playable"]:
         echo("OpenNI2:       its player would drop every frame: " + "; ".join(info["openni2_missing"])
              + " (drivers.oni.repair.ensure_playable adds it)")
     for w in info["warnings"]:
-        echo(f"Note:          {w}")
+        if not (info["depth_resampled"] and w.startswith(info["depth_resampled"])):  # said above
+            echo(f"Note:          {w}")
 
 
 @click.command("info")
@@ -158,8 +221,12 @@ def command(recording: str, player: str, as_json: bool) -> None:
     Prints the streams (colour and depth: resolution, frames per second,
     pixel format, codec, number of frames), the recording's duration, the
     camera's field of view and the intrinsics derived from it (and whether
-    they were recorded or are a documented default), depth registration and
-    the depth sensor's parameters when recorded.
+    they were recorded or are a documented default), whether a stream was
+    recorded mirrored (frames are un-mirrored on read), depth registration as
+    the file says it, depth resampled onto the colour grid when the sizes
+    differ by an integer factor, why the file cannot be tracked (grey colour,
+    sizes not a factor apart) and the depth sensor's parameters when recorded.
+    Depth-only and colour-only recordings are described as such.
 
     Exits with status 1 and one 'Error:' line when the file is missing, is
     not an .oni recording, or is truncated or damaged (the information about
@@ -169,13 +236,21 @@ def command(recording: str, player: str, as_json: bool) -> None:
         raise OniFormatError("no such file", path=recording)
     if os.path.isdir(recording):
         raise OniFormatError("is a folder, not an .oni recording", path=recording)
-    info = _describe(recording)
-    if player == "openni2":
-        _openni2_view(recording, info)
+    try:
+        info = _describe(recording)
+    except OniFormatError as exc:
+        if player != "openni2":
+            raise
+        info = _player_only(recording, exc)
+    else:
+        if player == "openni2":
+            _openni2_view(recording, info)
     if as_json:
         click.echo(json.dumps(info, indent=2))
     else:
         _print(info)
     if info["damage"] is not None:
-        raise OniFormatError(f"damaged or truncated recording ({info['damage']}); only the "
-                             f"{info['frame_pairs']} frame pairs before the damage are readable", path=recording)
+        what = (info["damage"] if info["damage"].startswith("older .oni layout")
+                else f"damaged or truncated recording ({info['damage']})")
+        raise OniFormatError(f"{what}; only the {info['frame_pairs']} frame pairs before it are readable",
+                             path=recording)
