@@ -29,7 +29,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 from drivers.errors import DriverError, RecordingError
 from drivers.fileio import publish
@@ -158,6 +158,86 @@ def record_oni(path: str | os.PathLike[str], *, uri: str | None = None, duration
                               "depth_frames": counts[1], "repairs": tuple(repairs), "notes": tuple(notes)})
 
 
+class _Tally:
+    """Frames seen per stream while recording, and the frames the device skipped (index gaps)."""
+
+    def __init__(self) -> None:
+        self.counts = {"color": 0, "depth": 0}
+        self.last_index: dict[str, int | None] = {"color": None, "depth": None}
+        self.dropped = 0
+
+    def add(self, kind: str, index: int) -> int:
+        """Count one frame of ``kind`` with device frame index ``index``; returns the stream's count."""
+        self.counts[kind] += 1
+        prev = self.last_index[kind]
+        if prev is not None and index > prev + 1:
+            self.dropped += index - prev - 1
+        self.last_index[kind] = index
+        return self.counts[kind]
+
+    def progress(self, elapsed: float) -> Progress:
+        n = min(self.counts.values())
+        return Progress(elapsed, n, n / elapsed if elapsed > 0 else 0.0, self.dropped)
+
+
+def _start_recorder(device: OpenNI2Device, tmp: Path, path: Path, lossy: bool) -> Any:
+    """OpenNI2's Recorder attached to both streams of ``device`` and started, writing ``tmp``."""
+    try:
+        recorder = device._openni2.Recorder(str(tmp).encode())
+        recorder.attach(device.color_stream, lossy)
+        recorder.attach(device.depth_stream, lossy)
+        recorder.start()
+    except Exception as exc:
+        raise RecordingError(f"{path}: OpenNI2's Recorder could not start ({exc})") from exc
+    return recorder
+
+
+def _record_frames(device: OpenNI2Device, tally: _Tally, stop: threading.Event, *, duration_s: float | None,
+                   frames: int | None, progress: Callable[[Progress], None] | None,
+                   progress_every_s: float) -> tuple[float, bool]:
+    """Start the device and count its frames until the duration, the frame count or a stop signal;
+    returns (elapsed s, interrupted). The Recorder writes the frames on its own thread."""
+    streams = {"color": device.color_stream, "depth": device.depth_stream}
+    device.start()
+    t0 = time.monotonic()
+    next_report = last_frame = t0
+    while True:
+        now = time.monotonic()
+        elapsed = now - t0
+        if stop.is_set():
+            return time.monotonic() - t0, True
+        if duration_s is not None and elapsed >= duration_s:
+            break
+        if frames is not None and min(tally.counts.values()) >= frames:
+            break
+        if progress is not None and now >= next_report:
+            progress(tally.progress(elapsed))
+            next_report = now + progress_every_s
+        try:
+            kind, raw = device.wait_frame(timeout_s=min(device.read_timeout_s, 0.25))
+        except DriverError:
+            if time.monotonic() - last_frame > device.read_timeout_s:
+                raise DriverError(f"device {device.uri!r} delivered no frame for "
+                                  f"{device.read_timeout_s:g} s while recording") from None
+            continue
+        last_frame = time.monotonic()
+        index = int(raw.frameIndex)
+        raw.close()
+        if tally.add(kind, index) == frames:
+            streams[kind].stop()  # stop this stream right after its N-th frame
+    return time.monotonic() - t0, False
+
+
+def _stop_recorder(recorder: Any, device: OpenNI2Device) -> None:
+    """Stop the Recorder and the streams, let the queue settle, close (writes the seek tables)."""
+    recorder.stop()
+    for stream in (device.color_stream, device.depth_stream):
+        with contextlib.suppress(Exception):
+            stream.stop()
+    time.sleep(STOP_SETTLE_S)
+    recorder.close()
+
+
 def _capture(tmp: Path, path: Path, *, uri: str | None, duration_s: float | None, frames: int | None,
              lossy: bool, progress: Callable[[Progress], None] | None, progress_every_s: float,
              on_start: Callable[[OpenNI2Device], None] | None, redist: str | None, width: int, height: int, fps: int) -> RecordingResult:
@@ -170,72 +250,22 @@ def _capture(tmp: Path, path: Path, *, uri: str | None, duration_s: float | None
     device = OpenNI2Device(uri, width=width, height=height, fps=fps, redist=redist)
     recorder = None
     try:
-        openni2 = device._openni2
-        try:
-            recorder = openni2.Recorder(str(tmp).encode())
-            recorder.attach(device.color_stream, lossy)
-            recorder.attach(device.depth_stream, lossy)
-            recorder.start()
-        except Exception as exc:
-            raise RecordingError(f"{path}: OpenNI2's Recorder could not start ({exc})") from exc
+        recorder = _start_recorder(device, tmp, path, lossy)
         # The Recorder starts on its own thread; frames arriving before that are not written.
         time.sleep(STOP_SETTLE_S)
         if on_start is not None:
             on_start(device)
-        counts = {"color": 0, "depth": 0}
-        last_index: dict[str, int | None] = {"color": None, "depth": None}
-        dropped = 0
-        interrupted = False
-        streams = {"color": device.color_stream, "depth": device.depth_stream}
+        tally = _Tally()
         with _stop_on_signals() as stop:
-            device.start()
-            t0 = time.monotonic()
-            next_report = last_frame = t0
-            while True:
-                now = time.monotonic()
-                elapsed = now - t0
-                if stop.is_set():
-                    interrupted = True
-                    break
-                if duration_s is not None and elapsed >= duration_s:
-                    break
-                if frames is not None and min(counts.values()) >= frames:
-                    break
-                if progress is not None and now >= next_report:
-                    n = min(counts.values())
-                    progress(Progress(elapsed, n, n / elapsed if elapsed > 0 else 0.0, dropped))
-                    next_report = now + progress_every_s
-                try:
-                    kind, raw = device.wait_frame(timeout_s=min(device.read_timeout_s, 0.25))
-                except DriverError:
-                    if time.monotonic() - last_frame > device.read_timeout_s:
-                        raise DriverError(f"device {device.uri!r} delivered no frame for "
-                                          f"{device.read_timeout_s:g} s while recording") from None
-                    continue
-                last_frame = time.monotonic()
-                index = int(raw.frameIndex)
-                raw.close()
-                counts[kind] += 1
-                prev = last_index[kind]
-                if prev is not None and index > prev + 1:
-                    dropped += index - prev - 1
-                last_index[kind] = index
-                if frames is not None and counts[kind] == frames:
-                    streams[kind].stop()  # stop this stream right after its N-th frame
-            elapsed = time.monotonic() - t0
-            recorder.stop()
-            for stream in streams.values():
-                with contextlib.suppress(Exception):
-                    stream.stop()
-            time.sleep(STOP_SETTLE_S)
-            recorder.close()  # flushes the queue and writes the seek tables
+            elapsed, interrupted = _record_frames(device, tally, stop, duration_s=duration_s, frames=frames,
+                                                  progress=progress, progress_every_s=progress_every_s)
+            _stop_recorder(recorder, device)
             recorder = None
         if progress is not None:
-            n = min(counts.values())
-            progress(Progress(elapsed, n, n / elapsed if elapsed > 0 else 0.0, dropped))
+            progress(tally.progress(elapsed))
         return RecordingResult(path=tmp, uri=device.uri, width=device.width, height=device.height,
-                               fps=device.fps, lossy=lossy, color_frames=counts["color"],
-                               depth_frames=counts["depth"], dropped=dropped, elapsed_s=elapsed,
+                               fps=device.fps, lossy=lossy, color_frames=tally.counts["color"],
+                               depth_frames=tally.counts["depth"], dropped=tally.dropped, elapsed_s=elapsed,
                                interrupted=interrupted, registration=device.registration,
                                sync=device.sync, notes=tuple(device.notes))
     finally:

@@ -11,7 +11,7 @@ import pytest
 
 from drivers.errors import OniFormatError
 from drivers.oni import records as R
-from drivers.oni.codecs import decode_yuv422, encode_yuv422
+from drivers.oni.codecs import decode_jpeg, decode_yuv422, encode_yuv422
 from drivers.oni.player_dump import player_frames
 from drivers.oni.grid import depth_step, resample_depth
 from drivers.oni.reader import OniFileReader
@@ -123,7 +123,13 @@ def test_yuv422_and_mjpeg_colour_decode_and_the_player_gives_the_same_bytes(tmp_
     write_file(path, frames, layout="1.0.0.6", color_format="mjpeg", color_codec="none", jpeg_quality=95)
     with OniFileReader(path) as reader:
         assert reader.streams["color"].pixel_format == R.ONI_PIXEL_FORMAT_JPEG
-        assert np.abs(reader.read(0).rgb.astype(int) - rgb).mean() < 4
+        got = [reader.read(k).rgb for k in range(len(frames))]
+    assert np.abs(got[0].astype(int) - rgb).mean() < 4
+    played = player_frames(path, timeout=120, streams=("color",))
+    assert int(played["color_format"]) == R.ONI_PIXEL_FORMAT_JPEG
+    for k in range(len(frames)):
+        raw = played["color_raw"][k, : played["color_raw_size"][k]].tobytes()
+        np.testing.assert_array_equal(decode_jpeg(raw, 64, 48), got[k])
 
 
 def test_yuv422_codec_round_trip_is_close_and_needs_an_even_width():

@@ -117,6 +117,67 @@ def _token_starts(b: np.ndarray, b_next: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- 16z
 
 
+def _nibbles(u: np.ndarray, small: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Nibbles of the biased differences ``u = d + 6`` (escapes as 0xF), the escapes' indices and
+    the index of each escape's last 0xF nibble (``None`` without escapes)."""
+    esc = np.flatnonzero(~small)
+    nib = u.astype(np.uint8)
+    nib |= (~small).view(np.uint8) * np.uint8(0x0F)       # an escape's marker nibble is 0xF
+    nib &= 0x0F
+    if not esc.size:
+        return nib, esc, None
+    # an escape after an even number of nibbles since the previous escape (an odd gap
+    # between their indices, the first counted from -1) is a whole 0xFF: two 0xF nibbles
+    odd = (esc & 1).astype(bool)
+    even = odd.copy()
+    even[1:] ^= odd[:-1]
+    even[0] = not odd[0]
+    esc_nibble = esc + np.cumsum(even)                     # index of its last 0xF nibble
+    repeat = np.ones(nib.size, dtype=np.uint8)
+    repeat[esc[even]] = 2
+    return np.repeat(nib, repeat), esc, esc_nibble
+
+
+def _collapse_zero_runs(body: np.ndarray) -> np.ndarray | None:
+    """Code runs of 0x66 bytes in place as 0xEF… 0xE0 + k; the mask of bytes to keep (``None``: all)."""
+    nb = body.size
+    is66 = body == 0x66                                   # two zero differences
+    if not is66.any():
+        return None
+    edge = np.diff(is66.view(np.int8), prepend=np.int8(0), append=np.int8(0))
+    first = np.flatnonzero(edge == 1)
+    stop = np.flatnonzero(edge == -1)
+    length = stop - first
+    n_codes = (length + 14) // 15                         # 0xEF per 15 bytes, 0xE0 + rest
+    body[is66] = 0xEF
+    rest = length % 15
+    body[first + n_codes - 1] = np.where(rest > 0, 0xE0 + rest, 0xEF)
+    cut = np.zeros(nb + 1, dtype=np.int32)                 # +1 .. -1 over the bytes to drop
+    cut[first + n_codes] += 1
+    cut[stop] -= 1
+    return np.cumsum(cut[:nb], dtype=np.int32) == 0
+
+
+def _with_escape_payloads(body: np.ndarray, keep: np.ndarray | None, at: np.ndarray, cur: np.ndarray,
+                          de: np.ndarray) -> bytes:
+    """The kept bytes with each escape's payload after the byte ``at`` holding its marker:
+    ``d + 192`` when ``|d| <= 63``, else the value ``cur`` as big-endian u16."""
+    nb = body.size
+    large = (de > 63) | (de < -63)
+    out = np.zeros((nb, 3), dtype=np.uint8)               # byte, then up to 2 payload bytes
+    take = np.zeros((nb, 3), dtype=bool)
+    out[:, 0] = body
+    take[:, 0] = True if keep is None else keep
+    out_flat, take_flat = out.reshape(-1), take.reshape(-1)
+    payload = 3 * at + 1
+    out_flat[payload] = np.where(large, cur >> 8, (de + 192).view(np.uint16)).astype(np.uint8)
+    take_flat[payload] = True
+    payload = payload[large] + 1
+    out_flat[payload] = (cur[large] & 0xFF).astype(np.uint8)
+    take_flat[payload] = True
+    return out[take].tobytes()
+
+
 def encode_16z(values: np.ndarray) -> bytes:
     """16z stream of a 1-D array of uint16 values (each < 32768)."""
     v = np.ascontiguousarray(values, dtype=np.uint16).ravel()
@@ -130,60 +191,65 @@ def encode_16z(values: np.ndarray) -> bytes:
     vi = v.view(np.int16)
     d = vi[:-1] - vi[1:]                                  # prev - cur, exact for values < 2**15
     u = (d + 6).view(np.uint16)
-    small = u <= 12
-    esc = np.flatnonzero(~small)
-    nib = u.astype(np.uint8)
-    nib |= (~small).view(np.uint8) * np.uint8(0x0F)       # an escape's marker nibble is 0xF
-    nib &= 0x0F
-    if esc.size:
-        # an escape after an even number of nibbles since the previous escape (an odd gap
-        # between their indices, the first counted from -1) is a whole 0xFF: two 0xF nibbles
-        odd = (esc & 1).astype(bool)
-        even = odd.copy()
-        even[1:] ^= odd[:-1]
-        even[0] = not odd[0]
-        esc_nibble = esc + np.cumsum(even)                 # index of its last 0xF nibble
-        repeat = np.ones(nib.size, dtype=np.uint8)
-        repeat[esc[even]] = 2
-        nib = np.repeat(nib, repeat)
+    nib, esc, esc_nibble = _nibbles(u, u <= 12)
     if nib.size & 1:
         nib = np.append(nib, np.uint8(0x0D))
     body = nib[0::2] << 4
     body |= nib[1::2]
-    nb = body.size
-    keep = None
-    is66 = body == 0x66                                   # two zero differences
-    if is66.any():
-        edge = np.diff(is66.view(np.int8), prepend=np.int8(0), append=np.int8(0))
-        first = np.flatnonzero(edge == 1)
-        stop = np.flatnonzero(edge == -1)
-        length = stop - first
-        n_codes = (length + 14) // 15                     # 0xEF per 15 bytes, 0xE0 + rest
-        body[is66] = 0xEF
-        rest = length % 15
-        body[first + n_codes - 1] = np.where(rest > 0, 0xE0 + rest, 0xEF)
-        cut = np.zeros(nb + 1, dtype=np.int32)             # +1 .. -1 over the bytes to drop
-        cut[first + n_codes] += 1
-        cut[stop] -= 1
-        keep = np.cumsum(cut[:nb], dtype=np.int32) == 0
+    keep = _collapse_zero_runs(body)
     if not esc.size:
         return head + (body if keep is None else body[keep]).tobytes()
-    at = esc_nibble // 2                                  # the byte holding each escape marker
-    cur = v[1:][esc]
-    de = d[esc]
-    large = (de > 63) | (de < -63)
-    out = np.zeros((nb, 3), dtype=np.uint8)               # byte, then up to 2 payload bytes
-    take = np.zeros((nb, 3), dtype=bool)
-    out[:, 0] = body
-    take[:, 0] = True if keep is None else keep
-    out_flat, take_flat = out.reshape(-1), take.reshape(-1)
-    payload = 3 * at + 1
-    out_flat[payload] = np.where(large, cur >> 8, (de + 192).view(np.uint16)).astype(np.uint8)
-    take_flat[payload] = True
-    payload = payload[large] + 1
-    out_flat[payload] = (cur[large] & 0xFF).astype(np.uint8)
-    take_flat[payload] = True
-    return head + out[take].tobytes()
+    return head + _with_escape_payloads(body, keep, esc_nibble // 2, v[1:][esc], d[esc])
+
+
+def _token_deltas(byte: np.ndarray, token: np.ndarray, start: np.ndarray, b_next: np.ndarray,
+                  padded: np.ndarray):
+    """Per token: the differences of its first and second value from the value before (int8),
+    and the absolute escapes as (output positions, values), ``None`` when there are none."""
+    delta0 = _lut(byte, _DELTA0).view(np.int8)            # first value's difference to the one before
+    delta1 = _lut(byte, _DELTA1).view(np.int8)            # second value's (0 when there is none)
+    esc = np.flatnonzero(_lut(byte, _IS_ESCAPE).view(bool))
+    if not esc.size:
+        return delta0, delta1, None
+    at = np.take(token, esc)
+    after = np.take(b_next, at)                           # first payload byte
+    second = np.take(byte, esc) != 0xFF                   # 0x?F: the escape is the token's second value
+    one_byte = after >= 0x80                              # d + 192, else the big-endian value itself
+    medium = np.subtract(np.uint8(192), after, dtype=np.uint8).view(np.int8)
+    pick = one_byte & second
+    delta1[esc[pick]] = medium[pick]
+    pick = one_byte & ~second
+    delta0[esc[pick]] = medium[pick]
+    absolute = ~one_byte
+    if not absolute.any():
+        return delta0, delta1, None
+    anchor_at = np.take(start, esc[absolute]) + second[absolute]
+    value = after[absolute].astype(np.int32) << 8
+    value |= np.take(padded, at[absolute] + 2)
+    return delta0, delta1, (anchor_at, value)
+
+
+def _values_from_deltas(first: int, n_values: int, start: np.ndarray, delta0: np.ndarray,
+                        delta1: np.ndarray, anchors) -> np.ndarray:
+    """One cumulative sum of the scattered differences, re-anchored at the absolute escapes."""
+    dtype = np.int64 if n_values >= 1 << 23 else np.int32  # |running sum| < 2**31 below this
+    diff = np.zeros(n_values + 1, dtype=np.int8)          # each value minus the one before
+    pos = start[:-1]
+    diff[1:][pos] = delta1                                # a one-value token's 0 is overwritten next
+    diff[pos] = delta0
+    values = np.cumsum(diff[:n_values], dtype=dtype)      # value - first, absolute escapes left out
+    if anchors is None:
+        values += first
+    else:                                                 # the step function first | value_j - sum_j
+        anchor_at, value = anchors
+        offset = value - values[anchor_at]
+        step = np.zeros(n_values, dtype=dtype)
+        step[0] = first
+        step[anchor_at] = offset
+        step[anchor_at[1:]] -= offset[:-1]
+        step[anchor_at[0]] -= first
+        values += np.cumsum(step, dtype=dtype, out=step)
+    return values.astype(np.uint16)                       # modulo 2**16, as the player
 
 
 def decode_16z(data: bytes | memoryview, n_values: int) -> np.ndarray:
@@ -220,42 +286,8 @@ def decode_16z(data: bytes | memoryview, n_values: int) -> np.ndarray:
     total = int(start[-1])
     if total != n_values:
         raise CodecError(f"16z stream holds {total} values, expected {n_values}")
-    delta0 = _lut(byte, _DELTA0).view(np.int8)            # first value's difference to the one before
-    delta1 = _lut(byte, _DELTA1).view(np.int8)            # second value's (0 when there is none)
-    esc = np.flatnonzero(_lut(byte, _IS_ESCAPE).view(bool))
-    anchor_at = None
-    if esc.size:
-        at = np.take(token, esc)
-        after = np.take(b_next, at)                       # first payload byte
-        second = np.take(byte, esc) != 0xFF               # 0x?F: the escape is the token's second value
-        one_byte = after >= 0x80                          # d + 192, else the big-endian value itself
-        medium = np.subtract(np.uint8(192), after, dtype=np.uint8).view(np.int8)
-        pick = one_byte & second
-        delta1[esc[pick]] = medium[pick]
-        pick = one_byte & ~second
-        delta0[esc[pick]] = medium[pick]
-        absolute = ~one_byte
-        if absolute.any():
-            anchor_at = np.take(start, esc[absolute]) + second[absolute]
-            value = after[absolute].astype(np.int32) << 8
-            value |= np.take(padded, at[absolute] + 2)
-    dtype = np.int64 if n_values >= 1 << 23 else np.int32  # |running sum| < 2**31 below this
-    diff = np.zeros(n_values + 1, dtype=np.int8)          # each value minus the one before
-    pos = start[:-1]
-    diff[1:][pos] = delta1                                # a one-value token's 0 is overwritten next
-    diff[pos] = delta0
-    values = np.cumsum(diff[:n_values], dtype=dtype)      # value - first, absolute escapes left out
-    if anchor_at is None:
-        values += first
-    else:                                                 # the step function first | value_j - sum_j
-        offset = value - values[anchor_at]
-        step = np.zeros(n_values, dtype=dtype)
-        step[0] = first
-        step[anchor_at] = offset
-        step[anchor_at[1:]] -= offset[:-1]
-        step[anchor_at[0]] -= first
-        values += np.cumsum(step, dtype=dtype, out=step)
-    return values.astype(np.uint16)                       # modulo 2**16, as the player
+    delta0, delta1, anchors = _token_deltas(byte, token, start, b_next, padded)
+    return _values_from_deltas(first, n_values, start, delta0, delta1, anchors)
 
 
 def encode_16zt(values: np.ndarray, max_value: int) -> bytes:

@@ -85,11 +85,18 @@ def _openni2_view(path: str, info: dict[str, Any]) -> None:
         try:
             replay = OniReplay(path)
         except OniFormatError as exc:
-            counts = player_frame_counts(path)
-            info["openni2_frame_counts"] = {"color": counts[0], "depth": counts[1]}
-            info["warnings"].append(f"OpenNI2's player does not replay it as colour+depth pairs: "
-                                    f"{_bare(path, str(exc))}")
             replay = None
+            try:
+                counts = player_frame_counts(path)
+            except OniFormatError as exc2:
+                if not info["streams"]:
+                    raise          # neither reader can read it
+                info["player"] = "python"
+                info["warnings"].append(_bare(path, str(exc2)))
+            else:
+                info["openni2_frame_counts"] = {"color": counts[0], "depth": counts[1]}
+                info["warnings"].append(f"OpenNI2's player does not replay it as colour+depth pairs: "
+                                        f"{_bare(path, str(exc))}")
         if replay is not None:
             try:
                 info["width"], info["height"], info["fps"] = replay.width, replay.height, replay.fps
@@ -129,6 +136,8 @@ def _player_only(path: str, reason: OniFormatError) -> dict[str, Any]:
 
 def _frames_line(info: dict[str, Any]) -> str:
     kinds = {s["kind"] for s in info["streams"]} or {k for k, n in info.get("openni2_frame_counts", {}).items() if n}
+    if info["frame_pairs"] == 0 and not any(info.get("openni2_frame_counts", {}).values()):
+        return "none: the recording holds no frames (an aborted recording?)"
     if {"color", "depth"} <= kinds:
         return f"{info['frame_pairs']} colour+depth pairs"
     if kinds:
