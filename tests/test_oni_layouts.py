@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import struct
+import warnings
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from drivers.oni import records as R
 from drivers.oni.codecs import decode_jpeg, decode_yuv422, encode_yuv422
 from drivers.oni.player_dump import player_frames
 from drivers.oni.grid import depth_step, resample_depth
-from drivers.oni.reader import OniFileReader
+from drivers.oni.reader import OniFileReader, OniWarning
 from drivers.oni.writer import OniWriter
 from test_oni_writer import HFOV, VFOV, synthetic_frames, write_file
 
@@ -175,13 +176,16 @@ def test_registration_comes_from_alternative_viewpoint_not_registration_type(tmp
     for value, expected in ((0, False), (1, True)):
         patched = tmp_path / f"reg{value}.oni"
         _append_depth_properties(path, patched, {"AlternativeViewPoint": value, "RegistrationType": 2})
-        with OniFileReader(patched) as reader:
+        with warnings.catch_warnings(record=True):
+            warnings.simplefilter("always")
+            reader = OniFileReader(patched)
+        with reader:
             assert reader.registration.registered is expected
             assert reader.registration.registration_type == 2
             assert any("not registered" in w for w in reader.warnings) == (not expected)
 
 
-def _append_depth_properties(src, dst, values: dict[str, int]) -> None:
+def _append_depth_properties(src, dst, values: dict[str, int | bytes]) -> None:
     """Copy ``src`` with integer properties added right after the depth NODE_ADDED; the
     seek-table positions (stale once shifted) are zeroed, so the reader indexes by scanning."""
     header, recs = _records(src)
@@ -195,8 +199,10 @@ def _append_depth_properties(src, dst, values: dict[str, int]) -> None:
         out += body
         if rh.type in R.NODE_ADDED_TYPES and rh.node_id == 3:
             for name, value in values.items():
-                f = R.int_property_fields(name, value)
-                out += R.pack_record_header(R.RecordType.INT_PROPERTY, 3, len(f), 0, 0, header.old32) + f
+                general = isinstance(value, bytes)
+                f = R.general_property_fields(name, value) if general else R.int_property_fields(name, value)
+                rtype = R.RecordType.GENERAL_PROPERTY if general else R.RecordType.INT_PROPERTY
+                out += R.pack_record_header(rtype, 3, len(f), 0, 0, header.old32) + f
     dst.write_bytes(bytes(out))
 
 
@@ -264,7 +270,9 @@ def _two_size_file(path, color_size, depth_size, frames_n=2):
 def test_depth_twice_the_colour_size_is_resampled_onto_the_colour_grid(tmp_path):
     path = tmp_path / "sizes.oni"
     rgb, depth = _two_size_file(path, (32, 24), (64, 48))
-    with OniFileReader(path) as reader:
+    with pytest.warns(OniWarning, match="resampled onto the colour grid"):
+        reader = OniFileReader(path)
+    with reader:
         assert (reader.width, reader.height) == (32, 24)
         assert reader.depth_resampled and "resampled onto the colour grid" in reader.depth_resampled
         fr = reader.read(1)
@@ -325,3 +333,15 @@ def test_openni2_replay_unmirrors_and_resamples_like_our_reader(tmp_path, frames
     assert (replay.width, replay.height) == (32, 24)
     np.testing.assert_array_equal(got[1].rgb, rgb)
     np.testing.assert_array_equal(got[1].depth, depth[::2, ::2])
+
+
+def test_fov_from_real_world_translation_data_of_older_recordings(tmp_path, frames):
+    path = tmp_path / "rwt.oni"
+    write_file(path, frames[:2], layout="1.0.0.6")
+    path.write_bytes(path.read_bytes().replace(b"xnFOV\0", b"xnFoX\0"))   # no xnFOV anywhere
+    patched = tmp_path / "rwt2.oni"
+    _append_depth_properties(path, patched, {"xnRealWorldTranslationData": struct.pack("<ddd", 120.0, 0.1042, 2.0)})
+    with OniFileReader(patched) as reader:
+        assert reader.intrinsics.source == "recording"
+        assert abs(reader.intrinsics.hfov_rad - 2 * np.arctan(0.1042 * 2 * 64 / 2 / 120)) < 1e-12
+        assert abs(reader.intrinsics.vfov_rad - 2 * np.arctan(0.1042 * 2 * 48 / 2 / 120)) < 1e-12
