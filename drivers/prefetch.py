@@ -188,7 +188,7 @@ class ProcessPrefetch:
     ``frame_count - start`` of them), ``streams``, ``codecs``, ``properties`` and the
     reader's other metadata (``path``, ``max_depth_mm``, ``zpd_mm``, ``zpps_mm``,
     ``warnings``, ``damage``, ``complete``, ``version``, ``file_size``,
-    ``stream_frame_counts``). ``start_index`` is ``start``.
+    ``stream_frame_counts``, ``registration``, ``depth_resampled``, ``problem``). ``start_index`` is ``start``.
 
     ``slots`` frames at most are decoded ahead. The worker starts at construction, so
     decoding overlaps whatever the consumer does before it asks for the first frame.
@@ -197,7 +197,7 @@ class ProcessPrefetch:
 
     _META = ("path", "width", "height", "fps", "intrinsics", "frame_count", "streams", "properties",
              "codecs", "max_depth_mm", "zpd_mm", "zpps_mm", "warnings", "damage", "complete", "version",
-             "file_size", "stream_frame_counts")
+             "file_size", "stream_frame_counts", "registration", "depth_resampled", "problem")
 
     width: int
     height: int
