@@ -99,6 +99,9 @@ class _Progress:
 @click.option("--blue-sleeve", is_flag=True, help="The patient wears a blue sleeve.")
 @click.option("--blue-patches", type=click.IntRange(0, 6), metavar="N", default=0, show_default=True,
               help="Large blue cloth/paper patches on the table (the detector must reject them).")
+@click.option("--sensor-depth", type=click.Choice(["ideal", "structured-light"]), default="ideal", show_default=True,
+              help="Depth sensor model: 'structured-light' adds a real Xtion/Kinect's window matching (thin "
+                   "fingers widen), flying pixels, holes, Z² quantisation and a 2 px colour misregistration.")
 @click.option("--randomize", is_flag=True,
               help="Draw every scene option above (hand, markers, skin, camera, light, clutter, motion, speed, "
                    "blur) from --seed for a 'held-out style' clip; options given explicitly still apply.")
@@ -112,8 +115,8 @@ def command(output: Path, motion: str, seconds: float | None, seed: int, clutter
             aim_offset: tuple[float, float], hand_variation: float, finger_thickness: float, marker_size: float,
             marker_size_spread: float, marker_offset: float, skin: str | None, brightness: float,
             white_balance: tuple[float, float, float], vignetting: float, light_gradient: float,
-            clutter_near: int, blue_sleeve: bool, blue_patches: int, randomize: bool, lossless: bool,
-            force: bool) -> None:
+            clutter_near: int, blue_sleeve: bool, blue_patches: int, sensor_depth: str, randomize: bool,
+            lossless: bool, force: bool) -> None:
     """Write a synthetic recording with known joint angles, for testing and benchmarking.
 
     \b
@@ -164,6 +167,7 @@ def command(output: Path, motion: str, seconds: float | None, seed: int, clutter
         "vignetting": (vignetting, "vignetting"), "light_gradient": (light_gradient, "light_gradient"),
         "n_clutter_near": (clutter_near, "clutter_near"), "blue_sleeve": (blue_sleeve, "blue_sleeve"),
         "n_blue_patches": (blue_patches, "blue_patches"),
+        "sensor_depth": (sensor_depth.replace("-", "_"), "sensor_depth"),
     }
     cam_given = {"height_mm": (camera_height, "camera_height"), "tilt_deg": (camera_tilt, "camera_tilt"),
                  "roll_deg": (camera_roll, "camera_roll"), "aim_offset_mm": (tuple(aim_offset), "aim_offset")}

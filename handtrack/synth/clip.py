@@ -688,6 +688,9 @@ class SyntheticClip:
         rng = np.random.default_rng([self.config.seed, 7, k])
         rgb = self.sensor.rgb(colour, rng)
         depth = self.sensor.depth(res.z_mm, rng)
+        if self.config.sensor_depth == "structured_light":
+            from handtrack.synth.depth_sensor import structured_light_depth
+            depth = structured_light_depth(depth, np.random.default_rng([self.config.seed, 13, k]))
         return Frame(k, int(self.timestamp_us[k]), rgb, depth)
 
     @property

@@ -123,7 +123,8 @@ class SceneConfig:
     loss in the corners), ``light_gradient`` (fractional illumination ramp across
     the view, direction per seed); ``n_clutter_near`` extra marker-like blue bits
     next to the hand (half of them moving); ``blue_sleeve`` a blue sleeve on the
-    forearm; ``n_blue_patches`` large blue cloth/paper patches on the table.
+    forearm; ``n_blue_patches`` large blue cloth/paper patches on the table; ``sensor_depth``
+    "structured_light" degrades the depth as a real Xtion/Kinect (:mod:`handtrack.synth.depth_sensor`).
     """
 
     motion: str = "grasp"
@@ -157,8 +158,11 @@ class SceneConfig:
     blue_sleeve: bool = False
     n_blue_patches: int = 0
     blur_samples: int = 3
+    sensor_depth: str = "ideal"       # "structured_light": handtrack.synth.depth_sensor on top
 
     def __post_init__(self) -> None:
+        if self.sensor_depth not in ("ideal", "structured_light"):
+            raise ValueError(f"sensor_depth: expected 'ideal' or 'structured_light', got {self.sensor_depth!r}")
         if self.motion not in ALL_MOTION_NAMES:
             raise ValueError(f"motion: expected one of {', '.join(ALL_MOTION_NAMES)}, got {self.motion!r}")
         if self.skin_tone and self.skin_tone not in SKIN_TONES:

@@ -1,0 +1,491 @@
+"""The hand's skin as a union of capsules: signed distance, ray depth and free space (docs/surface-model.md).
+
+A capsule ``k`` is the set of points within ``r_k`` of the segment ``[a_k, b_k]``. The model's points are
+the markers on the dorsal skin (conventions §3), so each phalanx capsule runs ``r + lift`` palm-side of
+the line through its two markers, offset along the marker discs' dorsal normals (a joint: the bisector of
+its two segments; a chain base: 2:1 between its segment and the palm normal; a tip: its segment); the
+distal capsule reaches ``fingertip_overhang_mm`` beyond the TIP marker. The palm is a fan of four capsules
+WRIST → MCP of radius ``palm_half_thickness_mm``, a knuckle bar MCP → MCP and a thenar capsule THUMB_TM →
+palm centre, each ``radius + lift`` below its markers along W0's Z (the palm normal).
+
+    d(p) = min_k ( ‖p − c_k(p)‖ − r_k ),   c_k(p) = a_k + s_k (b_k − a_k),
+    s_k = clip(((p − a_k)·(b_k − a_k)) / ‖b_k − a_k‖², 0, 1)
+    ∇_p d = n = (p − c_k*) / ‖p − c_k*‖;  ∂d/∂a_k* = −(1 − s) n,  ∂d/∂b_k* = −s n
+
+Free space (a pixel ray ``x(t) = t δ``, ``δ = ((u − cx)/fx, (v − cy)/fy, 1)`` so ``t`` is the depth Z,
+sensor depth ``z_s``; capsule ``k`` occupies ``t ∈ [t_in_k, t_out_k]`` on the ray):
+
+    e = ‖δ‖ · max_k max(0, min(t_out_k, z_s − τ) − t_in_k)
+
+the length (mm) of ray inside the model and in front of what the sensor sees, less a noise margin τ.
+
+Anthropometric fall-backs (breadths halved): finger joint breadths of adults, Greiner 1991, "Hand
+anthropometry of U.S. Army personnel", NATICK/TR-92/011 (PIP breadth index ≈ 19 mm, little ≈ 16 mm;
+DIP breadth ≈ 16-17 mm; thumb IP ≈ 21 mm; hand thickness at metacarpal III ≈ 26 mm, means of men and
+women rounded); the capsules sit between joints, a little thinner than the joint breadths.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from drivers.base import Intrinsics
+from handtrack.errors import CalibrationError
+from handtrack.model.camera import backproject
+from handtrack.model.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, N_MARKERS
+from handtrack.model.geometry import HandGeometry, RigidTransform
+from handtrack.model.kinematics import TYPICAL_LINK_LENGTHS_MM, chain_frames
+from handtrack.model.rotations import euler_zyx_to_matrix
+
+__all__ = [
+    "FALLBACK_PHALANX_RADII_MM", "FALLBACK_PALM_HALF_THICKNESS_MM", "MARKER_LIFT_MM", "N_PRIMITIVES",
+    "PRIMITIVE_NAMES", "PRIMITIVE_CHAIN", "PRIMITIVE_SEGMENT", "HandCapsules", "SurfaceSizes",
+    "SurfaceDistance", "FreeSpace", "capsules_in_camera", "capsules_in_w0", "fallback_sizes",
+    "free_space_mm", "measure_surface_sizes", "model_depth_mm", "pixel_rays", "ray_capsule_intervals",
+    "surface_distance_mm",
+]
+
+# Capsule radii (mm, a hand with the typical link lengths) per chain [proximal, middle, distal]
+# (thumb: metacarpal TM→MCP, proximal, distal phalanx); see the module docstring for the source.
+FALLBACK_PHALANX_RADII_MM = np.array([
+    [11.0, 10.0, 9.0],
+    [9.0, 8.0, 7.2],
+    [9.2, 8.3, 7.4],
+    [8.6, 7.8, 7.0],
+    [7.8, 7.0, 6.4],
+])
+FALLBACK_PHALANX_RADII_MM.flags.writeable = False
+FALLBACK_PALM_HALF_THICKNESS_MM = 13.0
+FALLBACK_KNUCKLE_RADIUS_MM = 9.0
+FALLBACK_THENAR_RADIUS_MM = 11.0
+FALLBACK_FINGERTIP_OVERHANG_MM = 6.0
+MARKER_LIFT_MM = 0.6                 # paper disc thickness: the skin is this far below a marker
+
+_LONG = (1, 2, 3, 4)
+PRIMITIVE_NAMES: tuple[str, ...] = (
+    tuple(f"{c}_{s}" for c in CHAIN_NAMES for s in ("proximal", "middle", "distal"))
+    + tuple(f"palm_{c}" for c in CHAIN_NAMES[1:])
+    + ("knuckles_index_middle", "knuckles_middle_ring", "knuckles_ring_little", "thenar")
+)
+N_PRIMITIVES = len(PRIMITIVE_NAMES)                                  # 23
+# chain index (0..4) of each primitive, −1 = palm; segment 0..2 along the chain, −1 = palm
+PRIMITIVE_CHAIN = np.array([c for c in range(5) for _ in range(3)] + [-1] * 8)
+PRIMITIVE_SEGMENT = np.array([s for _ in range(5) for s in range(3)] + [-1] * 8)
+# DH frames (start, end, joint-axis frame) of the three segments of each chain (see chain_frames)
+_SEG_LONG = ((0, 2, 1), (2, 3, 2), (3, 4, 3))
+_SEG_THUMB = ((0, 2, 1), (2, 4, 3), (4, 5, 4))
+_SEG = np.array([_SEG_THUMB] + [_SEG_LONG] * 4)                      # (5, 3, 3)
+_EPS = 1e-9
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), _EPS)
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceSizes:
+    """Skin sizes of one subject (mm): ``phalanx_radius_mm (5, 3)`` per chain and segment, the palm's half
+    thickness, knuckle and thenar radii, the fingertip overhang beyond the TIP marker; ``measured (5, 3)``
+    which phalanx radii came from the calibration frame (the rest are fall-backs)."""
+
+    phalanx_radius_mm: np.ndarray
+    palm_half_thickness_mm: float
+    knuckle_radius_mm: float
+    thenar_radius_mm: float
+    fingertip_overhang_mm: float
+    measured: np.ndarray
+    palm_measured: bool = False
+
+    def __post_init__(self) -> None:
+        r = np.array(self.phalanx_radius_mm, dtype=float)
+        m = np.array(self.measured, dtype=bool)
+        if r.shape != (5, 3) or m.shape != (5, 3) or not np.all(np.isfinite(r) & (r > 0)):
+            raise CalibrationError(f"surface.phalanx_radius_mm: expected (5, 3) positive radii, got {r.tolist()}")
+        for name in ("palm_half_thickness_mm", "knuckle_radius_mm", "thenar_radius_mm"):
+            if not float(getattr(self, name)) > 0:
+                raise CalibrationError(f"surface.{name}: must be positive, got {getattr(self, name)!r}")
+        r.flags.writeable = False
+        m.flags.writeable = False
+        object.__setattr__(self, "phalanx_radius_mm", r)
+        object.__setattr__(self, "measured", m)
+
+    def radii_mm(self) -> np.ndarray:
+        """``(23,)`` capsule radii in :data:`PRIMITIVE_NAMES` order."""
+        return np.concatenate([self.phalanx_radius_mm.reshape(-1), np.full(4, self.palm_half_thickness_mm),
+                               np.full(3, self.knuckle_radius_mm), [self.thenar_radius_mm]])
+
+    def to_dict(self) -> dict[str, Any]:
+        """The calibration JSON ``"surface"`` block (docs/surface-model.md)."""
+        return {"phalanx_radius_mm": {c: self.phalanx_radius_mm[i].tolist() for i, c in enumerate(CHAIN_NAMES)},
+                "phalanx_radius_measured": {c: self.measured[i].tolist() for i, c in enumerate(CHAIN_NAMES)},
+                "palm_half_thickness_mm": float(self.palm_half_thickness_mm),
+                "palm_measured": bool(self.palm_measured),
+                "knuckle_radius_mm": float(self.knuckle_radius_mm),
+                "thenar_radius_mm": float(self.thenar_radius_mm),
+                "fingertip_overhang_mm": float(self.fingertip_overhang_mm)}
+
+    @classmethod
+    def from_dict(cls, block: Mapping[str, Any] | None, geometry: HandGeometry) -> "SurfaceSizes":
+        """Inverse of :meth:`to_dict`; a missing block or field takes the fall-back of ``geometry``."""
+        fb = fallback_sizes(geometry)
+        if block is None:
+            return fb
+        if not isinstance(block, Mapping):
+            raise CalibrationError("surface: expected an object")
+        radii = np.array(fb.phalanx_radius_mm)
+        measured = np.zeros((5, 3), bool)
+        for i, c in enumerate(CHAIN_NAMES):
+            if c in block.get("phalanx_radius_mm", {}):
+                radii[i] = np.asarray(block["phalanx_radius_mm"][c], dtype=float)
+                measured[i] = np.asarray(block.get("phalanx_radius_measured", {}).get(c, [True] * 3), bool)
+        return cls(radii, float(block.get("palm_half_thickness_mm", fb.palm_half_thickness_mm)),
+                   float(block.get("knuckle_radius_mm", fb.knuckle_radius_mm)),
+                   float(block.get("thenar_radius_mm", fb.thenar_radius_mm)),
+                   float(block.get("fingertip_overhang_mm", fb.fingertip_overhang_mm)), measured,
+                   bool(block.get("palm_measured", False)))
+
+
+def _hand_scale(geometry: HandGeometry) -> float:
+    """Size of the hand relative to :data:`TYPICAL_LINK_LENGTHS_MM` (ratio of the summed long-finger links)."""
+    return float(geometry.link_lengths_mm[1:].sum() / TYPICAL_LINK_LENGTHS_MM[1:].sum())
+
+
+def fallback_sizes(geometry: HandGeometry) -> SurfaceSizes:
+    """Anthropometric sizes scaled with the hand's link lengths (nothing measured)."""
+    s = _hand_scale(geometry)
+    return SurfaceSizes(FALLBACK_PHALANX_RADII_MM * s, FALLBACK_PALM_HALF_THICKNESS_MM * s,
+                        FALLBACK_KNUCKLE_RADIUS_MM * s, FALLBACK_THENAR_RADIUS_MM * s,
+                        FALLBACK_FINGERTIP_OVERHANG_MM * s, np.zeros((5, 3), bool))
+
+
+@dataclass(frozen=True, eq=False)
+class HandCapsules:
+    """``a_mm, b_mm (K, 23, 3)`` segment ends for K states, ``radius_mm (23,)``, in one frame (W0 or camera)."""
+
+    a_mm: np.ndarray
+    b_mm: np.ndarray
+    radius_mm: np.ndarray
+
+
+def capsules_in_w0(geometry: HandGeometry, sizes: SurfaceSizes, theta_rad: np.ndarray) -> HandCapsules:
+    """The 23 capsules in W0 with ``g = identity`` for joint angles ``theta_rad (K, 17)`` (or ``(17,)``)."""
+    theta = np.atleast_2d(np.asarray(theta_rad, dtype=float))
+    R, p = chain_frames(geometry, theta)                               # (K, 5, 6, 3, 3), (K, 5, 6, 3)
+    K = len(theta)
+    k_idx, c_idx = np.arange(K)[:, None, None], np.arange(5)[None, :, None]
+    start = p[k_idx, c_idx, _SEG[None, ..., 0]]                        # (K, 5, 3, 3)
+    end = p[k_idx, c_idx, _SEG[None, ..., 1]]
+    axis = R[k_idx, c_idx, _SEG[None, ..., 2]][..., :, 2]
+    direction = _unit(end - start)
+    dorsal = -_unit(np.cross(axis, direction))                         # (K, 5, 3, 3)
+    z = np.array([0.0, 0.0, 1.0])
+    # marker normals at the 4 markers of each chain: base, two joints, tip
+    n_base = _unit(dorsal[:, :, 0] + 2.0 * z)
+    n_joint = _unit(dorsal[:, :, :-1] + dorsal[:, :, 1:])
+    n_at = np.concatenate([n_base[:, :, None], n_joint, dorsal[:, :, 2:]], axis=2)   # (K, 5, 4, 3)
+    off = (sizes.phalanx_radius_mm + MARKER_LIFT_MM)[None, ..., None]
+    A = start - off * n_at[:, :, :3]
+    B = end - off * n_at[:, :, 1:]
+    B[:, :, 2] += sizes.fingertip_overhang_mm * direction[:, :, 2]
+    mcp = p[:, 1:, 0]                                                  # (K, 4, 3) long-finger MCPs
+    h, kr, tr = sizes.palm_half_thickness_mm, sizes.knuckle_radius_mm, sizes.thenar_radius_mm
+    wrist = np.broadcast_to(-(h + MARKER_LIFT_MM) * z, (K, 4, 3))
+    palm_b = mcp - (h + MARKER_LIFT_MM) * z
+    knuck_a, knuck_b = mcp[:, :-1] - (kr + MARKER_LIFT_MM) * z, mcp[:, 1:] - (kr + MARKER_LIFT_MM) * z
+    tm = p[:, 0, 0]
+    centre = 0.55 * (mcp[:, 0] + mcp[:, 1]) / 2.0
+    thenar_a, thenar_b = (tm - (tr + MARKER_LIFT_MM) * z)[:, None], (centre - (tr + MARKER_LIFT_MM) * z)[:, None]
+    a = np.concatenate([A.reshape(K, 15, 3), wrist, knuck_a, thenar_a], axis=1)
+    b = np.concatenate([B.reshape(K, 15, 3), palm_b, knuck_b, thenar_b], axis=1)
+    return HandCapsules(a, b, sizes.radii_mm())
+
+
+def capsules_in_camera(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransform,
+                       theta_rad: np.ndarray, T_mm: np.ndarray, euler_rad: np.ndarray) -> HandCapsules:
+    """The capsules at states ``(Θ (K, 17), T (K, 3), euler (K, 3))``: ``R_w0c (R(euler) x + T) + T_w0c``,
+    the transform of :func:`handtrack.model.kinematics.markers_in_camera`."""
+    caps = capsules_in_w0(geometry, sizes, theta_rad)
+    K = caps.a_mm.shape[0]
+    T = np.broadcast_to(np.asarray(T_mm, dtype=float).reshape(-1, 3), (K, 3))
+    e = np.broadcast_to(np.asarray(euler_rad, dtype=float).reshape(-1, 3), (K, 3))
+    M = g_w0c.R[None] @ euler_zyx_to_matrix(np.ascontiguousarray(e))  # (K, 3, 3)
+    t = T @ g_w0c.R.T + g_w0c.T_mm
+    move = lambda x: np.einsum("kij,knj->kni", M, x) + t[:, None, :]  # noqa: E731
+    return HandCapsules(move(caps.a_mm), move(caps.b_mm), caps.radius_mm)
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceDistance:
+    """Per state and point: ``distance_mm (K, P)`` signed (< 0 inside), ``primitive (K, P)`` the nearest
+    capsule, ``normal (K, P, 3)`` = ∇_p d (unit; 0 on a capsule axis), ``s (K, P)`` the segment parameter
+    of the closest axis point (∂d/∂a = −(1 − s) n, ∂d/∂b = −s n for the nearest capsule)."""
+
+    distance_mm: np.ndarray
+    primitive: np.ndarray
+    normal: np.ndarray
+    s: np.ndarray
+
+
+def surface_distance_mm(points_mm: np.ndarray, capsules: HandCapsules) -> SurfaceDistance:
+    """Signed distance of ``points_mm`` ((P, 3) shared by all states, or (K, P, 3)) to the union of capsules.
+
+    All K × P × 23 point–axis distances from dot products (no (K, P, 23, 3) array)."""
+    a, b, r = capsules.a_mm, capsules.b_mm, capsules.radius_mm
+    K = a.shape[0]
+    P = np.asarray(points_mm, dtype=float)
+    P = np.broadcast_to(P, (K,) + P.shape) if P.ndim == 2 else P
+    ab = b - a                                                         # (K, n, 3)
+    L2 = np.maximum(np.einsum("kni,kni->kn", ab, ab), _EPS)
+    pa = P @ a.transpose(0, 2, 1)                                      # p·a (K, P, n)
+    pab = P @ ab.transpose(0, 2, 1)
+    a_ab = np.einsum("kni,kni->kn", a, ab)[:, None, :]
+    aa = np.einsum("kni,kni->kn", a, a)[:, None, :]
+    pp = np.einsum("kpi,kpi->kp", P, P)[..., None]
+    s = np.clip((pab - a_ab) / L2[:, None, :], 0.0, 1.0)
+    # ‖p − a − s ab‖² = ‖p − a‖² − 2 s (p − a)·ab + s² ‖ab‖²
+    d2 = pp - 2.0 * pa + aa - 2.0 * s * (pab - a_ab) + s * s * L2[:, None, :]
+    sd = np.sqrt(np.maximum(d2, 0.0)) - r
+    k = np.argmin(sd, axis=2)                                          # (K, P)
+    pick = lambda x: np.take_along_axis(x, k[..., None], axis=2)[..., 0]  # noqa: E731
+    s_k = pick(s)
+    a_k = np.take_along_axis(a, k[..., None], axis=1)                  # (K, P, 3)
+    ab_k = np.take_along_axis(ab, k[..., None], axis=1)
+    diff = P - a_k - s_k[..., None] * ab_k
+    norm = np.linalg.norm(diff, axis=-1, keepdims=True)
+    normal = np.where(norm > _EPS, diff / np.maximum(norm, _EPS), 0.0)
+    return SurfaceDistance(pick(sd), k, normal, s_k)
+
+
+def pixel_rays(pixels_uv: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """``δ = ((u − cx)/fx, (v − cy)/fy, 1)`` (P, 3): the point of depth Z on pixel (u, v) is ``Z δ``."""
+    return backproject(pixels_uv, np.ones(len(np.asarray(pixels_uv).reshape(-1, 2))), intrinsics)
+
+
+def _quadratic_interval(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Roots ``t₁ ≤ t₂`` of ``A t² + B t + C = 0`` (A > 0); (+inf, −inf) where there is none."""
+    disc = B * B - 4.0 * A * C
+    ok = disc >= 0.0
+    sq = np.sqrt(np.where(ok, disc, 0.0))
+    A2 = 2.0 * np.maximum(A, _EPS)
+    return np.where(ok, (-B - sq) / A2, np.inf), np.where(ok, (-B + sq) / A2, -np.inf)
+
+
+def ray_capsule_intervals(rays: np.ndarray, capsules: HandCapsules) -> tuple[np.ndarray, np.ndarray]:
+    """``t_in, t_out (K, P, 23)``: where rays ``t δ`` (``rays (P, 3)``, origin 0) are inside each capsule
+    (``t_in > t_out`` = a miss). A capsule is convex, the union of the finite cylinder and its two end
+    spheres, so its interval is [min of the parts' entries, max of their exits]."""
+    d = np.asarray(rays, dtype=float)
+    a, b, r = capsules.a_mm, capsules.b_mm, capsules.radius_mm
+    ab = b - a
+    Lb = np.maximum(np.linalg.norm(ab, axis=-1), _EPS)                # (K, n)
+    u = ab / Lb[..., None]
+    dd = np.einsum("pi,pi->p", d, d)[None, :, None]                    # (1, P, 1)
+    du = (d @ u.transpose(0, 2, 1))                                    # (K, P, n)
+    da = (d @ a.transpose(0, 2, 1))
+    db = (d @ b.transpose(0, 2, 1))
+    aa = np.einsum("kni,kni->kn", a, a)[:, None, :]
+    bb = np.einsum("kni,kni->kn", b, b)[:, None, :]
+    au = np.einsum("kni,kni->kn", a, u)[:, None, :]
+    r2 = (r * r)[None, None, :]
+    lo_a, hi_a = _quadratic_interval(dd, -2.0 * da, aa - r2)           # sphere at a
+    lo_b, hi_b = _quadratic_interval(dd, -2.0 * db, bb - r2)           # sphere at b
+    # infinite cylinder: m = −a, |(t d + m)⊥|² = r²
+    A = dd - du * du
+    B = 2.0 * (-da + du * au)
+    C = aa - au * au - r2
+    lo_c, hi_c = _quadratic_interval(A, B, C)
+    # clipped to the slab 0 ≤ s(t) = t (d·u) − a·u ≤ L
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s0, s1 = au / du, (au + Lb[:, None, :]) / du
+    parallel = np.abs(du) < _EPS
+    lo_s = np.where(parallel, -np.inf, np.minimum(s0, s1))
+    hi_s = np.where(parallel, np.inf, np.maximum(s0, s1))
+    lo_c, hi_c = np.maximum(lo_c, lo_s), np.minimum(hi_c, hi_s)
+    empty = lambda lo, hi: lo > hi  # noqa: E731
+    t_in = np.minimum.reduce([np.where(empty(lo, hi), np.inf, lo) for lo, hi in
+                              ((lo_a, hi_a), (lo_b, hi_b), (lo_c, hi_c))])
+    t_out = np.maximum.reduce([np.where(empty(lo, hi), -np.inf, hi) for lo, hi in
+                               ((lo_a, hi_a), (lo_b, hi_b), (lo_c, hi_c))])
+    return t_in, t_out
+
+
+def model_depth_mm(pixels_uv: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Depth Z (K, P) mm of the model's first surface on each pixel (inf = no skin there) and the
+    capsule hit (K, P) (−1 = none): a rendered depth image of the model at those pixels."""
+    t_in, t_out = ray_capsule_intervals(pixel_rays(pixels_uv, intrinsics), capsules)
+    t_in = np.where((t_in <= t_out) & (t_out > 0.0), np.maximum(t_in, 0.0), np.inf)
+    k = np.argmin(t_in, axis=2)
+    z = np.take_along_axis(t_in, k[..., None], axis=2)[..., 0]
+    return z, np.where(np.isfinite(z), k, -1)
+
+
+@dataclass(frozen=True, eq=False)
+class FreeSpace:
+    """``residual_mm (K, P)`` ≥ 0 the free-space violation per pixel, ``primitive (K, P)`` the capsule
+    that violates most (−1 = none)."""
+
+    residual_mm: np.ndarray
+    primitive: np.ndarray
+
+
+def free_space_mm(pixels_uv: np.ndarray, sensor_depth_mm: np.ndarray, intrinsics: Intrinsics,
+                  capsules: HandCapsules, *, margin_mm: float = 10.0) -> FreeSpace:
+    """``e = ‖δ‖ max_k max(0, min(t_out_k, z_s − τ) − t_in_k)`` per pixel (τ = ``margin_mm``).
+
+    ``sensor_depth_mm (P,)``: the sensor's depth on each pixel (0 = no reading: no evidence, e = 0).
+    Zero where the sensor sees the model's surface (z_s = t_in) or something in front of it; the chord
+    of the ray through the model where the sensor sees clearly behind it (the table under a finger)."""
+    rays = pixel_rays(pixels_uv, intrinsics)
+    t_in, t_out = ray_capsule_intervals(rays, capsules)
+    zs = np.asarray(sensor_depth_mm, dtype=float).reshape(1, -1, 1)
+    inside = np.minimum(t_out, zs - margin_mm) - np.maximum(t_in, 0.0)
+    inside = np.where((zs > 0) & (t_in <= t_out), np.maximum(inside, 0.0), 0.0)
+    k = np.argmax(inside, axis=2)
+    e = np.take_along_axis(inside, k[..., None], axis=2)[..., 0] * np.linalg.norm(rays, axis=1)[None]
+    return FreeSpace(e, np.where(e > 0, k, -1))
+
+
+# ---- sizes from the calibration frame ------------------------------------------------------------
+_PROFILE_FRACTIONS = (0.3, 0.5, 0.7)     # cross-sections along each phalanx (0 = proximal marker)
+_PROFILE_STEP_PX = 0.5
+_RATIO_BOUNDS = (0.6, 1.6)               # a measured size must lie within these × its fall-back
+
+
+def _depth_along(depth_mm: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Depth (mm, float; 0 = none) at the nearest pixels of ``uv (..., 2)`` (0 outside the image)."""
+    H, W = depth_mm.shape
+    c = np.rint(uv).astype(np.int64)
+    inside = (c[..., 0] >= 0) & (c[..., 0] < W) & (c[..., 1] >= 0) & (c[..., 1] < H)
+    z = depth_mm[np.clip(c[..., 1], 0, H - 1), np.clip(c[..., 0], 0, W - 1)].astype(float)
+    return np.where(inside, z, 0.0)
+
+
+def _profile_width_mm(depth_mm: np.ndarray, centre_uv: np.ndarray, across: np.ndarray, radius_mm: float,
+                      intrinsics: Intrinsics) -> float:
+    """Width (mm) of the depth silhouette through ``centre_uv`` along unit ``across``, NaN if unclear.
+
+    Each sample is the nearest valid reading of three lines 1 px apart along the bone. Foreground:
+    the run of samples around the centre nearer than halfway between the centre's depth
+    (the dorsal skin) and the background (90th percentile of the profile); the run must end on both sides
+    within 1.8 fall-back radii (else a neighbouring finger or the palm touches it)."""
+    f = 0.5 * (intrinsics.fx + intrinsics.fy)
+    z0 = _depth_along(depth_mm, centre_uv[None])[0]
+    if z0 <= 0:
+        return float("nan")
+    half_px = 2.5 * radius_mm * f / z0
+    x = np.arange(-half_px, half_px + _PROFILE_STEP_PX, _PROFILE_STEP_PX)
+    along = np.array([-across[1], across[0]])
+    lines = _depth_along(depth_mm, centre_uv[None, None] + x[None, :, None] * across
+                         + np.array([-1.0, 0.0, 1.0])[:, None, None] * along)          # (3, n)
+    # nearest valid reading of three parallel lines 1 px apart: an edge pixel without a reading
+    # (the sensor drops about half of them) rarely loses all three
+    z = np.where(lines > 0, lines, np.inf).min(axis=0)
+    z = np.where(np.isfinite(z), z, 0.0)
+    centre = np.abs(x) <= 1.5
+    if not np.any(z[centre] > 0) or np.count_nonzero(z > 0) < len(z) // 2:
+        return float("nan")
+    z_top = float(np.median(z[centre & (z > 0)]))
+    z_bg = float(np.percentile(z[z > 0], 90))
+    if z_bg - z_top < radius_mm:
+        return float("nan")
+    fg = (z > 0) & (z < z_top + 0.5 * (z_bg - z_top))
+    mid = len(x) // 2
+    right = mid + np.argmin(fg[mid:]) if not fg[mid:].all() else None
+    left = mid - np.argmin(fg[mid::-1]) if not fg[mid::-1].all() else None
+    if right is None or left is None or not fg[mid]:
+        return float("nan")
+    width_px = (right - left - 1) * _PROFILE_STEP_PX
+    if width_px * (z_top + radius_mm) / f > 3.6 * radius_mm:
+        return float("nan")
+    return width_px * (z_top + radius_mm) / f
+
+
+def _table_plane(depth_mm: np.ndarray, box: tuple[int, int, int, int], intrinsics: Intrinsics
+                 ) -> tuple[np.ndarray, float] | None:
+    """Plane ``n·x = c`` (unit n towards the camera) of the farthest surface in pixel ``box``
+    (u0, v0, u1, v1): least squares ``Z = α + β X + γ Y`` on the far 40 %, then on the points no more
+    than 8 mm in front of the fit (four rounds). None when too few readings."""
+    u0, v0, u1, v1 = box
+    sub = depth_mm[v0:v1:2, u0:u1:2].astype(float)
+    vv, uu = np.mgrid[v0:v1:2, u0:u1:2]
+    ok = sub > 0
+    if np.count_nonzero(ok) < 200:
+        return None
+    pts = backproject(np.column_stack([uu[ok], vv[ok]]), sub[ok], intrinsics)
+    keep = pts[:, 2] >= np.percentile(pts[:, 2], 60)
+    for _ in range(4):
+        A = np.column_stack([np.ones(np.count_nonzero(keep)), pts[keep, 0], pts[keep, 1]])
+        coef = np.linalg.lstsq(A, pts[keep, 2], rcond=None)[0]
+        fit = coef[0] + coef[1] * pts[:, 0] + coef[2] * pts[:, 1]
+        keep = pts[:, 2] >= fit - 8.0
+    n = np.array([coef[1], coef[2], -1.0])
+    n /= np.linalg.norm(n)                   # Z − βX − γY = α  ⇔  n·x = −α/‖·‖, n towards the camera
+    return n, float(-coef[0] / np.linalg.norm([coef[1], coef[2], -1.0]))
+
+
+def _measure_palm_half_mm(depth_mm: np.ndarray, pixels: np.ndarray, intrinsics: Intrinsics,
+                          fallback_mm: float) -> float:
+    """Half the distance from the dorsal palm (between WRIST and MIDDLE_MCP) to the table plane; NaN if
+    unclear (the palm resting on the table in the calibration posture)."""
+    palm_idx = [MARKER_INDEX[n] for n in ("WRIST", "INDEX_MCP", "MIDDLE_MCP", "RING_MCP", "LITTLE_MCP")]
+    palm = pixels[palm_idx]
+    if not np.all(np.isfinite(palm)):
+        return float("nan")
+    H, W = depth_mm.shape
+    span = float(np.ptp(pixels[np.all(np.isfinite(pixels), axis=1)], axis=0).max())
+    lo, hi = np.nanmin(pixels, axis=0) - 0.6 * span, np.nanmax(pixels, axis=0) + 0.6 * span
+    box = (max(int(lo[0]), 0), max(int(lo[1]), 0), min(int(hi[0]), W), min(int(hi[1]), H))
+    plane = _table_plane(depth_mm, box, intrinsics)
+    centre = 0.5 * (pixels[MARKER_INDEX["WRIST"]] + pixels[MARKER_INDEX["MIDDLE_MCP"]])
+    off = np.stack(np.meshgrid(np.arange(-2, 3), np.arange(-2, 3)), axis=-1).reshape(-1, 2)
+    z = _depth_along(depth_mm, centre[None] + off)
+    if plane is None or np.count_nonzero(z > 0) < 5:
+        return float("nan")
+    p = backproject(centre[None], np.median(z[z > 0]), intrinsics)[0]
+    n, c = plane
+    return float(n @ p - c - MARKER_LIFT_MM) / 2.0          # height above the table, halved
+
+
+def measure_surface_sizes(depth_mm: np.ndarray, marker_pixels_uv: np.ndarray, intrinsics: Intrinsics,
+                          geometry: HandGeometry) -> SurfaceSizes:
+    """Phalanx radii and palm half thickness measured on the calibration frame, fall-backs elsewhere.
+
+    ``depth_mm (H, W)`` registered to colour (0 = none), ``marker_pixels_uv (21, 2)`` (NaN = not
+    clicked). Per phalanx: the median over cross-sections at 30/50/70 % of the marker-to-marker segment
+    of half the depth-silhouette width (:func:`_profile_width_mm`), kept when within 0.6-1.6 × its
+    fall-back. An unmeasured phalanx takes its fall-back × the median measured/fall-back ratio of its
+    chain (else of the hand; ``measured`` stays False for it). Palm: half the dorsal-palm-to-table
+    distance (the hand rests flat), kept within the same bounds."""
+    pix = np.asarray(marker_pixels_uv, dtype=float).reshape(N_MARKERS, 2)
+    depth = np.asarray(depth_mm)
+    fb = fallback_sizes(geometry)
+    ratio = np.full((5, 3), np.nan)
+    for c, name in enumerate(CHAIN_NAMES):
+        m = CHAIN_MARKERS[name]
+        for s in range(3):
+            pa, pb = pix[m[s]], pix[m[s + 1]]
+            seg = pb - pa
+            if not np.all(np.isfinite(seg)) or np.linalg.norm(seg) < 2.0:
+                continue
+            across = np.array([-seg[1], seg[0]]) / np.linalg.norm(seg)
+            r_fb = float(fb.phalanx_radius_mm[c, s])
+            widths = [_profile_width_mm(depth, pa + f * seg, across, r_fb, intrinsics) for f in _PROFILE_FRACTIONS]
+            widths = [w for w in widths if np.isfinite(w)]
+            if widths:
+                q = 0.5 * float(np.median(widths)) / r_fb
+                ratio[c, s] = q if _RATIO_BOUNDS[0] <= q <= _RATIO_BOUNDS[1] else np.nan
+    measured = np.isfinite(ratio)
+    hand_ratio = float(np.median(ratio[measured])) if measured.any() else 1.0
+    fill = np.array([[np.median(row[np.isfinite(row)]) if np.isfinite(row).any() else hand_ratio] * 3
+                     for row in ratio])
+    radii = fb.phalanx_radius_mm * np.where(measured, ratio, fill)
+    half = _measure_palm_half_mm(depth, pix, intrinsics, fb.palm_half_thickness_mm)
+    palm_ok = bool(np.isfinite(half) and
+                   _RATIO_BOUNDS[0] <= half / fb.palm_half_thickness_mm <= _RATIO_BOUNDS[1])
+    return SurfaceSizes(radii, half if palm_ok else fb.palm_half_thickness_mm * hand_ratio,
+                        fb.knuckle_radius_mm * hand_ratio, fb.thenar_radius_mm * hand_ratio,
+                        fb.fingertip_overhang_mm * hand_ratio, measured, palm_ok)
