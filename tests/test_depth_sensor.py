@@ -143,3 +143,22 @@ def test_default_clip_depth_is_the_renderers_sensor_and_the_option_adds_the_mode
     assert np.mean(sl.depth != frame.depth) > 0.2
     with pytest.raises(ValueError, match="sensor_depth"):
         SceneConfig(sensor_depth="tof")
+
+
+@pytest.mark.slow
+def test_synth_option_reaches_the_scene(tmp_path, cli):
+    import json
+
+    from handtrack.io.trackio import read_track
+
+    outs = {}
+    for mode in ("ideal", "structured-light"):
+        out = tmp_path / f"{mode}.oni"
+        res = cli("synth", "-o", out, "--motion", "tapping", "--seconds", "0.2", "--sensor-depth", mode)
+        assert res.returncode == 0, res.stderr
+        outs[mode] = out
+        cfg = json.loads(read_track(tmp_path / f"{mode}.truth.h5").attrs["synthetic"])
+        assert cfg["sensor_depth"] == mode.replace("-", "_")
+    assert outs["ideal"].read_bytes() != outs["structured-light"].read_bytes()
+    bad = cli("synth", "-o", tmp_path / "x.oni", "--sensor-depth", "tof")
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr

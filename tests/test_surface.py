@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from drivers.base import Intrinsics
+from handtrack.errors import CalibrationError
 from handtrack.model.conventions import CHAIN_MARKERS, CHAIN_NAMES
 from handtrack.model.geometry import HandGeometry, RigidTransform
 from handtrack.model.kinematics import joint_limits_deg, markers_in_camera, synthetic_calibration_points
@@ -246,6 +247,10 @@ def test_sizes_round_trip_through_the_calibration_block_and_fall_back():
     old = SurfaceSizes.from_dict(None, GEOMETRY)             # a calibration.json written before the surface
     np.testing.assert_array_equal(old.phalanx_radius_mm, SIZES.phalanx_radius_mm)
     assert not old.measured.any()
+    with pytest.raises(CalibrationError, match="surface"):
+        SurfaceSizes.from_dict({"phalanx_radius_mm": {"index": [8.0, 7.0]}}, GEOMETRY)
+    with pytest.raises(CalibrationError, match="palm_half_thickness_mm"):
+        SurfaceSizes.from_dict({"palm_half_thickness_mm": -1.0}, GEOMETRY)
     big = HandGeometry.from_points_w0(synthetic_calibration_points(1.2))
     assert fallback_sizes(big).phalanx_radius_mm == pytest.approx(1.2 * SIZES.phalanx_radius_mm)
 

@@ -137,15 +137,18 @@ class SurfaceSizes:
             raise CalibrationError("surface: expected an object")
         radii = np.array(fb.phalanx_radius_mm)
         measured = np.zeros((5, 3), bool)
-        for i, c in enumerate(CHAIN_NAMES):
-            if c in block.get("phalanx_radius_mm", {}):
-                radii[i] = np.asarray(block["phalanx_radius_mm"][c], dtype=float)
-                measured[i] = np.asarray(block.get("phalanx_radius_measured", {}).get(c, [True] * 3), bool)
-        return cls(radii, float(block.get("palm_half_thickness_mm", fb.palm_half_thickness_mm)),
-                   float(block.get("knuckle_radius_mm", fb.knuckle_radius_mm)),
-                   float(block.get("thenar_radius_mm", fb.thenar_radius_mm)),
-                   float(block.get("fingertip_overhang_mm", fb.fingertip_overhang_mm)), measured,
-                   bool(block.get("palm_measured", False)))
+        try:
+            for i, c in enumerate(CHAIN_NAMES):
+                if c in block.get("phalanx_radius_mm", {}):
+                    radii[i] = np.asarray(block["phalanx_radius_mm"][c], dtype=float)
+                    measured[i] = np.asarray(block.get("phalanx_radius_measured", {}).get(c, [True] * 3), bool)
+            return cls(radii, float(block.get("palm_half_thickness_mm", fb.palm_half_thickness_mm)),
+                       float(block.get("knuckle_radius_mm", fb.knuckle_radius_mm)),
+                       float(block.get("thenar_radius_mm", fb.thenar_radius_mm)),
+                       float(block.get("fingertip_overhang_mm", fb.fingertip_overhang_mm)), measured,
+                       bool(block.get("palm_measured", False)))
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise CalibrationError(f"surface: malformed block ({exc})") from None
 
 
 def _hand_scale(geometry: HandGeometry) -> float:
@@ -427,8 +430,7 @@ def _table_plane(depth_mm: np.ndarray, box: tuple[int, int, int, int], intrinsic
     return n, float(-coef[0] / np.linalg.norm([coef[1], coef[2], -1.0]))
 
 
-def _measure_palm_half_mm(depth_mm: np.ndarray, pixels: np.ndarray, intrinsics: Intrinsics,
-                          fallback_mm: float) -> float:
+def _measure_palm_half_mm(depth_mm: np.ndarray, pixels: np.ndarray, intrinsics: Intrinsics) -> float:
     """Half the distance from the dorsal palm (between WRIST and MIDDLE_MCP) to the table plane; NaN if
     unclear (the palm resting on the table in the calibration posture)."""
     palm_idx = [MARKER_INDEX[n] for n in ("WRIST", "INDEX_MCP", "MIDDLE_MCP", "RING_MCP", "LITTLE_MCP")]
@@ -483,7 +485,7 @@ def measure_surface_sizes(depth_mm: np.ndarray, marker_pixels_uv: np.ndarray, in
     fill = np.array([[np.median(row[np.isfinite(row)]) if np.isfinite(row).any() else hand_ratio] * 3
                      for row in ratio])
     radii = fb.phalanx_radius_mm * np.where(measured, ratio, fill)
-    half = _measure_palm_half_mm(depth, pix, intrinsics, fb.palm_half_thickness_mm)
+    half = _measure_palm_half_mm(depth, pix, intrinsics)
     palm_ok = bool(np.isfinite(half) and
                    _RATIO_BOUNDS[0] <= half / fb.palm_half_thickness_mm <= _RATIO_BOUNDS[1])
     return SurfaceSizes(radii, half if palm_ok else fb.palm_half_thickness_mm * hand_ratio,

@@ -96,7 +96,7 @@ def _window_match(z: np.ndarray, cfg: StructuredLightConfig) -> np.ndarray:
     n_valid = box(valid.astype(np.float64))
     out = box(np.where(valid, z, 0.0)) / np.maximum(n_valid, 1.0)
     z_near, z_far = _near_far(z, w)
-    ev, eu = np.nonzero(valid.any() & (z_far - z_near > cfg.surface_tol_mm) & np.isfinite(z_near))
+    ev, eu = np.nonzero((z_far - z_near > cfg.surface_tol_mm) & np.isfinite(z_near))
     if len(ev):
         zp = np.pad(z, h, constant_values=np.inf)
         limit = z_near[ev, eu] + cfg.surface_tol_mm
