@@ -276,42 +276,47 @@ def _quadratic_interval(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np
     return np.where(ok, (-B - sq) / A2, np.inf), np.where(ok, (-B + sq) / A2, -np.inf)
 
 
+def _pair_intervals(d: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_in, t_out) (M,)`` of M ray–capsule pairs (``d, a, b (M, 3)``, ``r (M,)``); t_in > t_out = a miss."""
+    dot = lambda x, y: np.einsum("mi,mi->m", x, y)  # noqa: E731
+    ab = b - a
+    L = np.maximum(np.sqrt(dot(ab, ab)), _EPS)
+    u = ab / L[:, None]
+    dd, du, da, db = dot(d, d), dot(d, u), dot(d, a), dot(d, b)
+    aa, bb, au, r2 = dot(a, a), dot(b, b), dot(a, u), r * r
+    parts = [_quadratic_interval(dd, -2.0 * da, aa - r2),             # sphere at a
+             _quadratic_interval(dd, -2.0 * db, bb - r2)]             # sphere at b
+    # infinite cylinder |(t d − a)⊥|² = r², clipped to the slab 0 ≤ s(t) = t (d·u) − a·u ≤ L
+    lo_c, hi_c = _quadratic_interval(dd - du * du, 2.0 * (du * au - da), aa - au * au - r2)
+    parallel = np.abs(du) < _EPS
+    du_safe = np.where(parallel, 1.0, du)
+    s0, s1 = au / du_safe, (au + L) / du_safe
+    lo_s = np.where(parallel, -np.inf, np.minimum(s0, s1))
+    hi_s = np.where(parallel, np.inf, np.maximum(s0, s1))
+    parts.append((np.maximum(lo_c, lo_s), np.minimum(hi_c, hi_s)))
+    t_in = np.minimum.reduce([np.where(lo > hi, np.inf, lo) for lo, hi in parts])
+    t_out = np.maximum.reduce([np.where(lo > hi, -np.inf, hi) for lo, hi in parts])
+    return t_in, t_out
+
+
 def ray_capsule_intervals(rays: np.ndarray, capsules: HandCapsules) -> tuple[np.ndarray, np.ndarray]:
     """``t_in, t_out (K, P, 23)``: where rays ``t δ`` (``rays (P, 3)``, origin 0) are inside each capsule
     (``t_in > t_out`` = a miss). A capsule is convex, the union of the finite cylinder and its two end
-    spheres, so its interval is [min of the parts' entries, max of their exits]."""
+    spheres, so its interval is [min of the parts' entries, max of their exits]. Only the ray–capsule
+    pairs whose ray passes within the capsule's bounding sphere (centre (a + b)/2, radius ‖b − a‖/2 + r)
+    solve the quadratics."""
     d = np.asarray(rays, dtype=float)
     a, b, r = capsules.a_mm, capsules.b_mm, capsules.radius_mm
-    ab = b - a
-    Lb = np.maximum(np.linalg.norm(ab, axis=-1), _EPS)                # (K, n)
-    u = ab / Lb[..., None]
-    dd = np.einsum("pi,pi->p", d, d)[None, :, None]                    # (1, P, 1)
-    du = (d @ u.transpose(0, 2, 1))                                    # (K, P, n)
-    da = (d @ a.transpose(0, 2, 1))
-    db = (d @ b.transpose(0, 2, 1))
-    aa = np.einsum("kni,kni->kn", a, a)[:, None, :]
-    bb = np.einsum("kni,kni->kn", b, b)[:, None, :]
-    au = np.einsum("kni,kni->kn", a, u)[:, None, :]
-    r2 = (r * r)[None, None, :]
-    lo_a, hi_a = _quadratic_interval(dd, -2.0 * da, aa - r2)           # sphere at a
-    lo_b, hi_b = _quadratic_interval(dd, -2.0 * db, bb - r2)           # sphere at b
-    # infinite cylinder: m = −a, |(t d + m)⊥|² = r²
-    A = dd - du * du
-    B = 2.0 * (-da + du * au)
-    C = aa - au * au - r2
-    lo_c, hi_c = _quadratic_interval(A, B, C)
-    # clipped to the slab 0 ≤ s(t) = t (d·u) − a·u ≤ L
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s0, s1 = au / du, (au + Lb[:, None, :]) / du
-    parallel = np.abs(du) < _EPS
-    lo_s = np.where(parallel, -np.inf, np.minimum(s0, s1))
-    hi_s = np.where(parallel, np.inf, np.maximum(s0, s1))
-    lo_c, hi_c = np.maximum(lo_c, lo_s), np.minimum(hi_c, hi_s)
-    empty = lambda lo, hi: lo > hi  # noqa: E731
-    t_in = np.minimum.reduce([np.where(empty(lo, hi), np.inf, lo) for lo, hi in
-                              ((lo_a, hi_a), (lo_b, hi_b), (lo_c, hi_c))])
-    t_out = np.maximum.reduce([np.where(empty(lo, hi), -np.inf, hi) for lo, hi in
-                               ((lo_a, hi_a), (lo_b, hi_b), (lo_c, hi_c))])
+    K, n = a.shape[:2]
+    m = 0.5 * (a + b)
+    R = 0.5 * np.linalg.norm(b - a, axis=-1) + r                         # (K, n)
+    dm = d @ m.transpose(0, 2, 1)                                        # (K, P, n)
+    dd = np.einsum("pi,pi->p", d, d)[None, :, None]
+    near = np.einsum("kni,kni->kn", m, m)[:, None, :] - dm * dm / dd <= (R * R)[:, None, :]
+    kk, pp, nn = np.nonzero(near)
+    t_in = np.full((K, len(d), n), np.inf)
+    t_out = np.full((K, len(d), n), -np.inf)
+    t_in[kk, pp, nn], t_out[kk, pp, nn] = _pair_intervals(d[pp], a[kk, nn], b[kk, nn], r[nn])
     return t_in, t_out
 
 
