@@ -33,12 +33,12 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_detector import paint_scene, random_centres  # noqa: E402
+from fixtures.images import paint_scene, random_centres  # noqa: E402
 
 from handtrack.detect.detector import ColorModel, Detections, _default_model, default_area_limits_px, detect_markers  # noqa: E402
 from handtrack.detect.autolabel import auto_label  # noqa: E402
 from handtrack.calib.calibration import MARKER_DIAMETER_MM, calibrate_from_pixels, detector_settings  # noqa: E402
-from test_calibration import hand_scene  # noqa: E402
+from fixtures.scenes import hand_scene  # noqa: E402
 
 
 def legacy_detect(rgb: np.ndarray, *, color_model: ColorModel | None = None, min_area_px: float | None = None,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib.util
 import re
 
-from conftest import REPO
+from fixtures.cli import REPO
 
 
 def _generator():

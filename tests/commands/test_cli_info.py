@@ -1,0 +1,82 @@
+"""``handtrack info`` through the real console script."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from fixtures.oni_files import synthetic_frames, write_file
+
+
+@pytest.fixture(scope="module")
+def oni(tmp_path_factory):
+    path = tmp_path_factory.mktemp("info") / "session.oni"
+    write_file(path, synthetic_frames(64, 48, 5), depth_codec="16zT", color_codec="jpeg", zpd_mm=120,
+               zpps_mm=0.1042)
+    return path
+
+
+def test_info_describes_streams_codecs_fov_and_registration(cli, oni):
+    r = cli("info", oni)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "64x48 @ 30 fps, RGB888, codec jpeg, 5 frames" in out
+    assert "64x48 @ 30 fps, DEPTH_1_MM, codec 16zT, 5 frames" in out
+    assert "5 colour+depth pairs" in out
+    assert "Duration:      0.17 s" in out
+    assert "1.0145 x 0.7898 rad" in out and "recorded in the file" in out
+    assert "assumed to hold depth registered to colour" in out
+    assert "zero-plane distance 120 mm" in out and "max depth 10000 mm" in out
+    assert r.stderr == ""
+
+
+def test_info_json_is_machine_readable(cli, oni):
+    r = cli("info", "--json", oni)
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    assert info["frame_pairs"] == 5 and info["codecs"] == {"color": "jpeg", "depth": "16zT"}
+    assert info["intrinsics"]["source"] == "recording" and info["openni2_playable"] is True
+
+
+@pytest.mark.slow
+def test_info_through_openni2_player(cli, oni):
+    r = cli("info", "--player", "openni2", oni)
+    assert r.returncode == 0, r.stderr
+    assert "OpenNI2's own player" in r.stdout and "5 colour+depth pairs" in r.stdout
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda p: None, "no such file"),
+    (lambda p: p.write_text("just text\n" * 10), "not an .oni recording"),
+    (lambda p: p.write_bytes(b""), "not an .oni recording"),
+])
+def test_info_errors_are_one_clean_line(cli, tmp_path, make, message):
+    path = tmp_path / "x.oni"
+    make(path)
+    r = cli("info", path)
+    assert r.returncode == 1
+    assert r.stderr.startswith("Error: ") and message in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_info_on_a_truncated_file_reports_the_readable_part_and_fails(cli, oni, tmp_path):
+    data = oni.read_bytes()
+    cut = tmp_path / "cut.oni"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    r = cli("info", cut)
+    assert r.returncode == 1
+    assert "truncated" in r.stderr and "Traceback" not in r.stderr
+    assert "colour+depth pairs" in r.stdout
+
+
+@pytest.mark.slow
+def test_info_on_an_openni2_recorder_file_says_what_is_missing(cli, tmp_path):
+    from fixtures.openni2_recordings import record_with_openni2
+
+    path = record_with_openni2(tmp_path / "dummy.oni", frames=4, lossy=True)
+    r = cli("info", path)
+    assert r.returncode == 0, r.stderr
+    assert "320x240 @ 30 fps, RGB888, codec jpeg, 4 frames" in r.stdout
+    assert "NOT recorded in the file; documented default of xtion_pro_live" in r.stdout
+    assert "would drop every frame" in r.stdout and "cropping" in r.stdout

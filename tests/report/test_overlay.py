@@ -1,0 +1,128 @@
+"""Overlay video: one frame per tracked frame, the right recording frames, the tracking drawn."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from drivers.base import Intrinsics
+from handtrack.errors import TrackFileError
+from handtrack.report.overlay import project, render_overlay
+from fixtures.tracks import synthetic_frames, write_track
+
+W, H, N_REC = 160, 120, 24
+HFOV, VFOV = math.radians(58.0), math.radians(45.0)
+INTR = Intrinsics.from_fov(W, H, HFOV, VFOV)
+CORNER = (slice(H - 12, H - 2), slice(W - 30, W - 2))  # far from any drawing
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """An .oni of N_REC uncompressed frames whose grey level encodes the frame number (8 * k)."""
+    from drivers.oni.writer import OniWriter
+
+    path = tmp_path_factory.mktemp("rec") / "clip.oni"
+    with OniWriter(path, width=W, height=H, fps=30.0, hfov_rad=HFOV, vfov_rad=VFOV,
+                   depth_codec="none", color_codec="none") as w:
+        for k in range(N_REC):
+            rgb = np.full((H, W, 3), 8 * k + 20, np.uint8)
+            w.write(rgb, np.full((H, W), 600, np.uint16), timestamp_us=k * 33333)
+    return path
+
+
+def make_track(path, frame_index, *, clutter: bool = True):
+    """Markers on a small grid in the middle of the image at Z = 500 mm, back-projected."""
+    n = len(frame_index)
+    frames = synthetic_frames(n, seed=3)
+    rng = np.random.default_rng(1)
+    uv = np.stack(np.meshgrid(np.linspace(40, 120, 7), np.linspace(35, 85, 3)), -1).reshape(21, 2)
+    uv = uv[None] + rng.normal(0, 1.0, (n, 21, 2))
+    z = np.full((n, 21), 500.0)
+    xyz = np.stack([(uv[..., 0] - INTR.cx) * z / INTR.fx, (uv[..., 1] - INTR.cy) * z / INTR.fy, z], -1)
+    frames["frame_index"] = np.asarray(frame_index)
+    frames["markers_position_mm"] = xyz
+    frames["markers_observed_px"] = uv + 8.0
+    frames["markers_observed_px"][:, 20] = np.nan
+    extra, values = None, None
+    if clutter:
+        cl = np.full((n, 4, 2), np.nan)
+        cl[:, :2] = [[15.0, 100.0], [140.0, 20.0]]
+        extra = {"quality/clutter_px": ((4, 2), "float64", "px")}
+        values = {"quality/clutter_px": cl}
+    cal = {"format": "handtrack-calibration", "version": 1, "image_size": [W, H],
+           "intrinsics": INTR.to_dict()}
+    from handtrack.io.trackio import TrackWriter
+    with TrackWriter(path, source="clip.oni", calibration_json=json.dumps(cal), fps=30.0,
+                     handedness="right", extra=extra) as w:
+        w.append_batch(**frames, extra_values=values)
+    return uv
+
+
+def read_video(path) -> tuple[int, list[np.ndarray]]:
+    cap = cv2.VideoCapture(str(path))
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(img)
+    cap.release()
+    return count, frames
+
+
+def test_projection_matches_the_pinhole_formula():
+    p = np.array([[10.0, -20.0, 500.0], [0.0, 0.0, -5.0], [np.nan, 0, 1]])
+    uv = project(p, INTR.fx, INTR.fy, INTR.cx, INTR.cy)
+    np.testing.assert_allclose(uv[0], [INTR.fx * 10 / 500 + INTR.cx, INTR.fy * -20 / 500 + INTR.cy])
+    assert np.isnan(uv[1:]).all()
+
+
+def test_overlay_one_video_frame_per_tracked_frame(tmp_path, recording, cli):
+    frame_index = np.arange(3, 21)  # a run that started late and ended early
+    track = tmp_path / "t.h5"
+    uv = make_track(track, frame_index)
+    out = tmp_path / "overlay.mp4"
+    r = cli("overlay", recording, track, "-o", out)
+    assert r.returncode == 0, r.stderr
+    count, frames = read_video(out)
+    assert count == len(frame_index) and len(frames) == len(frame_index)
+    for k, img in enumerate(frames):
+        assert img.shape == (H, W, 3)
+        # the background is the recording's frame frame_index[k]
+        assert abs(float(img[CORNER].mean()) - (8 * frame_index[k] + 20)) < 6
+        # the skeleton is drawn (green) at the projected markers
+        u, v = np.round(uv[k, 9]).astype(int)
+        b, g, rr = img[v - 1:v + 2, u - 1:u + 2].reshape(-1, 3).mean(axis=0)
+        assert g > 150 and g - rr > 60, (k, (b, g, rr))
+        # clutter (red) where the file stores it
+        b, g, rr = img[98:103, 13:18].reshape(-1, 3).mean(axis=0)
+        assert rr > 120 and rr - g > 40
+    r = cli("overlay", recording, track, "-o", out)
+    assert r.returncode == 1 and "already exists" in r.stderr
+    junk = tmp_path / "junk.oni"
+    junk.write_bytes(b"not a recording")
+    r = cli("overlay", junk, track, "-o", tmp_path / "j.mp4")
+    assert r.returncode == 1 and "junk.oni" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "j.mp4").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp file left
+
+
+def test_overlay_without_clutter_dataset_and_errors(tmp_path, recording):
+    track = tmp_path / "t.h5"
+    make_track(track, np.arange(0, 5), clutter=False)
+    assert render_overlay(recording, track, tmp_path / "a.mp4") == 5
+    beyond = tmp_path / "beyond.h5"
+    make_track(beyond, np.arange(20, 30))
+    with pytest.raises(TrackFileError, match="frame 29"):
+        render_overlay(recording, beyond, tmp_path / "b.mp4")
+    assert not (tmp_path / "b.mp4").exists()
+    nocal = tmp_path / "nocal.h5"
+    write_track(nocal, synthetic_frames(3))
+    with pytest.raises(TrackFileError, match="intrinsics"):
+        render_overlay(recording, nocal, tmp_path / "c.mp4")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mp4", "beyond.h5", "nocal.h5", "t.h5"]
