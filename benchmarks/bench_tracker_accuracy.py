@@ -65,7 +65,7 @@ from handtrack.synth.scene import MOTION_NAMES, SceneConfig  # noqa: E402
 from handtrack.tracking.estimate import STATUS_OK  # noqa: E402
 from handtrack.tracking.tracker import Tracker, TrackerConfig  # noqa: E402
 
-# Marker at the distal end of the link each joint moves (conventions §3).
+# Marker at the distal end of the link each joint moves (docs/conventions.md#hand-model).
 DISTAL_MARKER = np.array([2, 2, 3, 3, 4, 6, 6, 7, 10, 10, 11, 14, 14, 15, 18, 18, 19])
 MATCH_PX = 3.0
 FPS = 30.0              # the synthetic recordings' frame rate

@@ -28,7 +28,7 @@ DEFAULT_DEVICE = "xtion_pro_live"
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole intrinsics of the colour stream (conventions §2).
+    """Pinhole intrinsics of the colour stream (docs/conventions.md#camera-pixels-and-depth).
 
     ``fx = W / (2 tan(hfov/2))``, ``fy = H / (2 tan(vfov/2))``, ``cx = W/2``,
     ``cy = H/2``; ``u = fx X/Z + cx``, ``v = fy Y/Z + cy`` (pixels, camera

@@ -1,11 +1,14 @@
-"""Calibration: 21 labelled pixels of the first frame → the hand's geometry (conventions §2, §3, §5).
+"""Calibration: 21 labelled pixels of the first frame → the hand's geometry.
+
+Contract: docs/conventions.md#wrist-frame-w0, #hand-model, #calibration-file.
 
 Steps (:func:`calibrate_from_pixels`):
 
 1. robust depth per marker: median of the valid (non-zero) depth readings in a
    ``(2w+1)²`` window around the labelled pixel (w = 2 px by default), refined
    by the mean of the readings within 6 mm of that median;
-2. 3D points by the §2 pinhole model: ``X = (u − cx) Z / fx``, ``Y = (v − cy) Z / fy``;
+2. 3D points by the pinhole model (docs/conventions.md#camera-pixels-and-depth):
+   ``X = (u − cx) Z / fx``, ``Y = (v − cy) Z / fy``;
 3. W0, g_w0c, chain base frames and link lengths (:meth:`HandGeometry.from_points`);
 4. the calibration frame's joint angles by least-squares IK with g(0) = identity;
 5. the detector's colour model learnt from the pixels around the markers;
@@ -14,7 +17,7 @@ Steps (:func:`calibrate_from_pixels`):
    handedness, a palm that is not roughly planar, a poor IK fit).
 
 The result is a :class:`Calibration`, saved as the versioned ``calibration.json``
-of §5 (:func:`save_calibration`, atomic) and loaded with full validation
+of docs/conventions.md#calibration-file (:func:`save_calibration`, atomic) and loaded with full validation
 (:func:`load_calibration`, :class:`CalibrationError` naming the field), including
 that the derived fields (g_w0c, chains, pixels) agree with the file's own
 ``markers.points_mm`` (:func:`check_consistency`).
@@ -51,7 +54,7 @@ FORMAT_VERSION = 1
 # the depth of the skin around it, from a window this wide (px), with a warning.
 WIDE_DEPTH_WINDOW_PX = 6
 MOVING_SPREAD_MM = 4.0
-MARKER_DIAMETER_MM = 9.0       # blue paper markers (method.md)
+MARKER_DIAMETER_MM = 9.0       # blue paper markers (docs/calibration.md#the-posture)
 
 # Human ranges of marker-to-marker link lengths (mm), children to large adults:
 # [L_P, L_M, L_D] for the thumb (metacarpal, proximal, distal) and the long fingers.
@@ -76,10 +79,10 @@ PRINCIPAL_POINT_WARN = 0.1     # |cx − W/2| > 0.1 W (or cy, H) gives a warning
 
 @dataclass(frozen=True, eq=False)
 class Calibration:
-    """Everything ``calibration.json`` holds (§5), as arrays.
+    """Everything ``calibration.json`` holds (docs/conventions.md#calibration-file), as arrays.
 
     ``pixels`` (21, 2) px (u, v); ``points_mm`` (21, 3) camera frame;
-    ``initial_angles_deg`` (17,) §3 order; ``detector`` the detector settings
+    ``initial_angles_deg`` (17,) JOINT_NAMES order; ``detector`` the detector settings
     (``color_model``: :meth:`ColorModel.to_dict`, ``min_area_px``,
     ``max_area_px``); ``warnings`` the sanity-check messages.
     """
@@ -115,7 +118,7 @@ class Calibration:
         return float(self.detector["max_area_px"])
 
     def to_dict(self) -> dict[str, Any]:
-        """The §5 JSON document (plain lists and numbers)."""
+        """The JSON document (docs/calibration.md#calibrationjson-version-1) (plain lists and numbers)."""
         out = {
             "format": FORMAT_NAME,
             "version": FORMAT_VERSION,
@@ -150,7 +153,7 @@ def infer_handedness(points_mm: np.ndarray) -> str:
     """"right" when THUMB_TM lies on +Y of W0 (Y = Z × X, Z towards the camera), else "left".
 
     In the palm-down calibration posture +Y of W0 points to the thumb's side of a
-    right hand (conventions §3: abduction towards +y0 is radial for a right hand).
+    right hand (docs/conventions.md#hand-model: abduction towards +y0 is radial for a right hand).
     """
     from handtrack.model.geometry import w0_from_points
     p = np.asarray(points_mm, dtype=float)
@@ -303,7 +306,7 @@ def calibrate_from_pixels(frame: Frame, pixels: np.ndarray, intrinsics: Intrinsi
                           handedness: str, source: str,
                           depth_window_px: int = DEFAULT_DEPTH_WINDOW_PX,
                           extra_depths: Sequence[np.ndarray] = ()) -> Calibration:
-    """Calibration from 21 labelled pixels (§1 order) of ``frame``.
+    """Calibration from 21 labelled pixels (MARKER_NAMES order) of ``frame``.
 
     ``extra_depths``: depth images of the frames that follow ``frame`` while
     the hand holds still; marker depths are averaged over all of them
@@ -422,11 +425,11 @@ def check_consistency(image_size: tuple[int, int], intrinsics: Intrinsics, pixel
     :class:`CalibrationError` naming the field):
 
     - principal point inside the image (``−0.5 ≤ cx ≤ W − 0.5``, same for cy);
-      more than 10 % of the image from its centre (§2: cx = W/2) is a warning;
+      more than 10 % of the image from its centre (docs/conventions.md#camera-pixels-and-depth: cx = W/2) is a warning;
     - ``markers.pixels[i]`` inside the image (± ``PIXEL_MARGIN_PX``) and equal
       to the projection ``u = fx X/Z + cx``, ``v = fy Y/Z + cy`` of
       ``markers.points_mm[i]`` (within ``CONSISTENCY_PX``);
-    - ``g_w0c`` = W0 built from ``markers.points_mm`` (§2; ``T_mm`` = WRIST);
+    - ``g_w0c`` = W0 built from ``markers.points_mm`` (docs/conventions.md#wrist-frame-w0; ``T_mm`` = WRIST);
     - ``chains.<c>.base_R``, ``base_T_mm``, ``link_lengths_mm`` =
       :meth:`HandGeometry.from_points_w0` of the points mapped into W0 by ``g_w0c``;
     - ``initial_angles_deg`` within −180…180° (IK wraps them there).
@@ -439,7 +442,7 @@ def check_consistency(image_size: tuple[int, int], intrinsics: Intrinsics, pixel
                                    f"{w}x{h} image (expected about {extent / 2:g})")
         if abs(c - extent / 2) > PRINCIPAL_POINT_WARN * extent:
             warn.append(f"intrinsics.{key} is {c:g} px, far from the image centre {extent / 2:g} px "
-                        "(conventions §2): were the intrinsics edited?")
+                        "(docs/conventions.md#camera-pixels-and-depth): were the intrinsics edited?")
     lo = -0.5 - PIXEL_MARGIN_PX
     outside = (pixels < lo) | (pixels > np.array([w, h]) - 0.5 + PIXEL_MARGIN_PX)
     if np.any(outside):
@@ -468,7 +471,7 @@ def check_consistency(image_size: tuple[int, int], intrinsics: Intrinsics, pixel
     dR = float(np.abs(g_w0c.R - w0.R).max())
     if dR > CONSISTENCY_ROT:
         raise CalibrationError(f"g_w0c.R: does not match the wrist frame W0 built from markers.points_mm "
-                               f"(conventions §2; entries differ by up to {dR:.3g}; "
+                               f"(docs/conventions.md#wrist-frame-w0; entries differ by up to {dR:.3g}; "
                                f"expected {w0.R.round(6).tolist()})")
     for c, chain in enumerate(CHAIN_NAMES):
         name = f"chains.{chain}"
@@ -476,7 +479,7 @@ def check_consistency(image_size: tuple[int, int], intrinsics: Intrinsics, pixel
         if dR > CONSISTENCY_ROT:
             raise CalibrationError(f"{name}.base_R: does not match the marker points (markers.points_mm in W0 give "
                                    f"{derived.base_R[c].round(6).tolist()}: columns x0, y0, z0 with z0 = W0's Z, "
-                                   f"conventions §3; entries differ by up to {dR:.3g})")
+                                   f"docs/conventions.md#hand-model; entries differ by up to {dR:.3g})")
         if np.abs(geometry.base_T_mm[c] - derived.base_T_mm[c]).max() > CONSISTENCY_MM:
             raise CalibrationError(f"{name}.base_T_mm: {_fmt(geometry.base_T_mm[c])} does not match the marker "
                                    f"points: {MARKER_NAMES[CHAIN_MARKERS[chain][0]]} of markers.points_mm is at "
@@ -493,7 +496,7 @@ def check_consistency(image_size: tuple[int, int], intrinsics: Intrinsics, pixel
 
 
 def calibration_from_dict(data: Any) -> Calibration:
-    """Validate a parsed §5 document; :class:`CalibrationError` names the first bad field."""
+    """Validate a parsed calibration document; :class:`CalibrationError` names the first bad field."""
     if not isinstance(data, Mapping):
         raise CalibrationError("document: expected a JSON object")
     if data.get("format") != FORMAT_NAME:
@@ -525,7 +528,7 @@ def calibration_from_dict(data: Any) -> Calibration:
     markers = _get(data, "markers")
     names = _get(markers, "names", "markers")
     if names != list(MARKER_NAMES):
-        raise CalibrationError("markers.names: expected the 21 marker names of conventions §1 in order")
+        raise CalibrationError("markers.names: expected the 21 marker names of docs/conventions.md#markers in order")
     pixels = _array(_get(markers, "pixels", "markers"), (N_MARKERS, 2), "markers.pixels")
     points = _array(_get(markers, "points_mm", "markers"), (N_MARKERS, 3), "markers.points_mm")
     if np.any(points[:, 2] <= 0):
@@ -595,11 +598,11 @@ def load_calibration(path: str | os.PathLike) -> Calibration:
 
 
 # ---------------------------------------------------------------------------
-# Points CSV (§5): header "marker,u,v", one row per marker, all 21.
+# Points CSV (docs/conventions.md#points-csv): header "marker,u,v", one row per marker, all 21.
 
 
 def parse_points_csv(text: str, *, name: str = "points file") -> np.ndarray:
-    """Parse the §5 points CSV text → (21, 2) px in §1 order; errors name the line/marker."""
+    """Parse the points CSV text → (21, 2) px in MARKER_NAMES order; errors name the line/marker."""
     rows = list(csv.reader(io.StringIO(text.lstrip("\ufeff"))))
     rows = [(n, r) for n, r in enumerate(rows, start=1) if any(cell.strip() for cell in r)]
     if not rows:
@@ -634,7 +637,7 @@ def parse_points_csv(text: str, *, name: str = "points file") -> np.ndarray:
 
 
 def read_points_csv(path: str | os.PathLike) -> np.ndarray:
-    """Read the §5 points CSV → (21, 2) px in §1 order."""
+    """Read the points CSV → (21, 2) px in MARKER_NAMES order."""
     path = Path(path)
     return parse_points_csv(_read_text(path, "points file"), name=str(path))
 
@@ -649,5 +652,5 @@ def points_csv_text(pixels: np.ndarray) -> str:
 
 
 def write_points_csv(path: str | os.PathLike, pixels: np.ndarray) -> None:
-    """Write (21, 2) px as the §5 points CSV (atomically)."""
+    """Write (21, 2) px as the points CSV (atomically)."""
     _atomic_write_text(path, points_csv_text(pixels))

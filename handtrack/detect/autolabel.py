@@ -1,6 +1,6 @@
 """Automatic labelling of the 21 markers in the calibration posture.
 
-The calibration posture (conventions §2, method.md) is a flat hand, palm down,
+The calibration posture (docs/calibration.md#the-posture) is a flat hand, palm down,
 fingers extended, thumb adducted, seen from above. :func:`auto_label` finds the
 one subset of 21 blobs that forms such a hand, and which blob is which marker:
 
@@ -221,7 +221,7 @@ def _plausible(points_local: np.ndarray, sign: float) -> tuple[bool, str]:
 
 def auto_label(detections: Detections, depth: np.ndarray, intrinsics: Intrinsics, *,
                hand: str | None = None) -> tuple[np.ndarray, str]:
-    """Label 21 blobs of a calibration-posture frame → (pixels (21, 2) in §1 order, handedness).
+    """Label 21 blobs of a calibration-posture frame → (pixels (21, 2) in MARKER_NAMES order, handedness).
 
     ``depth`` (H, W) uint16 mm registered to the image of ``detections``;
     ``hand`` = "right" | "left" | None (decide from the thumb's side). Raises

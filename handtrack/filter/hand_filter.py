@@ -1,4 +1,4 @@
-"""The hand-specific augmented UKF: process model (conventions §4) and batched measurement model.
+"""The hand-specific augmented UKF: process model (docs/conventions.md#filter-state) and batched measurement model.
 
 State (26): ``x = [T (3, mm), v (3, mm/s), (aa, fe, ps) (3, rad), θ (17, rad)]``,
 T and v in W0 coordinates, R = Rz(aa) Ry(fe) Rx(ps) the wrist orientation
@@ -15,7 +15,7 @@ u (17,) rad/s is a known input, zero except for joints the tracker cannot see
 (``HandFilter.theta_input_rad_s``, set by :class:`handtrack.tracking.tracker.Tracker`):
 a hidden joint carries on with the velocity it had just before it was hidden,
 decaying (a finger that disappears mid-flexion keeps flexing, it does not
-freeze). The state stays the 26 of conventions §4.
+freeze). The state stays the 26 of docs/conventions.md#filter-state.
 
 η_ω enters non-additively and always augments the state (3 extra sigma-point
 dimensions). η_v and η_θ enter linearly; by default (``augment="rotation"``)
@@ -66,7 +66,8 @@ Augment = Literal["rotation", "all"]
 
 
 def _marker_depends() -> np.ndarray:
-    """(17, 21) bool: marker i moves with joint j (the markers after the joint on its chain, conventions §3)."""
+    """(17, 21) bool: marker i moves with joint j (the markers after the joint on its chain,
+    docs/conventions.md#hand-model)."""
     out = np.zeros((N_JOINTS, N_MARKERS), dtype=bool)
     for name, joints in CHAIN_JOINTS.items():
         m = CHAIN_MARKERS[name]

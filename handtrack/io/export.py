@@ -9,12 +9,12 @@
   ``_mm_s``, ``_s``, ``_us``; counts have none); NaN is an empty field.
 - C3D (via the ``c3d`` package): the 21 markers of ``markers/position`` (model
   markers by forward kinematics) as point trajectories in mm, labelled with the
-  marker names of §1, at the recording's fps, float storage; frames where a
+  MARKER_NAMES, at the recording's fps, float storage; frames where a
   marker is NaN are marked invalid (residual -1).
 - TRC (OpenSim marker file, tab separated, ``PathFileType 4 (X/Y/Z)``): the same
   trajectories in mm; NaN is an empty field.
 
-Coordinates are the camera frame of conventions §2 (x right, y down, z
+Coordinates are the camera frame of docs/conventions.md#camera-pixels-and-depth (x right, y down, z
 forward, mm); a lab that wants z up rotates on import.
 """
 

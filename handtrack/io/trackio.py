@@ -1,11 +1,12 @@
-"""Tracking output: the HDF5 file of conventions §5, written frame by frame and read back validated.
+"""Tracking output: the HDF5 file of docs/conventions.md#tracking-output, written frame by frame
+and read back validated.
 
 Layout (N = tracked frames; every dataset has a ``units`` attribute, name lists
 are ``names`` attributes)::
 
     time/frame_index      (N,)       1     int64
     time/timestamp        (N,)       us    int64
-    joints/angles         (N, 17)    deg   model signs, §3 order
+    joints/angles         (N, 17)    deg   model signs, JOINT_NAMES order
     joints/angles_std     (N, 17)    deg
     joints/dip            (N, 4)     deg   = 2/3 pip_flex (derived here)
     wrist/position        (N, 3)     mm    camera frame
@@ -108,12 +109,13 @@ def _fill_value(dtype: np.dtype) -> Any:
 
 
 def _dip_from_angles(angles_deg: np.ndarray) -> np.ndarray:
-    """(N,17) -> (N,4): f_dip_flex = 2/3 f_pip_flex (§3), index..little."""
+    """(N,17) -> (N,4): f_dip_flex = 2/3 f_pip_flex (docs/conventions.md#hand-model), index..little."""
     return DIP_PIP_RATIO * angles_deg[:, list(PIP_INDICES)]
 
 
 class TrackWriter:
-    """Append tracked frames to a §5 HDF5 file, crash-safe (SWMR, flushed every ``flush_every`` frames).
+    """Append tracked frames to a tracking HDF5 file (docs/output-format.md#layout), crash-safe
+    (SWMR, flushed every ``flush_every`` frames).
 
     ``extra`` declares more per-frame datasets: ``{"quality/status": ((), "int8", "1")}``
     maps an HDF5 path to (per-frame shape, dtype, units); values come through
@@ -319,7 +321,7 @@ class TrackWriter:
 # -- reading -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class TrackData:
-    """A §5 tracking file in memory: per-frame arrays (leading N), ROM, root attributes, extras."""
+    """A tracking file in memory: per-frame arrays (leading N), ROM, root attributes, extras."""
 
     path: str
     frame_index: np.ndarray          # (N,) int64
@@ -404,7 +406,7 @@ def _attr_str(value: Any) -> Any:
 
 
 def read_track(path: str | os.PathLike) -> TrackData:
-    """Read and validate a §5 tracking file.
+    """Read and validate a tracking file (docs/output-format.md#reading).
 
     Raises :class:`TrackFileError` naming the missing dataset/attribute, a wrong
     format name or an unsupported ``format_version``. A file cut short by a
@@ -446,7 +448,7 @@ def read_track(path: str | os.PathLike) -> TrackData:
         for p in ("joints/angles", "joints/angles_std", *ROM_PATHS):
             names = _attr_str(f[p].attrs.get("names", None))
             if names is None or list(names) != list(JOINT_NAMES):
-                raise TrackFileError(f"{path}: dataset '{p}' lacks the 17 joint 'names' of §3")
+                raise TrackFileError(f"{path}: dataset '{p}' lacks the 17 joint 'names' of the hand model")
         n = f["time/frame_index"].shape[0]
         n = min([n] + [f[s.path].shape[0] for s in FRAME_SPECS])
         frame_index = f["time/frame_index"][:n]

@@ -1,4 +1,4 @@
-"""Clinical names, signs and normal ranges of the 17 joint angles (conventions §3).
+"""Clinical names, signs and normal ranges of the 17 joint angles (docs/conventions.md#hand-model).
 
 The state and the HDF5 ``joints/*`` hold *model* signs: flexion positive
 towards the palm (both hands), abduction positive towards +y0 of the chain
@@ -31,7 +31,7 @@ the functional flexion postures of Hume et al. 1990 (J Hand Surg Am
 15(2):240-243) for context; see docs/report.md.
 
 Wrist orientation (``wrist/euler`` = (aa, fe, ps) of ``R = Rz(aa) Ry(fe) Rx(ps)``
-relative to W0, conventions §2; X distal, Z dorsal, Y = Z × X = radial for a
+relative to W0, docs/conventions.md#wrist-frame-w0; X distal, Z dorsal, Y = Z × X = radial for a
 right hand, ulnar for a left hand):
 
 ========  ========================  =====  ====  ==========================================
@@ -132,7 +132,7 @@ def clinical_signs(handedness: str) -> np.ndarray:
 
 
 def to_clinical(angles_deg: np.ndarray, handedness: str) -> dict[str, np.ndarray]:
-    """Model angles (N,17) deg -> {clinical name: (N,) deg in clinical signs}, in §3 order."""
+    """Model angles (N,17) deg -> {clinical name: (N,) deg in clinical signs}, in JOINT_NAMES order."""
     angles_deg = np.asarray(angles_deg, dtype=float)
     if angles_deg.shape[-1] != N_JOINTS:
         raise ValueError(f"angles_deg: last axis must be {N_JOINTS}, got shape {angles_deg.shape}")
@@ -167,7 +167,7 @@ def below_normal(rom_range_deg: np.ndarray,
         return np.asarray(rom_range_deg, float) < arc
 
 
-# -- wrist orientation (conventions §2: wrist/euler = (aa, fe, ps) relative to W0) --------------
+# -- wrist orientation (docs/conventions.md#wrist-pose: wrist/euler = (aa, fe, ps) relative to W0) --------------
 # AAOS normal active ROM from neutral: flexion 0-80, extension 0-70, radial deviation 0-20,
 # ulnar deviation 0-30, forearm supination 0-80, pronation 0-80 (clinical signs: negative =
 # extension / ulnar / pronation).

@@ -1,4 +1,4 @@
-"""Names, orders and index tables of the handtrack contract (conventions §1, §3).
+"""Names, orders and index tables of the handtrack contract (docs/conventions.md#markers, #hand-model).
 
 Every array of 21 markers or 17 joint angles in handtrack uses these orders.
 """
@@ -26,7 +26,8 @@ CHAIN_MARKERS: dict[str, tuple[int, int, int, int]] = {
     "ring": (13, 14, 15, 16),
     "little": (17, 18, 19, 20),
 }
-# Markers that define W0 and the palm plane (§2): WRIST, THUMB_TM and the long-finger MCPs.
+# Markers that define W0 and the palm plane (docs/conventions.md#wrist-frame-w0): WRIST, THUMB_TM and
+# the long-finger MCPs.
 PALM_MARKERS: tuple[int, ...] = (0, 1, 5, 9, 13, 17)
 
 JOINT_NAMES: tuple[str, ...] = (
@@ -47,11 +48,11 @@ CHAIN_JOINTS: dict[str, tuple[int, ...]] = {
     "little": (14, 15, 16),
 }
 DIP_NAMES: tuple[str, ...] = ("index_dip_flex", "middle_dip_flex", "ring_dip_flex", "little_dip_flex")
-DIP_PIP_RATIO = 2.0 / 3.0  # f_dip_flex = 2/3 f_pip_flex (§3)
+DIP_PIP_RATIO = 2.0 / 3.0  # f_dip_flex = 2/3 f_pip_flex (docs/conventions.md#hand-model)
 
 EULER_NAMES: tuple[str, ...] = ("aa", "fe", "ps")
 
-# Filter state layout (§4): x = [T(3) mm, v(3) mm/s, (aa, fe, ps)(3) rad, θ(17) rad].
+# Filter state layout (docs/conventions.md#filter-state): x = [T(3) mm, v(3) mm/s, (aa, fe, ps)(3) rad, θ(17) rad].
 STATE_DIM = 26
 SLICE_T = slice(0, 3)
 SLICE_V = slice(3, 6)

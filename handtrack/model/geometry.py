@@ -1,4 +1,5 @@
-"""Rigid transforms, the initial wrist frame W0 and the hand geometry record (conventions §2, §3).
+"""Rigid transforms, the initial wrist frame W0 and the hand geometry record
+(docs/conventions.md#wrist-frame-w0, #hand-model).
 
 - ``g_w0c`` maps W0 coordinates into the camera frame: ``p_c = R_w0c p + T_w0c``;
   the columns of ``R_w0c`` are W0's X, Y, Z in camera coordinates, ``T_w0c`` = WRIST.
@@ -156,7 +157,7 @@ def base_frames_from_palm(points_w0_mm: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 @dataclass(frozen=True, eq=False)
 class HandGeometry:
-    """The subject's hand: link lengths and chain base frames in W0 (conventions §3).
+    """The subject's hand: link lengths and chain base frames in W0 (docs/conventions.md#hand-model).
 
     ``link_lengths_mm (5, 3)``: [L_P, L_M, L_D] per chain, chain order thumb,
     index, middle, ring, little (marker-to-marker distances). ``base_R (5, 3, 3)``

@@ -1,4 +1,4 @@
-"""Inverse kinematics: joint angles (and wrist pose) from 3D markers by least squares (conventions §2, §3).
+"""Inverse kinematics: joint angles (and wrist pose) from 3D markers by least squares (docs/conventions.md#hand-model).
 
 Minimises ``Σ_i |R_w0cᵀ(y_i − T_w0c) − (R p_i(Θ) + T)|²`` over the observed
 markers (NaN rows are missing), with ``R = R_init · exp(δω^)`` (a local
@@ -33,7 +33,7 @@ class IKError(HandtrackError):
 
 @dataclass(frozen=True, eq=False)
 class IKResult:
-    """``theta_rad (17,)`` §3 order, wrapped to (−π, π]; wrist pose ``T_mm (3,)``, ``euler_rad (3,)``
+    """``theta_rad (17,)`` JOINT_NAMES order, wrapped to (−π, π]; wrist pose ``T_mm (3,)``, ``euler_rad (3,)``
     (aa, fe, ps) relative to W0; ``rms_mm`` the RMS 3D distance of observed markers to the model."""
 
     theta_rad: np.ndarray

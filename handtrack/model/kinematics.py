@@ -1,4 +1,4 @@
-"""The hand kinematic model as data, and batched forward kinematics (conventions §2, §3).
+"""The hand kinematic model as data, and batched forward kinematics (docs/conventions.md#wrist-frame-w0, #hand-model).
 
 Each chain is a table of standard Denavit–Hartenberg rows
 ``T_i = Rz(θ_i) · Tz(0) · Tx(a_i) · Rx(α_i)``; a row's ``a`` is one of the
@@ -95,11 +95,12 @@ JOINT_LIMITS_DEG.flags.writeable = False
 
 ABDUCTION_JOINTS: tuple[int, ...] = tuple(i for i, n in enumerate(JOINT_NAMES) if n.endswith("_abd"))
 
-# Named poses, model signs for a RIGHT hand (deg), §3 order.
+# Named poses, model signs for a RIGHT hand (deg), JOINT_NAMES order.
 #                tm_abd tm_flex mcp_abd mcp_flex ip | index abd mcp pip | middle | ring | little
 NAMED_POSES_DEG: dict[str, np.ndarray] = {
     "zero": np.zeros(N_JOINTS),
-    # Fingers extended, thumb adducted alongside the index (negative tm_abd, §3), wrist neutral.
+    # Fingers extended, thumb adducted alongside the index (negative tm_abd, docs/conventions.md#hand-model),
+    # wrist neutral.
     "calibration": np.array([-18.0, 10.0, -5.0, 10.0, 5.0,
                              2.0, 5.0, 5.0, 0.0, 5.0, 5.0, -2.0, 5.0, 5.0, -4.0, 5.0, 5.0]),
     "fist": np.array([-10.0, 35.0, 0.0, 50.0, 60.0,

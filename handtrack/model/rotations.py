@@ -1,4 +1,4 @@
-"""Rotations used by the hand model and the filter (conventions §2, §4).
+"""Rotations used by the hand model and the filter (docs/conventions.md#wrist-pose, #filter-state).
 
 All functions are batched over leading axes: ``(..., 3)`` vectors and
 ``(..., 3, 3)`` matrices, angles in radians.

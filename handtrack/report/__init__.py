@@ -156,7 +156,7 @@ class RomRows:
 
 
 def rom_rows(track: TrackData) -> RomRows:
-    """The report's ROM rows of one session (joints in §3 order, then wrist aa, fe, ps)."""
+    """The report's ROM rows of one session (joints in JOINT_NAMES order, then wrist aa, fe, ps)."""
     w_lo, w_hi, w_rng = wrist_rom(track.wrist_euler_deg)
     lo_c, hi_c = clinical_rom(track.rom_min_deg, track.rom_max_deg, track.handedness)
     wlo_c, whi_c = wrist_clinical_rom(w_lo, w_hi, track.handedness)

@@ -4,7 +4,7 @@ Drawn on the colour frame ``time/frame_index[k]`` of the recording:
 
 - the estimated skeleton: ``markers/position`` (FK, camera frame, mm) projected
   with the calibration's pinhole intrinsics, ``u = fx X/Z + cx``,
-  ``v = fy Y/Z + cy`` (conventions §2), bones along each chain from WRIST, the
+  ``v = fy Y/Z + cy`` (docs/conventions.md#camera-pixels-and-depth), bones along each chain from WRIST, the
   MCP knuckle line, dots at the 21 markers (green);
 - the associated measurements ``markers/observed`` (px), with a thin line to the
   marker they were given to (yellow);

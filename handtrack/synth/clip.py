@@ -1,7 +1,7 @@
 """A synthetic clip: scene layout, per-frame primitives, rendered frames and the ground truth.
 
-The truth follows the tracker's conventions (§2, §4, §5): ``theta`` (17) model
-angles; wrist pose ``g(t) = {R(euler), T}`` of the hand relative to W0, with
+The truth follows the tracker's conventions (docs/conventions.md#wrist-frame-w0, #filter-state,
+#tracking-output): ``theta`` (17) model angles; wrist pose ``g(t) = {R(euler), T}`` of the hand relative to W0, with
 ``T`` the WRIST marker's displacement in W0 (the hand rotates about the wrist
 joint centre, not about the marker); markers in the camera frame by
 :func:`handtrack.model.kinematics.markers_in_camera`; pixels by
@@ -48,7 +48,8 @@ VIEW_MARGIN_PX = 12
 SLEEVE_ALBEDOS = (np.array([0.10, 0.20, 0.62]), np.array([0.08, 0.14, 0.42]), np.array([0.16, 0.30, 0.70]))
 PATCH_LABEL = -2                   # _static_clutter_id of the large blue patches (not marker-like clutter)
 # markers stuck off the joint line: the finger-joint markers only (WRIST, THUMB_TM and the MCPs define
-# W0 and the chain bases, conventions §2-3; they stay exact so the true calibration stays exact)
+# W0 and the chain bases, docs/conventions.md#wrist-frame-w0, #hand-model; they stay exact so the true
+# calibration stays exact)
 _OFFSET_MARKERS = np.array([i for i in range(N_MARKERS) if MARKER_NAMES[i] not in
                             ("WRIST", "THUMB_TM", "INDEX_MCP", "MIDDLE_MCP", "RING_MCP", "LITTLE_MCP")])
 TABLE_ALBEDOS = (np.array([0.66, 0.53, 0.38]), np.array([0.42, 0.31, 0.22]),

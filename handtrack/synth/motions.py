@@ -8,7 +8,7 @@ keyframe); fingers lag one another by a few tens of ms and MCP lags PIP, as in
 a natural fist. A clip longer than the cycle repeats it; ``speed`` scales time
 (except the first hold).
 
-Signs are the model's (§3, right hand); a left hand mirrors the abduction
+Signs are the model's (docs/conventions.md#hand-model, right hand); a left hand mirrors the abduction
 joints and the wrist's aa and ps.
 
 The wrist rotates about an anatomical joint centre ``c`` (W0, palm-side and

@@ -1,7 +1,7 @@
 """Ray-cast rasteriser for the synthetic RGB-D scene: capsules, a rounded palm slab, a table, marker discs.
 
 Every pixel (u, v) casts the unit ray ``d ∝ ((u − cx)/fx, (v − cy)/fy, 1)`` from
-the camera centre (pixel centres at integer coordinates, §2). A primitive is
+the camera centre (pixel centres at integer coordinates, docs/conventions.md#camera-pixels-and-depth). A primitive is
 intersected only inside the bounding box of its projection; the nearest hit
 wins a z-buffer of camera depth ``z = t d_z`` (mm). Primitives:
 

@@ -1,14 +1,14 @@
 """Scene and camera configuration of a synthetic recording, and the hand body built from the model.
 
-Frames (conventions §2): camera x right, y down, z forward, mm; W0 is the wrist
-frame of the calibration posture (origin WRIST, X distal along the middle
+Frames (docs/conventions.md#camera-pixels-and-depth, #wrist-frame-w0): camera x right, y down,
+z forward, mm; W0 is the wrist frame of the calibration posture (origin WRIST, X distal along the middle
 metacarpal, Z dorsal = towards the camera, Y = Z × X). The scene is laid out in
 W0: the table is the plane ``z = table_z_mm`` (parallel to the palm plane, the
 hand resting on it), the camera looks down at it from ``camera.height_mm``.
 
 The hand's skin hangs BELOW its markers: the model's points are the markers
-themselves (§3), blue paper discs lying on the dorsal skin, so every phalanx is
-a capsule whose axis runs ``radius + MARKER_LIFT_MM`` palm-side of the line
+themselves (docs/conventions.md#hand-model), blue paper discs lying on the dorsal skin, so every
+phalanx is a capsule whose axis runs ``radius + MARKER_LIFT_MM`` palm-side of the line
 through its two markers. The wrist joint centre sits ``WRIST_CENTRE_W0_MM``
 (palm-side and proximal) from the WRIST skin marker; the hand rotates about it.
 """
@@ -45,7 +45,7 @@ MARKER_DIAMETER_MM = 9.0
 MARKER_LIFT_MM = 0.6
 # Wrist joint centre relative to the WRIST skin marker, in W0 (mm, x proximal<0, z palm-side<0), hand scale 1.
 WRIST_CENTRE_W0_MM = np.array([-10.0, 0.0, -18.0])
-# Capsule radii (mm, hand scale 1) per chain and segment [proximal, middle, distal]; chain order of §3.
+# Capsule radii (mm, hand scale 1) per chain and segment [proximal, middle, distal]; chain order of CHAINS.
 FINGER_RADII_MM = np.array([
     [10.5, 9.0, 8.5],   # thumb (metacarpal TM→MCP, proximal, distal phalanx)
     [8.5, 8.0, 7.5],    # index
@@ -59,7 +59,7 @@ KNUCKLE_RADIUS_MM = 8.5
 FOREARM_RADIUS_MM = 17.0        # vertical semi-axis at the wrist (the forearm is elliptic, wider than thick)
 FOREARM_ELEVATION_DEG = 6.0     # the forearm rises towards the elbow
 
-# Calibration posture of the synthetic subject (deg, §3 order, right hand): fingers extended and
+# Calibration posture of the synthetic subject (deg, JOINT_NAMES order, right hand): fingers extended and
 # slightly flexed so they rest on the table, thumb adducted alongside the index (tm_abd < 0).
 CALIBRATION_POSE_DEG = np.array([
     -15.0, 0.0, 0.0, 5.0, 5.0,      # thumb tm_abd, tm_flex, mcp_abd, mcp_flex, ip_flex
@@ -230,7 +230,8 @@ def make_hand(scale: float = 1.0, handedness: str = "right", *, link_factors: np
     Individual proportions: ``link_factors (5, 3)`` multiply each link length, ``palm_offsets_mm
     (6, 3)`` move the palm markers (WRIST, THUMB_TM, 4 MCPs; right-hand design coordinates, x distal,
     y radial, z dorsal, before scaling), ``thickness`` scales every finger radius. W0 and the chain
-    base frames are then rebuilt from the moved palm exactly as calibration would (conventions §2–3).
+    base frames are then rebuilt from the moved palm exactly as calibration would
+    (docs/conventions.md#wrist-frame-w0, #hand-model).
     """
     from handtrack.model.conventions import MARKER_INDEX
 

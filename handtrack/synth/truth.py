@@ -1,4 +1,4 @@
-"""Ground-truth files of a synthetic clip: ``clip.truth.h5``, ``clip.points.csv`` (conventions §5).
+"""Ground-truth files of a synthetic clip: ``clip.truth.h5``, ``clip.points.csv`` (docs/conventions.md#tracking-output).
 
 ``clip.truth.h5`` is a tracking-output file (:class:`handtrack.io.trackio.TrackWriter`
 layout) holding the TRUE values: ``joints/angles`` (std 0), ``wrist/*`` (WRIST
@@ -12,9 +12,9 @@ and association), ``quality/n_associated`` (visible markers),
     truth/visible  (N, 21)    bool  the marker's disc is visible in the colour image
     truth/in_view  (N, 21)    bool  its projected centre lies inside the image
 
-Each carries ``units`` and the 21 marker ``names`` (§1), as ``markers/*`` do.
+Each carries ``units`` and the 21 marker ``names`` (MARKER_NAMES), as ``markers/*`` do.
 
-The root attribute ``calibration`` is the TRUE calibration (§5 JSON: frame-0
+The root attribute ``calibration`` is the TRUE calibration (docs/conventions.md#calibration-file: frame-0
 pixels and 3D points, g_w0c, chain geometry, initial angles, the detector's
 blue prior and default area limits; it loads with
 :func:`handtrack.calib.calibration.load_calibration`) and ``synthetic`` the scene
@@ -53,14 +53,16 @@ def truth_paths(oni_path: str | os.PathLike) -> tuple[Path, Path]:
 
 
 def truth_calibration_path(oni_path: str | os.PathLike) -> Path:
-    """``clip.oni`` → ``clip.truth.calibration.json`` beside it (the true calibration, §5)."""
+    """``clip.oni`` → ``clip.truth.calibration.json`` beside it (the true calibration,
+    docs/conventions.md#calibration-file)."""
     p = Path(oni_path)
     stem = p.name[: -len(p.suffix)] if p.suffix else p.name
     return p.with_name(stem + ".truth.calibration.json")
 
 
 def calibration_dict(clip, recording: str) -> dict:
-    """The true calibration of ``clip`` (a :class:`~handtrack.synth.clip.SyntheticClip`) as §5 JSON."""
+    """The true calibration of ``clip`` (a :class:`~handtrack.synth.clip.SyntheticClip`) as JSON
+    (docs/conventions.md#calibration-file)."""
     t = clip.truth
     K = clip.intrinsics
     return {
@@ -82,7 +84,7 @@ def calibration_dict(clip, recording: str) -> dict:
 
 
 def true_detector_settings(width_px: int) -> dict:
-    """The §5 ``detector`` block of the true calibration: the built-in blue prior and the default blob-area
+    """The ``detector`` block of the true calibration: the built-in blue prior and the default blob-area
     limits for the image width (what :func:`handtrack.calib.calibration.load_calibration` requires)."""
     from handtrack.detect.detector import ColorModel, default_area_limits_px
     lo, hi = default_area_limits_px(int(width_px))
@@ -96,8 +98,8 @@ def calibration_json(clip, recording: str) -> str:
 
 
 def marker_geometry(clip):
-    """The chain geometry a perfect calibration measures from the frame-0 markers (§3: lengths between
-    markers). It equals the subject's skeleton ``clip.hand.geometry`` unless the markers are stuck off the
+    """The chain geometry a perfect calibration measures from the frame-0 markers
+    (docs/conventions.md#hand-model: lengths between markers). It equals the subject's skeleton ``clip.hand.geometry`` unless the markers are stuck off the
     joint line (``marker_offset_mm``); then it is what the tracker's model can know."""
     from handtrack.model.geometry import HandGeometry
     return HandGeometry.from_points_w0(clip.g_w0c.inverse().apply(clip.truth.markers_cam_mm[0]),
@@ -133,13 +135,13 @@ def write_truth(path: str | os.PathLike, clip, *, recording: str) -> None:
             n_clutter=t.n_clutter_visible.astype(np.int32),
             extra_values={"truth/pixels": t.pixels, "truth/visible": t.visible, "truth/in_view": t.in_view})
     import h5py
-    with h5py.File(path, "r+") as f:                # per-marker datasets carry the §1 names, as markers/* do
+    with h5py.File(path, "r+") as f:                # per-marker datasets carry the MARKER_NAMES, as markers/* do
         for name in TRUTH_EXTRA:
             f[name].attrs["names"] = list(MARKER_NAMES)
 
 
 def write_points_csv(path: str | os.PathLike, pixels: np.ndarray) -> None:
-    """``marker,u,v`` with the 21 markers of §1 in order, pixels to 1/1000 px."""
+    """``marker,u,v`` with the 21 MARKER_NAMES in order, pixels to 1/1000 px."""
     pixels = np.asarray(pixels, float)
     if pixels.shape != (N_MARKERS, 2) or not np.all(np.isfinite(pixels)):
         raise ValueError(f"points: expected 21 finite (u, v) pixels, got shape {pixels.shape}")

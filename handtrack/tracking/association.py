@@ -1,4 +1,4 @@
-"""Measurement-to-marker association (method.md "Association").
+"""Measurement-to-marker association (docs/tracker.md#association).
 
 For the M blobs y_i of a frame and the 21 markers, with the predicted
 projection ŷ_j and innovation covariance S_j = P_yy,j + R of every marker (from
@@ -22,7 +22,7 @@ Three rules turn these into labels (:func:`associate`):
 - ``"nn"``: nearest-neighbour baseline in pixels (greedy, closest pairs first,
   within ``nn_gate_px``), ignoring the covariances and the clutter model.
 
-Label convention: 0 = clutter, j + 1 = marker j (conventions §1).
+Label convention: 0 = clutter, j + 1 = marker j (docs/conventions.md#markers).
 """
 
 from __future__ import annotations

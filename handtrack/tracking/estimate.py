@@ -31,7 +31,7 @@ STATUS_NAMES: tuple[str, ...] = ("ok", "predicted", "reacquiring", "reset", "num
 
 @dataclass(frozen=True)
 class FrameEstimate:
-    """The tracker's answer for one frame (camera-frame outputs per conventions §5).
+    """The tracker's answer for one frame (camera-frame outputs per docs/conventions.md#tracking-output).
 
     ``x`` (26,) and ``P`` (26, 26) the posterior; ``angles_deg``/``angles_std_deg`` (17,);
     ``dip_deg`` (4,); ``wrist_position_mm``/``wrist_velocity_mm_s`` (3,) camera frame;

@@ -995,4 +995,4 @@ class Tracker:
                     markers_position_mm=f.markers_camera_mm(xs))
 
 
-# Per-frame quality datasets the track command adds to the §5 layout (TrackWriter ``extra``).
+# Per-frame quality datasets the track command adds to the docs/output-format.md#layout (TrackWriter ``extra``).
