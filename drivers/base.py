@@ -9,6 +9,8 @@ idempotent.
 
 from __future__ import annotations
 
+__all__ = ["DEFAULT_DEVICE", "DEVICE_DEFAULT_FOV_RAD", "Frame", "FrameSource", "Intrinsics"]
+
 import math
 from dataclasses import dataclass, field
 from typing import Any, Iterator, Mapping, Protocol, runtime_checkable

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+__all__ = ["DeviceNotFoundError", "DriverError", "OniFormatError", "OpenNI2NotFoundError", "RecordingError"]
+
 
 class DriverError(Exception):
     """Base class: anything the driver layer cannot do, said in one sentence."""

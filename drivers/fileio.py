@@ -6,6 +6,8 @@ folder first and is moved into place with :func:`publish` once complete.
 
 from __future__ import annotations
 
+__all__ = ["default_file_mode", "publish"]
+
 import contextlib
 import os
 

@@ -30,6 +30,9 @@ indices ``k, k+1, ...``). A replay can be iterated once (no seek).
 
 from __future__ import annotations
 
+__all__ = ["ONI_MAGIC", "OniReplay", "RecordingNotFoundError", "check_oni_file", "player_frame_counts",
+           "recorded_intrinsics"]
+
 import contextlib
 import os
 import warnings

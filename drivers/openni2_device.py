@@ -17,6 +17,10 @@ are shared with :mod:`drivers.oni_replay` and :mod:`drivers.recorder`.
 
 from __future__ import annotations
 
+__all__ = ["CaptureStats", "DUMMY_URI", "DeviceInfo", "DriverWarning", "OpenNI2Device", "STOP_SETTLE_S",
+           "VideoModeInfo", "connected_uris", "describe_device", "frame_to_numpy", "list_devices", "nearest_mode",
+           "open_openni2_device", "stop_and_destroy"]
+
 import os
 import time
 import warnings

@@ -11,6 +11,8 @@ then the Debian/Ubuntu multiarch locations.
 
 from __future__ import annotations
 
+__all__ = ["INSTALL_HINT", "candidate_dirs", "load_openni2", "locate"]
+
 import hashlib
 import os
 import platform

@@ -35,6 +35,8 @@ had run its thread pool in the parent hung on a futex in the speed benchmark.
 
 from __future__ import annotations
 
+__all__ = ["ProcessPrefetch", "retain_freed_memory"]
+
 import multiprocessing as mp
 import os
 import pickle

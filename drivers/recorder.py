@@ -22,6 +22,9 @@ Contract of :func:`record_oni`:
 
 from __future__ import annotations
 
+__all__ = ["Progress", "RecordingResult", "check_output_path", "file_frame_counts", "record_oni", "temp_path_for",
+           "verify_playback"]
+
 import contextlib
 import os
 import signal

@@ -11,6 +11,8 @@ are imported when asked for, so importing this module needs no OpenNI2.
 
 from __future__ import annotations
 
+__all__ = ["PLAYERS", "open_device", "open_replay"]
+
 import os
 from typing import Any
 

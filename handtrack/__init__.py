@@ -6,4 +6,6 @@ angles, ROM and wrist pose → HDF5 and reports. The contract for marker order,
 frames, kinematics and files is documented in ``docs/conventions.md``.
 """
 
+__all__ = ["__version__"]
+
 __version__ = "0.1.0"

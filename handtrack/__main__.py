@@ -1,3 +1,5 @@
+__all__: list[str] = []
+
 from handtrack.cli import main
 
 main()

@@ -7,6 +7,8 @@ turned into a one-line ``Error: ...`` and exit code 1 here, in one place.
 
 from __future__ import annotations
 
+__all__ = ["COMMAND_MODULES", "HandtrackGroup", "cli", "main"]
+
 import importlib
 import os
 import sys

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+__all__ = ["CalibrationError", "DetectionError", "HandtrackError", "InputFileError", "OutputExistsError",
+           "TrackFileError", "TrackingError"]
+
 
 class HandtrackError(Exception):
     """Base class: a problem the user can act on, said in one sentence."""

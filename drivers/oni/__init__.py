@@ -9,3 +9,5 @@
 
 See ``docs/oni-format.md`` for the layout.
 """
+
+__all__: list[str] = []

@@ -23,6 +23,9 @@ stream of exactly the expected number of values.
 
 from __future__ import annotations
 
+__all__ = ["COLOR_CODECS", "CodecError", "DEPTH_CODECS", "decode_16z", "decode_16zt", "decode_jpeg",
+           "decode_payload", "encode_16z", "encode_16zt", "encode_color", "encode_depth", "encode_jpeg"]
+
 import cv2
 import numpy as np
 

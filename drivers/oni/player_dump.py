@@ -15,6 +15,8 @@ numbers), ``color_count``/``depth_count`` (the player's frame counts) and
 
 from __future__ import annotations
 
+__all__ = ["dump", "player_frames"]
+
 import os
 import subprocess
 import sys

@@ -16,6 +16,8 @@ the file is damaged. Reading a damaged frame raises
 
 from __future__ import annotations
 
+__all__ = ["OniFileReader", "OniWarning", "StreamInfo", "bare_message"]
+
 import os
 import warnings
 from dataclasses import dataclass, field

@@ -16,6 +16,20 @@ Every ``OniFormatError`` raised here names the byte offset and the record.
 
 from __future__ import annotations
 
+__all__ = ["CODEC_16Z", "CODEC_16ZT", "CODEC_8Z", "CODEC_IDS", "CODEC_JPEG", "CODEC_NAMES", "CODEC_NONE",
+           "CODEC_NULL", "CROPPING", "DataBegin", "FIELD_OF_VIEW", "FILE_HEADER", "FILE_MAGIC", "FILE_VERSION",
+           "FieldReader", "FileHeader", "GENERATOR_TYPES", "MAP_OUTPUT_MODE", "MAX_FIELDS_SIZE", "MAX_NAME_LENGTH",
+           "MAX_RECORD_SIZE", "NEW_DATA_FIELDS_MAX", "NODE_ADDED_TYPES", "NewData", "NodeAdded", "NodeType",
+           "OLDEST_VERSION", "ONI_PIXEL_FORMAT_DEPTH_100_UM", "ONI_PIXEL_FORMAT_DEPTH_1_MM",
+           "ONI_PIXEL_FORMAT_GRAY16", "ONI_PIXEL_FORMAT_GRAY8", "ONI_PIXEL_FORMAT_RGB888",
+           "ONI_PIXEL_FORMAT_YUV422", "PROPERTY_TYPES", "Property", "RECORD_HEADER", "RECORD_HEADER_OLD32",
+           "RECORD_MAGIC", "RecordHeader", "RecordType", "SEEK_ENTRY", "SEEK_ENTRY_OLD32", "UINT32_MAX",
+           "UINT64_MAX", "XN_PIXEL_FORMAT_GRAYSCALE_16_BIT", "XN_PIXEL_FORMAT_RGB24", "codec_name",
+           "data_begin_fields", "decode_fields", "fourcc", "general_property_fields", "int_property_fields",
+           "is_finite_fov", "iter_records", "new_data_fields", "node_added_fields", "pack_record_header",
+           "pack_string", "read_file_header", "read_record", "read_seek_table", "real_property_fields",
+           "seek_table_payload"]
+
 import math
 import struct
 from dataclasses import dataclass

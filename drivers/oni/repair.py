@@ -13,6 +13,8 @@ renamed over the original, so it is never left half-written.
 
 from __future__ import annotations
 
+__all__ = ["CROPPING_DISABLED", "ensure_playable", "plan_repairs"]
+
 import os
 import tempfile
 

@@ -25,6 +25,8 @@ Ctrl-C) removes the temporary file, so the target is complete or absent.
 
 from __future__ import annotations
 
+__all__ = ["OniWriter"]
+
 import os
 import tempfile
 from typing import BinaryIO

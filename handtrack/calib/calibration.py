@@ -25,6 +25,14 @@ that the derived fields (g_w0c, chains, pixels) agree with the file's own
 
 from __future__ import annotations
 
+__all__ = ["CONSISTENCY_MM", "CONSISTENCY_PX", "CONSISTENCY_ROT", "Calibration", "FORMAT_NAME", "FORMAT_VERSION",
+           "HARD_LINK_RANGE_MM", "HUMAN_LINK_RANGE_MM", "IK_RMS_WARN_MM", "MARKER_DIAMETER_MM", "MOVING_SPREAD_MM",
+           "PALM_PLANE_TOLERANCE_MM", "PIXEL_MARGIN_PX", "PRINCIPAL_POINT_WARN", "WIDE_DEPTH_WINDOW_PX",
+           "calibrate_from_pixels", "calibration_from_dict", "check_consistency", "check_pixels",
+           "detector_settings", "infer_handedness", "infer_handedness_from_pixels", "load_calibration",
+           "parse_points_csv", "points_csv_text", "read_points_csv", "sanity_warnings", "save_calibration",
+           "write_points_csv"]
+
 import csv
 import io
 import json

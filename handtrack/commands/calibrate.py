@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+__all__ = ["DEVICE_WARMUP_FRAMES", "command"]
+
 import dataclasses
 import sys
 import warnings

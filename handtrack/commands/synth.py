@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+__all__ = ["MOTION_CHOICES", "SKIN_CHOICES", "command"]
+
 import os
 import sys
 import time

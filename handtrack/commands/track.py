@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+__all__ = ["AUTO_CALIBRATION_DEPTH_FRAMES", "INTRINSICS_RTOL", "check_calibration_matches", "command"]
+
 import itertools
 import math
 import os

@@ -37,6 +37,10 @@ in a pixel's coverage near the edge and so gives sub-pixel centres.
 
 from __future__ import annotations
 
+__all__ = ["BACKGROUND_MARGIN", "COV_FLOOR_RG", "ColorModel", "DEFAULT_MAX_AREA_PX_640", "DEFAULT_MIN_AREA_PX_640",
+           "Detections", "MAX_CANDIDATE_SHARE", "MIN_SEED_PX", "MIN_SPLIT_RADIUS_PX", "SPLIT_SADDLE_RATIO",
+           "default_area_limits_px", "detect_markers"]
+
 import functools
 import math
 from dataclasses import dataclass, field

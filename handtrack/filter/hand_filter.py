@@ -49,6 +49,9 @@ marker depth (off the hand, holes, background).
 
 from __future__ import annotations
 
+__all__ = ["Augment", "HandFilter", "HandFilterConfig", "MARKER_DEPENDS", "PredictedMeasurements", "UpdateInfo",
+           "depth_sigma_mm", "state_mean", "state_residual"]
+
 from dataclasses import dataclass
 from typing import Literal
 

@@ -17,6 +17,8 @@ the filter's constraint (joint limits, angle wrapping).
 
 from __future__ import annotations
 
+__all__ = ["rts_smooth"]
+
 from typing import Callable, Sequence
 
 import numpy as np

@@ -31,6 +31,9 @@ S. Särkkä, *Unscented Rauch–Tung–Striebel Smoother*, IEEE TAC 53(3), 2008.
 
 from __future__ import annotations
 
+__all__ = ["AugmentedUKF", "FilterNumericalError", "MeanFn", "MerweScaledSigmaPoints", "PredictRecord",
+           "ResidualFn", "psd_sqrt", "unscented_transform"]
+
 from dataclasses import dataclass
 from typing import Callable
 

@@ -20,6 +20,9 @@ forward, mm); a lab that wants z up rotates on import.
 
 from __future__ import annotations
 
+__all__ = ["ExportError", "FORMATS", "WRITERS", "atomic_output", "csv_columns", "csv_table", "export", "read_c3d",
+           "read_csv", "read_trc", "to_c3d", "to_csv", "to_trc"]
+
 import contextlib
 import csv
 import io

@@ -33,6 +33,9 @@ every flushed frame; ``rom/*`` is refreshed at every flush and at close.
 
 from __future__ import annotations
 
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "FRAME_SPECS", "PIP_INDICES", "ROM_PATHS", "ROOT_ATTRS", "TrackData",
+           "TrackWriteError", "TrackWriter", "read_track", "status_names"]
+
 import datetime as _dt
 import json
 import os

@@ -49,6 +49,10 @@ the upper arm does not rotate (the method's assumption).
 
 from __future__ import annotations
 
+__all__ = ["AAOS", "CLINICAL_JOINTS", "CLINICAL_NAMES", "CLINICAL_REF", "ClinicalJoint", "DIP_NORMAL_DEG", "EATON",
+           "WRIST_ANGLES", "WRIST_CLINICAL_NAMES", "below_normal", "clinical_rom", "clinical_signs", "to_clinical",
+           "wrist_clinical_rom", "wrist_rom", "wrist_signs", "wrist_to_clinical"]
+
 from dataclasses import dataclass
 
 import numpy as np

@@ -5,6 +5,10 @@ Every array of 21 markers or 17 joint angles in handtrack uses these orders.
 
 from __future__ import annotations
 
+__all__ = ["CHAIN_JOINTS", "CHAIN_MARKERS", "CHAIN_NAMES", "DIP_NAMES", "DIP_PIP_RATIO", "EULER_NAMES",
+           "JOINT_INDEX", "JOINT_NAMES", "LABEL_CLUTTER", "LONG_FINGERS", "MARKER_INDEX", "MARKER_NAMES",
+           "N_JOINTS", "N_MARKERS", "PALM_MARKERS", "SLICE_EULER", "SLICE_T", "SLICE_THETA", "SLICE_V", "STATE_DIM"]
+
 MARKER_NAMES: tuple[str, ...] = (
     "WRIST",
     "THUMB_TM", "THUMB_MCP", "THUMB_IP", "THUMB_TIP",

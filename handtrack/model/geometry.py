@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+__all__ = ["HANDEDNESS", "HandGeometry", "RigidTransform", "base_frames_from_palm", "w0_from_points"]
+
 from dataclasses import dataclass
 from typing import Any, Mapping
 

@@ -12,6 +12,9 @@ differences evaluated as one batched forward-kinematics call.
 
 from __future__ import annotations
 
+__all__ = ["IKError", "IKResult", "PRIOR_WEIGHT", "analytic_start", "canonical_branch",
+           "joint_sensitivity_mm_per_rad", "solve_ik"]
+
 from dataclasses import dataclass
 
 import numpy as np

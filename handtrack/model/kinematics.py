@@ -29,7 +29,7 @@ from handtrack.model.rotations import euler_zyx_to_matrix
 __all__ = [
     "DHRow", "ChainModel", "CHAINS", "JOINT_LIMITS_DEG", "NAMED_POSES_DEG", "ABDUCTION_JOINTS",
     "joint_limits_deg", "named_pose_deg", "mirror_angles", "dip_from_pip", "chain_frames",
-    "markers_in_w0", "markers_in_camera", "synthetic_calibration_points",
+    "markers_in_w0", "markers_in_camera", "FKTables", "synthetic_calibration_points",
     "TYPICAL_LINK_LENGTHS_MM",
 ]
 
@@ -257,7 +257,7 @@ _ALL_CHAINS = slice(0, 5)
 
 
 @dataclass(frozen=True)
-class _FKTables:
+class FKTables:
     """The geometry's constants of :func:`_origins_flat`, derived once (:func:`_fk_tables`).
 
     ``a_rows`` (rows, chains, 1) mm the DH ``a`` of every row, ``has_a`` (rows,) whether any chain's row
@@ -271,24 +271,24 @@ class _FKTables:
     base_T_mm: np.ndarray
 
 
-def _fk_tables(geometry: HandGeometry) -> _FKTables:
+def _fk_tables(geometry: HandGeometry) -> FKTables:
     a = _row_link_lengths_mm(geometry)
     base = np.asarray(geometry.base_R, dtype=float)
     w0 = np.empty((5, 3), dtype=complex)
     w0.real = base[:, :, 0]
     w0.imag = base[:, :, 1]
-    return _FKTables(np.ascontiguousarray(a.T)[:, :, None], tuple(bool(h) for h in a.any(axis=0)), w0,
+    return FKTables(np.ascontiguousarray(a.T)[:, :, None], tuple(bool(h) for h in a.any(axis=0)), w0,
                      np.ascontiguousarray(base[:, :, 2]), np.asarray(geometry.base_T_mm, dtype=float))
 
 
-def _origins_flat(geometry: HandGeometry | _FKTables, theta_rad: np.ndarray) -> np.ndarray:
+def _origins_flat(geometry: HandGeometry | FKTables, theta_rad: np.ndarray) -> np.ndarray:
     """The frame origins of :func:`_forward_frames` as ``(K, 6·5 + 1, 3)``, frame-major (frame r of chain c is
     row 5 r + c, so every step works on contiguous (K, 5, 3) blocks), and a last row of zeros.
 
     Each frame's (x, y) columns are held as one complex vector ``w = x + i y``: ``Rz(θ)`` is
     ``w ← e^{−iθ} w`` (x' = Re w, y° = Im w) and ``Rx(α)`` (α ∈ {0, ±π/2}) swaps y and z — a third of
     the real-arithmetic array operations. ``geometry`` may be given as its :func:`_fk_tables`."""
-    tab = geometry if isinstance(geometry, _FKTables) else _fk_tables(geometry)
+    tab = geometry if isinstance(geometry, FKTables) else _fk_tables(geometry)
     theta = _as_theta(theta_rad)
     K = theta.shape[0]
     th = (theta @ _THETA_MAP_ROWS).reshape(K, _N_ROWS, 5, 1)
@@ -330,12 +330,12 @@ def chain_frames(geometry: HandGeometry, theta_rad: np.ndarray) -> tuple[np.ndar
     return _forward_frames(geometry, theta_rad)
 
 
-def markers_in_w0(geometry: HandGeometry | _FKTables, theta_rad: np.ndarray) -> np.ndarray:
+def markers_in_w0(geometry: HandGeometry | FKTables, theta_rad: np.ndarray) -> np.ndarray:
     """``p_i(Θ)``: the 21 markers in W0 with ``g = identity``; ``theta_rad (K, 17)`` → ``(K, 21, 3)`` mm."""
     return _origins_flat(geometry, theta_rad).take(_MARKER_ROW, axis=1)   # WRIST = W0 origin (the zero row)
 
 
-def markers_in_camera(geometry: HandGeometry | _FKTables, g_w0c: RigidTransform, theta_rad: np.ndarray,
+def markers_in_camera(geometry: HandGeometry | FKTables, g_w0c: RigidTransform, theta_rad: np.ndarray,
                       T_mm: np.ndarray, euler_rad: np.ndarray) -> np.ndarray:
     """``R_w0c (R(euler) p_i(Θ) + T) + T_w0c``: ``(K, 17), (K, 3), (K, 3)`` → ``(K, 21, 3)`` mm, camera frame.
 

@@ -11,6 +11,9 @@ All functions are batched over leading axes: ``(..., 3)`` vectors and
 
 from __future__ import annotations
 
+__all__ = ["euler_zyx_to_matrix", "hat", "matrix_to_euler_zyx", "rot_x", "rot_y", "rot_z", "so3_exp", "so3_log",
+           "vee", "wrap_angle"]
+
 import numpy as np
 
 _SMALL_ANGLE_RAD = 1e-6

@@ -15,6 +15,9 @@ in date order and the ROM change per joint.
 
 from __future__ import annotations
 
+__all__ = ["CSS", "HALF_MARKERS", "KNOWN_ATTRS", "RomRows", "SessionFacts", "build_report", "load_sessions",
+           "render_report", "rom_rows", "session_date", "session_facts"]
+
 import base64
 import datetime as _dt
 import html

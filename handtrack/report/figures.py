@@ -6,6 +6,9 @@ no pyplot state is touched and nothing needs a display.
 
 from __future__ import annotations
 
+__all__ = ["FE_AA", "WRIST_PANELS", "joint_angles_figure", "png_bytes", "progress_figure", "rom_figure",
+           "uncertain_frames", "wrist_figure", "wrist_orientation_figure"]
+
 import io
 from typing import Sequence
 

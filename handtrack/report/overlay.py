@@ -19,6 +19,9 @@ written to a temporary name and renamed when complete.
 
 from __future__ import annotations
 
+__all__ = ["BONES", "CLUTTER_DATASET", "COLOR_CLUTTER", "COLOR_OBSERVED", "COLOR_SKELETON", "draw_frame",
+           "intrinsics_from_track", "project", "render_overlay"]
+
 import os
 from pathlib import Path
 from typing import Any, Iterator

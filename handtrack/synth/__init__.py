@@ -4,6 +4,8 @@ scene (configuration, hand body) → motions (angles over time) → clip (poses 
 truth) → renderer (ray-cast RGB-D + sensor models) → truth (files); variety (seeded held-out-style scenes, ``benchmark_suite()``). See docs/synthetic.md.
 """
 
+__all__ = ["SynthError"]
+
 from handtrack.errors import HandtrackError
 
 

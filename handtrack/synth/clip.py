@@ -12,6 +12,11 @@ are painted in frame k. ``in_view``: its projected centre lies in the image.
 
 from __future__ import annotations
 
+__all__ = ["BAR_ALBEDO", "ClipTruth", "FOREARM_ASPECT", "Frame", "MARKER_ALBEDO", "MIN_MARKER_GAP_MM",
+           "MIN_VISIBLE_PX", "N_SKIN_CAPSULES", "OBJECT_ALBEDO", "PATCH_LABEL", "POST_ALBEDO", "POST_RADIUS_MM",
+           "SKIN_ALBEDO", "SLEEVE_ALBEDOS", "SyntheticClip", "TABLE_ALBEDOS", "THENAR_RADIUS_MM", "VIEW_MARGIN_PX",
+           "cv2_resize"]
+
 import math
 from dataclasses import dataclass
 from typing import Iterator

@@ -20,6 +20,11 @@ state convention ``g(t) = {R, T}`` that is ``T = a + c − R c``
 
 from __future__ import annotations
 
+__all__ = ["ADDUCT", "CAL", "FIST", "GRASP", "GRASP_OPEN", "HALF_OPEN", "HOLD_S", "JOINT_LAG_S", "Keyframes",
+           "MAX_RANDOM_SPEED_DEG_S", "MOTIONS", "MotionSample", "MotionSpec", "OPEN", "OPPOSE", "RANDOM_PERIOD_S",
+           "SPREAD", "TAP_READY", "default_seconds", "min_jerk", "motion_spec", "random_motion", "sample_motion",
+           "wrist_translation_mm"]
+
 from dataclasses import dataclass
 from functools import lru_cache
 

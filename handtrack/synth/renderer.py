@@ -24,6 +24,11 @@ projector's shadow bands.
 
 from __future__ import annotations
 
+__all__ = ["AMBIENT", "CORRELATION_PX", "Capsules", "DIFFUSE", "Discs", "LIGHT_DIR_CAM", "MARKER_LABEL0",
+           "NoiseBank", "RenderResult", "Renderer", "SHADOW_BLUR_PX", "SHADOW_DEPTH", "SLAB_LABEL0", "SensorModel",
+           "Slab", "TABLE_LABEL", "depth_sigma_mm", "disparity_step_mm", "pixel_rays", "ray_capsule", "ray_slab",
+           "ray_spheres", "ray_squashed_capsule", "sensor_colour", "sensor_depth", "shade"]
+
 from dataclasses import dataclass
 
 import cv2

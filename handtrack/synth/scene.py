@@ -15,6 +15,11 @@ through its two markers. The wrist joint centre sits ``WRIST_CENTRE_W0_MM``
 
 from __future__ import annotations
 
+__all__ = ["ALL_MOTION_NAMES", "CALIBRATION_POSE_DEG", "CameraConfig", "EXTRA_MOTION_NAMES",
+           "FINGERTIP_OVERHANG_MM", "FINGER_RADII_MM", "FOREARM_ELEVATION_DEG", "FOREARM_RADIUS_MM", "HandBody",
+           "KNUCKLE_RADIUS_MM", "MARKER_DIAMETER_MM", "MARKER_LIFT_MM", "MOTION_NAMES", "PALM_HALF_THICKNESS_MM",
+           "SKIN_TONES", "SceneConfig", "WRIST_CENTRE_W0_MM", "camera_pose", "make_hand"]
+
 import math
 from dataclasses import dataclass, field
 

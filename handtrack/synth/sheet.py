@@ -7,6 +7,8 @@ black = no reading), captioned.
 
 from __future__ import annotations
 
+__all__ = ["TILES", "colourise_depth", "make_contact_sheet"]
+
 import sys
 from pathlib import Path
 

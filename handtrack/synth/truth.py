@@ -27,6 +27,9 @@ clicks would give them.
 
 from __future__ import annotations
 
+__all__ = ["TRUTH_EXTRA", "calibration_dict", "calibration_json", "marker_geometry", "scene_json",
+           "true_detector_settings", "truth_calibration_path", "truth_paths", "write_points_csv", "write_truth"]
+
 import csv
 import dataclasses
 import json

@@ -10,6 +10,8 @@ scenes that a benchmark iterates over.
 
 from __future__ import annotations
 
+__all__ = ["benchmark_suite", "randomize_scene"]
+
 from dataclasses import replace
 
 import numpy as np

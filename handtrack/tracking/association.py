@@ -27,6 +27,9 @@ Label convention: 0 = clutter, j + 1 = marker j (docs/conventions.md#markers).
 
 from __future__ import annotations
 
+__all__ = ["Association", "AssociationConfig", "LOG_2PI", "METHODS", "Method", "associate", "label_log_weights",
+           "log_likelihoods"]
+
 from dataclasses import dataclass
 from typing import Literal
 

@@ -52,6 +52,8 @@ to W0 are not accepted.
 
 from __future__ import annotations
 
+__all__ = ["JOINT_SEEN_BY", "Tracker", "TrackerConfig", "fit_palm_pose"]
+
 from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
