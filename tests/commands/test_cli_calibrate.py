@@ -19,11 +19,9 @@ from handtrack.calib.calibration import load_calibration, read_points_csv, write
 from handtrack.detect.detector import detect_markers
 from fixtures.calibration_docs import INCONSISTENT as CLI_INCONSISTENT, mutated
 from fixtures.chromium import CHROMIUM, CHROMIUM_ARGS, click_markers, snapped
-from fixtures.cli import REPO, run_cli
+from fixtures.cli import HANDTRACK, REPO, run_cli
 from fixtures.images import paint_scene, random_centres
 from fixtures.scenes import hand_scene, rotation_angle_deg
-
-HANDTRACK = REPO / ".venv" / "bin" / "handtrack"
 
 
 def write_oni(path: Path, scene, *, n_frames: int = 3, depth=None) -> Path:
