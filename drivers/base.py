@@ -9,6 +9,8 @@ idempotent.
 
 from __future__ import annotations
 
+__all__ = ["DEFAULT_DEVICE", "DEVICE_DEFAULT_FOV_RAD", "Frame", "FrameSource", "Intrinsics"]
+
 import math
 from dataclasses import dataclass, field
 from typing import Any, Iterator, Mapping, Protocol, runtime_checkable
@@ -28,7 +30,7 @@ DEFAULT_DEVICE = "xtion_pro_live"
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole intrinsics of the colour stream (conventions §2).
+    """Pinhole intrinsics of the colour stream (docs/conventions.md#camera-pixels-and-depth).
 
     ``fx = W / (2 tan(hfov/2))``, ``fy = H / (2 tan(vfov/2))``, ``cx = W/2``,
     ``cy = H/2``; ``u = fx X/Z + cx``, ``v = fy Y/Z + cy`` (pixels, camera

@@ -10,6 +10,8 @@ From Python: ``handtrack.open_recording``, ``calibrate``, ``track``, ``read_trac
 loads nothing above it).
 """
 
+__all__ = ["__version__"]
+
 __version__ = "0.1.0"
 
 __all__ = ["__version__", "calibrate", "load_calibration", "open_recording", "read_track", "save_calibration",

@@ -17,6 +17,8 @@ zeros, ``color_raw_size`` and ``color_format`` (OpenNI pixel format) instead.
 
 from __future__ import annotations
 
+__all__ = ["dump", "player_frames"]
+
 import os
 import subprocess
 import sys

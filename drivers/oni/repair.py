@@ -16,6 +16,8 @@ left half-written.
 
 from __future__ import annotations
 
+__all__ = ["CROPPING_DISABLED", "ensure_playable", "plan_repairs"]
+
 import os
 
 import numpy as np

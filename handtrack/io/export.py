@@ -9,16 +9,19 @@
   ``_mm_s``, ``_s``, ``_us``; counts have none); NaN is an empty field.
 - C3D (via the ``c3d`` package): the 21 markers of ``markers/position`` (model
   markers by forward kinematics) as point trajectories in mm, labelled with the
-  marker names of §1, at the recording's fps, float storage; frames where a
+  MARKER_NAMES, at the recording's fps, float storage; frames where a
   marker is NaN are marked invalid (residual -1).
 - TRC (OpenSim marker file, tab separated, ``PathFileType 4 (X/Y/Z)``): the same
   trajectories in mm; NaN is an empty field.
 
-Coordinates are the camera frame of conventions §2 (x right, y down, z
+Coordinates are the camera frame of docs/conventions.md#camera-pixels-and-depth (x right, y down, z
 forward, mm); a lab that wants z up rotates on import.
 """
 
 from __future__ import annotations
+
+__all__ = ["ExportError", "FORMATS", "WRITERS", "atomic_output", "csv_columns", "csv_table", "export", "read_c3d",
+           "read_csv", "read_trc", "to_c3d", "to_csv", "to_trc"]
 
 import contextlib
 import csv

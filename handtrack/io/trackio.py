@@ -1,11 +1,12 @@
-"""Tracking output: the HDF5 file of conventions §5, written frame by frame and read back validated.
+"""Tracking output: the HDF5 file of docs/conventions.md#tracking-output, written frame by frame
+and read back validated.
 
 Layout (N = tracked frames; every dataset has a ``units`` attribute, name lists
 are ``names`` attributes)::
 
     time/frame_index      (N,)       1     int64
     time/timestamp        (N,)       us    int64
-    joints/angles         (N, 17)    deg   model signs, §3 order
+    joints/angles         (N, 17)    deg   model signs, JOINT_NAMES order
     joints/angles_std     (N, 17)    deg
     joints/dip            (N, 4)     deg   = 2/3 pip_flex (derived here)
     wrist/position        (N, 3)     mm    camera frame
@@ -31,6 +32,9 @@ every flushed frame; ``rom/*`` is refreshed at every flush and at close.
 """
 
 from __future__ import annotations
+
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "FRAME_SPECS", "PIP_INDICES", "ROM_PATHS", "ROOT_ATTRS", "TrackData",
+           "TrackWriteError", "TrackWriter", "read_track", "status_names"]
 
 import datetime as _dt
 import json
@@ -103,7 +107,8 @@ def _extra_fields(extra: ExtraSpec | None) -> list[OutputField]:
 
 
 class TrackWriter:
-    """Append tracked frames to a §5 HDF5 file, crash-safe (SWMR, flushed every ``flush_every`` frames).
+    """Append tracked frames to a tracking HDF5 file (docs/output-format.md#layout), crash-safe
+    (SWMR, flushed every ``flush_every`` frames).
 
     The datasets are :data:`~handtrack.tracking.estimate.TRACK_FIELDS`; ``extra`` declares more
     per-frame datasets, either as fields (``extra=QUALITY_FIELDS``) or as a mapping
@@ -342,7 +347,7 @@ def write_smoothed_track(path: str | os.PathLike, fields: Mapping[str, np.ndarra
 # -- reading -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class TrackData:
-    """A §5 tracking file in memory: per-frame arrays (leading N), ROM, root attributes, extras."""
+    """A tracking file in memory: per-frame arrays (leading N), ROM, root attributes, extras."""
 
     path: str
     frame_index: np.ndarray          # (N,) int64
@@ -464,11 +469,11 @@ def _check_datasets(f: h5py.File, path: Path) -> None:
     for p in ("joints/angles", "joints/angles_std", *ROM_PATHS):
         names = _attr_str(f[p].attrs.get("names", None))
         if names is None or list(names) != list(JOINT_NAMES):
-            raise TrackFileError(f"{path}: dataset '{p}' lacks the 17 joint 'names' of §3")
+            raise TrackFileError(f"{path}: dataset '{p}' lacks the 17 joint 'names' of the hand model")
 
 
 def read_track(path: str | os.PathLike) -> TrackData:
-    """Read and validate a §5 tracking file.
+    """Read and validate a tracking file (docs/output-format.md#reading).
 
     Raises :class:`TrackFileError` naming the missing dataset/attribute, a wrong
     format name or an unsupported ``format_version``. A file cut short by a

@@ -1,4 +1,4 @@
-"""Rotations used by the hand model and the filter (conventions §2, §4).
+"""Rotations used by the hand model and the filter (docs/conventions.md#wrist-pose, #filter-state).
 
 All functions are batched over leading axes: ``(..., 3)`` vectors and
 ``(..., 3, 3)`` matrices, angles in radians.
@@ -10,6 +10,9 @@ All functions are batched over leading axes: ``(..., 3)`` vectors and
 """
 
 from __future__ import annotations
+
+__all__ = ["euler_zyx_to_matrix", "hat", "matrix_to_euler_zyx", "rot_x", "rot_y", "rot_z", "so3_exp", "so3_log",
+           "vee", "wrap_angle"]
 
 import numpy as np
 

@@ -8,7 +8,7 @@ keyframe); fingers lag one another by a few tens of ms and MCP lags PIP, as in
 a natural fist. A clip longer than the cycle repeats it; ``speed`` scales time
 (except the first hold).
 
-Signs are the model's (§3, right hand); a left hand mirrors the abduction
+Signs are the model's (docs/conventions.md#hand-model, right hand); a left hand mirrors the abduction
 joints and the wrist's aa and ps.
 
 The wrist rotates about an anatomical joint centre ``c`` (W0, palm-side and
@@ -19,6 +19,11 @@ state convention ``g(t) = {R, T}`` that is ``T = a + c − R c``
 """
 
 from __future__ import annotations
+
+__all__ = ["ADDUCT", "CAL", "FIST", "GRASP", "GRASP_OPEN", "HALF_OPEN", "HOLD_S", "JOINT_LAG_S", "Keyframes",
+           "MAX_RANDOM_SPEED_DEG_S", "MOTIONS", "MotionSample", "MotionSpec", "OPEN", "OPPOSE", "RANDOM_PERIOD_S",
+           "SPREAD", "TAP_READY", "default_seconds", "min_jerk", "motion_spec", "random_motion", "sample_motion",
+           "wrist_translation_mm"]
 
 from dataclasses import dataclass
 from functools import lru_cache

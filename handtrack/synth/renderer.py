@@ -1,7 +1,7 @@
 """Ray-cast rasteriser for the synthetic RGB-D scene: capsules, a rounded palm slab, a table, marker discs.
 
 Every pixel (u, v) casts the unit ray ``d ∝ ((u − cx)/fx, (v − cy)/fy, 1)`` from
-the camera centre (pixel centres at integer coordinates, §2). A primitive is
+the camera centre (pixel centres at integer coordinates, docs/conventions.md#camera-pixels-and-depth). A primitive is
 intersected only inside the bounding box of its projection; the nearest hit
 wins a z-buffer of camera depth ``z = t d_z`` (mm). Primitives:
 
@@ -23,6 +23,11 @@ projector's shadow bands.
 """
 
 from __future__ import annotations
+
+__all__ = ["AMBIENT", "CORRELATION_PX", "Capsules", "DIFFUSE", "Discs", "LIGHT_DIR_CAM", "MARKER_LABEL0",
+           "NoiseBank", "RenderResult", "Renderer", "SHADOW_BLUR_PX", "SHADOW_DEPTH", "SLAB_LABEL0", "SensorModel",
+           "Slab", "TABLE_LABEL", "depth_sigma_mm", "disparity_step_mm", "pixel_rays", "ray_capsule", "ray_slab",
+           "ray_spheres", "ray_squashed_capsule", "sensor_colour", "sensor_depth", "shade"]
 
 from dataclasses import dataclass
 
