@@ -124,10 +124,10 @@ def test_info_describes_a_depth_only_file_as_such(cli, oni, tmp_path):
 
 
 def test_info_describes_sizes_it_cannot_track(cli, tmp_path):
-    from test_oni_layouts import _two_size_file
+    from fixtures.oni_files import two_size_file
 
     path = tmp_path / "odd.oni"
-    _two_size_file(path, (40, 30), (64, 48))
+    two_size_file(path, (40, 30), (64, 48))
     r = cli("info", path)
     assert r.returncode == 0, r.stderr
     assert "Tracking:      not possible" in r.stdout and "not an integer factor" in r.stdout

@@ -18,7 +18,7 @@ from handtrack.tracking.joint_noise import JointNoise, JointNoiseConfig
 from handtrack.tracking.links import LinkCheck, LinkConfig
 from handtrack.tracking.recovery import RecoveryConfig
 from handtrack.tracking.search_region import SearchRegion, SearchRegionConfig
-from test_hand_filter import make_fk_clip
+from fixtures.fk_clips import make_fk_clip
 
 
 # -- configs -------------------------------------------------------------------------------

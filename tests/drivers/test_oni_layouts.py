@@ -3,7 +3,6 @@ our reader and by OpenNI2's own player (the player is the reference, never our r
 
 from __future__ import annotations
 
-import os
 import struct
 import warnings
 
@@ -16,17 +15,9 @@ from drivers.oni.codecs import decode_jpeg, decode_yuv422, encode_yuv422
 from drivers.oni.player_dump import player_frames
 from drivers.oni.grid import depth_step, resample_depth
 from drivers.oni.reader import OniFileReader, OniWarning
-from drivers.oni.writer import OniWriter
-from test_oni_writer import HFOV, VFOV, synthetic_frames, write_file
+from fixtures.oni_files import HFOV, oni_records, synthetic_frames, two_size_file, write_file
 
 LAYOUTS = ["1.0.0.5", "1.0.0.6", "1.0.1.0"]
-
-
-def _records(path):
-    size = os.path.getsize(path)
-    with open(path, "rb") as f:
-        header = R.read_file_header(f, str(path))
-        return header, list(R.iter_records(f, size, header.record_header_size, path=str(path)))
 
 
 @pytest.fixture(scope="module")
@@ -65,11 +56,11 @@ def test_every_layout_reads_the_same_frames_through_openni2_and_our_reader(tmp_p
     ("1.0.0.6", 24, R.RecordType.NODE_ADDED, 4, 16),
     ("1.0.1.0", 28, R.RecordType.NODE_ADDED, 8, 20),
 ])
-def test_writer_layouts_have_the_documented_records(tmp_path, frames, layout, header_size, node_added,
+def test_writer_layouts_have_the_documentedoni_records(tmp_path, frames, layout, header_size, node_added,
                                                     seek_bytes, entry_size):
     path = tmp_path / "l.oni"
     write_file(path, frames[:2], layout=layout)
-    header, recs = _records(path)
+    header, recs = oni_records(path)
     assert header.version == tuple(map(int, layout.split("."))) and header.record_header_size == header_size
     added = [(rh, f) for rh, f in recs if rh.type in R.NODE_ADDED_TYPES]
     assert {rh.type for rh, _ in added} == {node_added}
@@ -90,7 +81,7 @@ def test_old_layout_damage_is_named_an_older_layout_not_plain_damage(tmp_path, f
     write_file(path, frames[:2], layout="1.0.0.6")
     data = bytearray(path.read_bytes())
     # a NODE_ADDED that ends early (the 32-bit seek field cut off): structure, not frames, is wrong
-    _, recs = _records(path)
+    _, recs = oni_records(path)
     rh = next(rh for rh, _ in recs if rh.type == R.RecordType.NODE_ADDED and rh.node_id == 2)
     struct.pack_into("<I", data, rh.offset + 12, rh.fields_size - 4)
     struct.pack_into("<I", data, rh.offset + 16, rh.payload_size + 4)
@@ -147,7 +138,7 @@ def test_yuv422_codec_round_trip_is_close_and_needs_an_even_width():
 def _patch_int_property(path, node_id, name, value):
     """Rewrite an 8-byte integer property in place."""
     data = bytearray(path.read_bytes())
-    _, recs = _records(path)
+    _, recs = oni_records(path)
     for rh, fields in recs:
         if rh.type == R.RecordType.INT_PROPERTY and rh.node_id == node_id and R.decode_fields(rh, fields).name == name:
             struct.pack_into("<Q", data, rh.offset + rh.header_size + len(fields) - 8, value)
@@ -188,7 +179,7 @@ def test_registration_comes_from_alternative_viewpoint_not_registration_type(tmp
 def _append_depth_properties(src, dst, values: dict[str, int | bytes]) -> None:
     """Copy ``src`` with integer properties added right after the depth NODE_ADDED; the
     seek-table positions (stale once shifted) are zeroed, so the reader indexes by scanning."""
-    header, recs = _records(src)
+    header, recs = oni_records(src)
     data = src.read_bytes()
     seek_bytes = 4 if header.old32 else 8
     out = bytearray(data[:R.FILE_HEADER.size])
@@ -210,7 +201,7 @@ def test_fov_is_taken_from_the_depth_stream_when_colour_has_none(tmp_path, frame
     path = tmp_path / "fov.oni"
     write_file(path, frames[:2])
     data = bytearray(path.read_bytes())
-    _, recs = _records(path)
+    _, recs = oni_records(path)
     for rh, fields in recs:   # rename the colour stream's xnFOV so only depth has one
         if rh.type == R.RecordType.GENERAL_PROPERTY and rh.node_id == 2 and b"xnFOV\0" in fields:
             at = rh.offset + rh.header_size + fields.index(b"xnFOV\0")
@@ -235,41 +226,9 @@ def test_resample_depth_is_nearest_and_invents_no_value():
     assert depth_step((640, 480), (640, 480)) is None and depth_step((400, 300), (640, 480)) is None
 
 
-def _two_size_file(path, color_size, depth_size, frames_n=2):
-    """A file whose colour and depth modes differ (built by rewriting a writer-made file's depth node)."""
-    cw, ch = color_size
-    dw, dh = depth_size
-    rng = np.random.default_rng(1)
-    depth = rng.integers(300, 4000, (dh, dw)).astype(np.uint16)
-    rgb = rng.integers(0, 256, (ch, cw, 3)).astype(np.uint8)
-    with OniWriter(path, width=dw, height=dh, hfov_rad=HFOV, vfov_rad=VFOV, color_codec="none",
-                   depth_codec="16zT") as wr:
-        for k in range(frames_n):
-            wr.write(np.zeros((dh, dw, 3), np.uint8), depth, 1000 * k)
-    data = bytearray(path.read_bytes())
-    _, recs = _records(path)
-    color_payload = rgb.tobytes()
-    out = bytearray(data[:R.FILE_HEADER.size])
-    for rh, fields in recs:      # shrink colour: new mode, new payloads; offsets are re-indexed by scanning
-        body = data[rh.offset:rh.end]
-        if rh.node_id == 2 and rh.type == R.RecordType.GENERAL_PROPERTY and b"xnMapOutputMode\0" in fields:
-            f = R.general_property_fields("xnMapOutputMode", R.MAP_OUTPUT_MODE.pack(cw, ch, 30))
-            body = R.pack_record_header(rh.type, 2, len(f), 0, 0) + f
-        elif rh.node_id == 2 and rh.type == R.RecordType.NEW_DATA:
-            body = R.pack_record_header(rh.type, 2, len(fields), len(color_payload), 0) + fields + color_payload
-        elif rh.type == R.RecordType.NODE_ADDED:
-            body = bytearray(body)
-            body[rh.fields_size - 8:rh.fields_size] = bytes(8)    # no seek table: scan
-        elif rh.type == R.RecordType.SEEK_TABLE:
-            continue
-        out += body
-    path.write_bytes(bytes(out))
-    return rgb, depth
-
-
 def test_depth_twice_the_colour_size_is_resampled_onto_the_colour_grid(tmp_path):
     path = tmp_path / "sizes.oni"
-    rgb, depth = _two_size_file(path, (32, 24), (64, 48))
+    rgb, depth = two_size_file(path, (32, 24), (64, 48))
     with pytest.warns(OniWarning, match="resampled onto the colour grid"):
         reader = OniFileReader(path)
     with reader:
@@ -282,7 +241,7 @@ def test_depth_twice_the_colour_size_is_resampled_onto_the_colour_grid(tmp_path)
 
 def test_sizes_not_an_integer_factor_apart_are_refused_but_described(tmp_path):
     path = tmp_path / "odd.oni"
-    _two_size_file(path, (40, 30), (64, 48))
+    two_size_file(path, (40, 30), (64, 48))
     with pytest.raises(OniFormatError, match="not an integer factor"):
         OniFileReader(path)
     with OniFileReader(path, describe_only=True) as reader:
@@ -300,7 +259,7 @@ def test_repair_writes_each_layout_in_its_own_form_and_the_player_reads_it(tmp_p
     assert len(plan_repairs(path)[2]) == 2
     assert len(ensure_playable(path)) == 2
     assert ensure_playable(path) == []
-    header, recs = _records(path)
+    header, recs = oni_records(path)
     assert R.version_text(header.version) == layout
     assert {rh.header_size for rh, _ in recs} == {header.record_header_size}
     played = player_frames(path, timeout=120)
@@ -327,7 +286,7 @@ def test_openni2_replay_unmirrors_and_resamples_like_our_reader(tmp_path, frames
         np.testing.assert_array_equal(fr.rgb, rgb)
         np.testing.assert_array_equal(fr.depth, depth)
     path = tmp_path / "sizes.oni"
-    rgb, depth = _two_size_file(path, (32, 24), (64, 48))
+    rgb, depth = two_size_file(path, (32, 24), (64, 48))
     with pytest.warns(UserWarning, match="resampled onto the colour grid"):
         replay, got = _replay_frames(path)
     assert (replay.width, replay.height) == (32, 24)
