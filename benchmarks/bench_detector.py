@@ -11,7 +11,7 @@ in the CPU cache, as in a live run). Run with OMP_NUM_THREADS=1 for one-core num
 
 Recall block: scenes of ``handtrack.synth.variety.benchmark_suite`` (clean, hard, stress, held_out),
 K frames each after the calibration hold. The colour model and blob limits are the tracker's:
-``calibration.detector_settings`` on frame 0 with the true marker pixels (the ``prior`` rows use the
+``calibration.learn_detector_config`` on frame 0 with the true marker pixels (the ``prior`` rows use the
 built-in blue prior and default limits instead). Images: ``raw`` as rendered, ``jpeg85`` after JPEG
 quality 85 (lossy recordings), ``bayer+jpeg`` re-mosaiced to an RGGB Bayer pattern, demosaiced by
 OpenCV (zipper/colour fringes of a real sensor) and JPEG-compressed. Numbers:
@@ -35,9 +35,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from test_detector import paint_scene, random_centres  # noqa: E402
 
-from handtrack.detect.detector import ColorModel, Detections, _default_model, default_area_limits_px, detect_markers  # noqa: E402
+from handtrack.detect.detector import (ColorModel, DetectorConfig, Detections, _default_model,  # noqa: E402
+                                       default_area_limits_px, detect_markers)
 from handtrack.detect.autolabel import auto_label  # noqa: E402
-from handtrack.calib.calibration import MARKER_DIAMETER_MM, calibrate_from_pixels, detector_settings  # noqa: E402
+from handtrack.calib.calibration import MARKER_DIAMETER_MM, calibrate_from_pixels, learn_detector_config  # noqa: E402
 from test_calibration import hand_scene  # noqa: E402
 
 
@@ -76,7 +77,16 @@ def legacy_detect(rgb: np.ndarray, *, color_model: ColorModel | None = None, min
     return Detections(np.stack([su / sw, sv / sw], axis=1), area[keep], np.clip(sw / area[keep], 0, 1))
 
 
-DETECTORS = {"before": legacy_detect, "after": detect_markers}
+
+
+def detect_kw(img: np.ndarray, *, roi=None, color_model: ColorModel | None = None, **settings) -> Detections:
+    """:func:`detect_markers` called with the keyword settings :func:`legacy_detect` takes."""
+    if color_model is not None:
+        settings["color_model"] = color_model
+    return detect_markers(img, DetectorConfig(**settings), roi=roi)
+
+
+DETECTORS = {"before": legacy_detect, "after": detect_kw}
 
 
 def jpeg(rgb: np.ndarray, quality: int = 85) -> np.ndarray:
@@ -121,9 +131,9 @@ def render_set(suites: list[str], n_frames: int) -> list[dict]:
             f0 = clip.frame(0)
             z = clip.truth.markers_cam_mm[0, :, 2]
             radius = float(clip.intrinsics.fx * MARKER_DIAMETER_MM / 2.0 / np.median(z))
-            settings = detector_settings(f0.rgb, clip.truth.pixels[0], radius)
-            learnt = dict(color_model=ColorModel.from_dict(settings["color_model"]),
-                          min_area_px=settings["min_area_px"], max_area_px=settings["max_area_px"])
+            settings = learn_detector_config(f0.rgb, clip.truth.pixels[0], radius)
+            learnt = dict(color_model=settings.color_model,
+                          min_area_px=settings.min_area_px, max_area_px=settings.max_area_px)
             ks = np.linspace(20, clip.truth.n_frames - 1, n_frames).astype(int)
             for k in ks:
                 frame = clip.frame(int(k))
@@ -184,7 +194,7 @@ def recall_block(args) -> None:
           f"closer than 2.5 marker radii)")
     worst = {}
     for fr in frames:
-        det = detect_markers(fr["rgb"], **fr["learnt"])
+        det = detect_kw(fr["rgb"], **fr["learnt"])
         d = (np.linalg.norm(fr["truth"][:, None] - det.centroids_px[None], axis=2).min(axis=1)
              if len(det) else np.full(21, np.inf))
         s = worst.setdefault(fr["scene"], [0, 0])
@@ -206,12 +216,11 @@ def search_box_block(passes: int) -> None:
     f0 = frames[0]
     cal = calibrate_from_pixels(Frame(0, f0.timestamp_us, f0.rgb, f0.depth), clip.truth.pixels[0], clip.intrinsics,
                                 handedness="right", source="bench")
-    kw = dict(color_model=cal.color_model, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
     tracker = Tracker.from_calibration(cal, TrackerConfig())
     rois, n_blobs = [], []
     for f in frames:
         roi = tracker.search_roi()
-        det = detect_markers(f.rgb, roi=roi, **kw)
+        det = detect_markers(f.rgb, cal.detector, roi=roi)
         tracker.step(det.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, roi=roi)
         rois.append(roi)
         n_blobs.append(len(det))
@@ -224,7 +233,7 @@ def search_box_block(passes: int) -> None:
         for name, use in (("search box", True), ("full image", False)):
             t0 = time.perf_counter()
             for f, roi in zip(frames, rois):
-                detect_markers(f.rgb, roi=roi if use else None, **kw)
+                detect_markers(f.rgb, cal.detector, roi=roi if use else None)
             per_pass[name].append((time.perf_counter() - t0) / len(frames) * 1e3)
     print(f"{'where':>12} {'best ms/frame':>14} {'median':>8}")
     for name, times in per_pass.items():
@@ -252,9 +261,9 @@ def main() -> None:
         learn_ms = (time.perf_counter() - t0) * 1e3
         for name, model in (("prior", None), ("learnt", learnt)):
             before, _, _ = time_ms(legacy_detect, img, args.repeat, color_model=model)
-            med, p95, n = time_ms(detect_markers, img, args.repeat, color_model=model)
+            med, p95, n = time_ms(detect_kw, img, args.repeat, color_model=model)
             print(f"{w}x{h:<5} {name:>7} {before:10.2f} {med:9.2f} {p95:6.2f} {n:6d}")
-        med, p95, n = time_ms(detect_markers, img, args.repeat, color_model=learnt, roi=(0, 0, w // 2, h // 2))
+        med, p95, n = time_ms(detect_kw, img, args.repeat, color_model=learnt, roi=(0, 0, w // 2, h // 2))
         print(f"{'':>9} learnt, roi = top-left quarter: {med:.2f} ms (p95 {p95:.2f}), {n} blobs")
         print(f"{'':>9} learning the colour model (incl. lookup table): {learn_ms:.1f} ms")
     sc = hand_scene(seed=5, n_clutter=8, clutter_near=True)

@@ -109,8 +109,7 @@ def render_scene(name: str, scene: SceneConfig) -> Clip:
 
 
 def detect(cal, rgb: np.ndarray, roi=None):
-    return detect_markers(rgb, color_model=cal.color_model, min_area_px=cal.min_area_px,
-                          max_area_px=cal.max_area_px, roi=roi)
+    return detect_markers(rgb, cal.detector, roi=roi)
 
 
 def true_labels(d, tr, k: int) -> np.ndarray:

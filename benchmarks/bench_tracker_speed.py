@@ -59,7 +59,6 @@ def one_core():
 
 
 def time_tracker(cal, dets, frames, repeat: int, with_detector: bool) -> tuple[float, list]:
-    cm = cal.color_model
     best = np.inf
     labels_out = []
     for _ in range(repeat):
@@ -70,7 +69,7 @@ def time_tracker(cal, dets, frames, repeat: int, with_detector: bool) -> tuple[f
             roi = None
             if with_detector:   # as `handtrack track`: search the box around the tracked hand
                 roi = t.search_roi()
-                d = detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px,
+                d = detect_markers(f.rgb, cal.detector,
                                    roi=roi)
             e = t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, roi=roi)
             labels_out.append((e.labels, d.centroids_px))
@@ -156,8 +155,7 @@ def main() -> None:
     f0 = frames[0]
     cal = calibrate_from_pixels(Frame(0, f0.timestamp_us, f0.rgb, f0.depth), clip.truth.pixels[0], clip.intrinsics,
                                 handedness="right", source="bench")
-    cm = cal.color_model
-    dets = [detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
+    dets = [detect_markers(f.rgb, cal.detector)
             for f in frames]
     n = len(frames)
     rows = []
@@ -168,7 +166,7 @@ def main() -> None:
         rows.append(("detector + tracker", fps_det))
         t0 = time.perf_counter()
         for f in frames:
-            detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
+            detect_markers(f.rgb, cal.detector)
         rows.append((f"detector alone ({np.mean([len(d) for d in dets]):.0f} blobs/frame)",
                      n / (time.perf_counter() - t0)))
         fps_fp = time_filterpy(cal, labels, frames, max(1, args.repeat // 3))
@@ -222,8 +220,7 @@ def main() -> None:
         with _R(oni) as rd:
             decoded = [f for _, f in zip(range(60), rd)]
         cal2 = load_calibration(calp)
-        nb = np.mean([len(detect_markers(f.rgb, color_model=cal2.color_model, min_area_px=cal2.min_area_px,
-                                         max_area_px=cal2.max_area_px)) for f in decoded])
+        nb = np.mean([len(detect_markers(f.rgb, cal2.detector)) for f in decoded])
         rows.append((f"  blobs/frame on the decoded .oni (JPEG): {nb:.0f}", float("nan")))
 
     print(f"Synthetic clip: {args.motion}, {n} frames 640x480, 4 clutter blobs; in-process rows "

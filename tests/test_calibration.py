@@ -143,7 +143,7 @@ def test_calibration_recovers_geometry_and_pose(hand_scale, handedness, yaw, til
     from handtrack.model.kinematics import named_pose_deg
     assert np.abs(cal.initial_angles_deg - named_pose_deg("calibration", handedness)).max() < 6.0
     assert cal.warnings == (), cal.warnings
-    assert cal.detector["color_model"]["source"] == "learnt"
+    assert cal.detector.color_model.source == "learnt"
 
 
 def test_missing_depth_names_marker():
@@ -199,7 +199,7 @@ def test_json_round_trip_and_validation(tmp_path):
     doc = json.loads(path.read_text())
     assert doc["format"] == "handtrack-calibration" and doc["version"] == 1
     assert set(doc["chains"]) == {"thumb", "index", "middle", "ring", "little"}
-    assert again.color_model == cal.color_model
+    assert again.detector.color_model == cal.detector.color_model
     # every corrupted field is named
     cases = [
         (("version",), 2, "version"),

@@ -111,7 +111,7 @@ def test_true_calibration_file_loads_and_equals_the_truth_attribute(clip_files, 
     assert json.loads(path.read_text()) == json.loads(tr.calibration)
     np.testing.assert_allclose(cal.pixels, tr.extra["truth/pixels"][0])
     np.testing.assert_allclose(cal.points_mm, tr.markers_position_mm[0])
-    assert cal.min_area_px < cal.max_area_px and cal.color_model.source == "prior"
+    assert cal.detector.min_area_px < cal.detector.max_area_px and cal.detector.color_model.source == "prior"
     res = cli("calibrate", "--check", path)
     assert res.returncode == 0, res.stderr
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from handtrack.detect.detector import ColorModel, Detections, default_area_limits_px, detect_markers
+from handtrack.detect.detector import ColorModel, DetectorConfig, Detections, default_area_limits_px, detect_markers
 from handtrack.errors import CalibrationError
 
 MARKER_RGB = (35.0, 70.0, 185.0)
@@ -140,7 +140,7 @@ def test_learnt_model_adapts_to_dim_cyan_light():
     img = finish(paint_discs(textured_background(480, 640, rng) * 0.45, centres, 5.5, colour=dim), rng)
     assert len(detect_markers(img)) < 21
     model = ColorModel.learn(img, centres)
-    det = detect_markers(img, color_model=model)
+    det = detect_markers(img, DetectorConfig(color_model=model))
     assert len(det) == 21 and match(det.centroids_px, centres).max() < 0.5
     again = ColorModel.from_dict(model.to_dict())
     assert again == model
@@ -154,6 +154,38 @@ def test_color_model_validation_names_field():
         ColorModel.from_dict(d)
     with pytest.raises(CalibrationError, match="mean_rg"):
         ColorModel.from_dict({**ColorModel().to_dict(), "mean_rg": [1]})
+
+
+def test_detector_config_validates_and_round_trips_the_calibration_block():
+    for bad in (dict(min_area_px=0.0), dict(min_area_px=50.0, max_area_px=10.0), dict(max_aspect=0.5),
+                dict(min_fill=1.5), dict(threshold=0.2, low_threshold=0.3), dict(low_threshold=0.0)):
+        with pytest.raises(ValueError):
+            DetectorConfig(**bad)
+    # the block a calibration writes: only the colour model, the limits and the record fields
+    cfg = DetectorConfig(min_area_px=5.0, max_area_px=900.0, marker_area_px=80.0, learn_radius_px=3.5)
+    block = cfg.to_dict()
+    assert list(block) == ["color_model", "min_area_px", "max_area_px", "marker_area_px", "learn_radius_px"]
+    assert DetectorConfig.from_dict(block) == cfg
+    tuned = DetectorConfig(min_area_px=5.0, max_area_px=900.0, threshold=0.6, split_merged=False)
+    assert tuned.to_dict()["threshold"] == 0.6 and DetectorConfig.from_dict(tuned.to_dict()) == tuned
+    # an old file's block (three keys and extra ones) loads
+    old = {"color_model": ColorModel().to_dict(), "min_area_px": 12, "max_area_px": 700, "note": "x"}
+    assert DetectorConfig.from_dict(old).area_limits_px(1280) == (12.0, 700.0)
+    assert DetectorConfig().area_limits_px(320) == default_area_limits_px(320)
+    for key, value, name in (("min_area_px", "small", "detector.min_area_px"),
+                             ("max_area_px", 1.0, "detector.max_area_px"),
+                             ("split_merged", 1, "detector.split_merged")):
+        with pytest.raises(CalibrationError, match=name):
+            DetectorConfig.from_dict({**old, key: value})
+    with pytest.raises(CalibrationError, match="detector.color_model: missing"):
+        DetectorConfig.from_dict({"min_area_px": 1, "max_area_px": 2})
+
+
+def test_detector_config_limits_are_applied():
+    rng = np.random.default_rng(7)
+    img = finish(paint_discs(textured_background(480, 640, rng), [[100.5, 100.25], [300.0, 200.0]], [5.0, 9.0]), rng)
+    assert len(detect_markers(img)) == 2
+    assert len(detect_markers(img, DetectorConfig(max_area_px=150.0))) == 1
 
 
 def test_bad_image_rejected():
@@ -263,7 +295,7 @@ def test_touching_markers_are_split(gap_factor):
     det = detect_markers(img)
     assert len(det) == len(centres)
     assert match(det.centroids_px, centres).max() < 1.0
-    assert len(detect_markers(img, split_merged=False)) == len(pairs)
+    assert len(detect_markers(img, DetectorConfig(split_merged=False))) == len(pairs)
 
 
 def test_roi_limits_the_search_and_keeps_image_coordinates():
@@ -325,7 +357,7 @@ def test_learnt_model_gives_no_score_to_a_grey_table_despite_blurred_edges():
     img = finish(img, rng)
     model = ColorModel.learn(img, centres, radius_px=3.5)
     assert float((model.score(img) > 0).mean()) < 0.02
-    det = detect_markers(img, color_model=model)
+    det = detect_markers(img, DetectorConfig(color_model=model))
     assert len(det) == 21 and match(det.centroids_px, centres).max() < 0.5
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from drivers.base import Intrinsics
 from handtrack.errors import TrackFileError
-from handtrack.report.overlay import project, render_overlay
+from handtrack.report.overlay import marker_pixels, render_overlay
 from test_trackio import synthetic_frames, write_track
 
 W, H, N_REC = 160, 120, 24
@@ -77,7 +77,7 @@ def read_video(path) -> tuple[int, list[np.ndarray]]:
 
 def test_projection_matches_the_pinhole_formula():
     p = np.array([[10.0, -20.0, 500.0], [0.0, 0.0, -5.0], [np.nan, 0, 1]])
-    uv = project(p, INTR.fx, INTR.fy, INTR.cx, INTR.cy)
+    uv = marker_pixels(p, INTR)
     np.testing.assert_allclose(uv[0], [INTR.fx * 10 / 500 + INTR.cx, INTR.fy * -20 / 500 + INTR.cy])
     assert np.isnan(uv[1:]).all()
 

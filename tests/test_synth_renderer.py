@@ -497,8 +497,8 @@ def test_true_calibration_passes_the_calibration_loader(handedness, tmp_path):
     from handtrack.synth.truth import calibration_dict, calibration_json
     clip = SyntheticClip(SceneConfig(motion="abd_add", seconds=0.5, handedness=handedness, seed=1))
     cal = calibration_from_dict(calibration_dict(clip, "clip.oni"))
-    assert (cal.min_area_px, cal.max_area_px) == default_area_limits_px(640)
-    assert cal.color_model.source == "prior" and cal.handedness == handedness
+    assert (cal.detector.min_area_px, cal.detector.max_area_px) == default_area_limits_px(640)
+    assert cal.detector.color_model.source == "prior" and cal.handedness == handedness
     np.testing.assert_allclose(cal.points_mm, clip.truth.markers_cam_mm[0])
     np.testing.assert_allclose(cal.g_w0c.R, clip.g_w0c.R, atol=1e-12)
     path = tmp_path / "truth.calibration.json"

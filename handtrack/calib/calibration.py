@@ -29,7 +29,6 @@ import math
 import os
 import tempfile
 from dataclasses import dataclass, field
-from functools import cached_property
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -39,10 +38,10 @@ from drivers.base import Frame, Intrinsics
 from handtrack import __version__
 from handtrack.model.conventions import (CHAIN_MARKERS, CHAIN_NAMES, JOINT_NAMES, LONG_FINGERS, MARKER_INDEX,
                                    MARKER_NAMES, N_JOINTS, N_MARKERS, PALM_MARKERS)
-from handtrack.detect.detector import ColorModel, default_area_limits_px, detect_markers
+from handtrack.detect.detector import ColorModel, DetectorConfig, default_area_limits_px, detect_markers
 from handtrack.errors import CalibrationError, InputFileError
 from handtrack.model.camera import (DEFAULT_DEPTH_WINDOW_PX, backproject, marker_depths_mm,
-                                    marker_depths_multi_mm)
+                                    marker_depths_multi_mm, project)
 from handtrack.model.geometry import HandGeometry, RigidTransform, w0_from_points
 
 FORMAT_NAME = "handtrack-calibration"
@@ -74,14 +73,23 @@ PIXEL_MARGIN_PX = 1.0          # markers.pixels may lie this far beyond the imag
 PRINCIPAL_POINT_WARN = 0.1     # |cx − W/2| > 0.1 W (or cy, H) gives a warning on loading
 
 
+@dataclass(frozen=True)
+class DepthSampling:
+    """How the calibration's marker depths were measured: the median over a (2 ``window_px`` + 1)²
+    window (px), in each of ``frames`` depth images (the calibration frame and the still ones after it)."""
+
+    window_px: int = DEFAULT_DEPTH_WINDOW_PX
+    frames: int = 1
+
+
 @dataclass(frozen=True, eq=False)
 class Calibration:
     """Everything ``calibration.json`` holds (§5), as arrays.
 
     ``pixels`` (21, 2) px (u, v); ``points_mm`` (21, 3) camera frame;
     ``initial_angles_deg`` (17,) §3 order; ``detector`` the detector settings
-    (``color_model``: :meth:`ColorModel.to_dict`, ``min_area_px``,
-    ``max_area_px``); ``warnings`` the sanity-check messages.
+    learnt at calibration (the file's ``"detector"`` block, :meth:`DetectorConfig.to_dict`);
+    ``warnings`` the sanity-check messages; ``depth`` how the marker depths were sampled.
     """
 
     image_size: tuple[int, int]
@@ -94,25 +102,19 @@ class Calibration:
     g_w0c: RigidTransform
     geometry: HandGeometry
     initial_angles_deg: np.ndarray
-    detector: Mapping[str, Any]
+    detector: DetectorConfig
     warnings: tuple[str, ...] = ()
     ik_rms_mm: float = float("nan")
-    depth_window_px: int = DEFAULT_DEPTH_WINDOW_PX
-    depth_frames: int = 1
+    depth: "DepthSampling" = field(default_factory=lambda: DepthSampling())
     extra: Mapping[str, Any] = field(default_factory=dict)
 
-    @cached_property
-    def color_model(self) -> ColorModel:
-        # built once: it holds the detector's lookup tables
-        return ColorModel.from_dict(self.detector["color_model"], field_name="detector.color_model")
+    @property
+    def depth_window_px(self) -> int:
+        return self.depth.window_px
 
     @property
-    def min_area_px(self) -> float:
-        return float(self.detector["min_area_px"])
-
-    @property
-    def max_area_px(self) -> float:
-        return float(self.detector["max_area_px"])
+    def depth_frames(self) -> int:
+        return self.depth.frames
 
     def to_dict(self) -> dict[str, Any]:
         """The §5 JSON document (plain lists and numbers)."""
@@ -132,7 +134,7 @@ class Calibration:
             "chains": self.geometry.to_dict(),
             "initial_angles_deg": np.asarray(self.initial_angles_deg).tolist(),
             "ik_rms_mm": float(self.ik_rms_mm),
-            "detector": dict(self.detector),
+            "detector": self.detector.to_dict(),
             "warnings": list(self.warnings),
         }
         out.update(self.extra)
@@ -250,10 +252,10 @@ def _check_hard_lengths(geometry: HandGeometry) -> None:
 # Calibration
 
 
-def _markers_found(rgb: np.ndarray, pixels_uv: np.ndarray, model: ColorModel | None, lo: float, hi: float
+def _markers_found(rgb: np.ndarray, pixels_uv: np.ndarray, config: DetectorConfig
                    ) -> tuple[int, int, np.ndarray]:
-    """(labelled markers a model detects — a blob within 1.5 px —, other blobs, the markers' blob areas)."""
-    det = detect_markers(rgb, color_model=model, min_area_px=lo, max_area_px=hi)
+    """(labelled markers ``config`` detects — a blob within 1.5 px —, other blobs, the markers' blob areas)."""
+    det = detect_markers(rgb, config)
     if len(det) == 0:
         return 0, 0, np.zeros(0)
     d = np.linalg.norm(np.asarray(pixels_uv)[:, None] - det.centroids_px[None], axis=2)
@@ -261,7 +263,7 @@ def _markers_found(rgb: np.ndarray, pixels_uv: np.ndarray, model: ColorModel | N
     return int(near.sum()), int(np.sum(d.min(axis=0) > 1.5)), det.areas_px[np.argmin(d, axis=1)[near]]
 
 
-def detector_settings(rgb: np.ndarray, pixels_uv: np.ndarray, marker_radius_px: float) -> dict[str, Any]:
+def learn_detector_config(rgb: np.ndarray, pixels_uv: np.ndarray, marker_radius_px: float) -> DetectorConfig:
     """Colour model learnt at the markers, and blob-area limits from the markers' own areas.
 
     The model is learnt from the pixels within 0.85 × the markers' apparent
@@ -274,14 +276,14 @@ def detector_settings(rgb: np.ndarray, pixels_uv: np.ndarray, marker_radius_px: 
     """
     lo, hi = default_area_limits_px(rgb.shape[1])
     prior = ColorModel()
-    _, prior_other, prior_areas = _markers_found(rgb, pixels_uv, prior, lo, hi)
+    _, prior_other, prior_areas = _markers_found(rgb, pixels_uv, DetectorConfig(prior, lo, hi))
     chosen, areas, radius = prior, prior_areas, None
     for r in (0.85 * marker_radius_px, 0.6 * marker_radius_px, 2.0):
         try:
             model = ColorModel.learn(rgb, pixels_uv, radius_px=max(1.5, r))
         except CalibrationError:
             continue
-        found, other, model_areas = _markers_found(rgb, pixels_uv, model, lo, hi)
+        found, other, model_areas = _markers_found(rgb, pixels_uv, DetectorConfig(model, lo, hi))
         if found >= N_MARKERS - 2 and other <= prior_other + 3:
             chosen, areas, radius = model, model_areas, max(1.5, r)
             break
@@ -289,9 +291,9 @@ def detector_settings(rgb: np.ndarray, pixels_uv: np.ndarray, marker_radius_px: 
     if math.isfinite(marker_area):
         lo = max(2.0, min(lo, 0.2 * marker_area))
         hi = max(hi, 5.0 * marker_area)
-    return {"color_model": chosen.to_dict(), "min_area_px": lo, "max_area_px": hi,
-            "marker_area_px": marker_area if math.isfinite(marker_area) else None,
-            "learn_radius_px": radius}
+    return DetectorConfig(color_model=chosen, min_area_px=lo, max_area_px=hi,
+                          marker_area_px=marker_area if math.isfinite(marker_area) else None,
+                          learn_radius_px=radius)
 
 
 def _marker_radius_px(z_mm: np.ndarray, intrinsics: Intrinsics) -> float:
@@ -349,9 +351,9 @@ def calibrate_from_pixels(frame: Frame, pixels: np.ndarray, intrinsics: Intrinsi
                        frame_index=int(frame.index), handedness=handedness, pixels=pix, points_mm=points,
                        g_w0c=g_w0c, geometry=geometry,
                        initial_angles_deg=np.degrees(np.asarray(ik.theta_rad, dtype=float)),
-                       detector=detector_settings(frame.rgb, pix, marker_radius_px=_marker_radius_px(z, intrinsics)),
+                       detector=learn_detector_config(frame.rgb, pix, marker_radius_px=_marker_radius_px(z, intrinsics)),
                        warnings=tuple(warn),
-                       ik_rms_mm=float(ik.rms_mm), depth_window_px=depth_window_px, depth_frames=len(depths))
+                       ik_rms_mm=float(ik.rms_mm), depth=DepthSampling(depth_window_px, len(depths)))
 
 
 # ---------------------------------------------------------------------------
@@ -431,6 +433,19 @@ def check_consistency(image_size: tuple[int, int], intrinsics: Intrinsics, pixel
       :meth:`HandGeometry.from_points_w0` of the points mapped into W0 by ``g_w0c``;
     - ``initial_angles_deg`` within −180…180° (IK wraps them there).
     """
+    warn = _check_image_fields(image_size, intrinsics, pixels)
+    _check_projection(intrinsics, pixels, points_mm)
+    _check_frames(points_mm, g_w0c, geometry)
+    wild = np.abs(initial_angles_deg) > 180.0 + 1e-9
+    if np.any(wild):
+        k = int(np.argmax(wild))
+        raise CalibrationError(f"initial_angles_deg[{k}] ({JOINT_NAMES[k]}): {initial_angles_deg[k]:g}° is "
+                               "outside −180…180°")
+    return warn
+
+
+def _check_image_fields(image_size: tuple[int, int], intrinsics: Intrinsics, pixels: np.ndarray) -> list[str]:
+    """Principal point and ``markers.pixels`` inside the image (see :func:`check_consistency`) → warnings."""
     w, h = image_size
     warn: list[str] = []
     for key, c, extent in (("cx", intrinsics.cx, w), ("cy", intrinsics.cy, h)):
@@ -446,9 +461,12 @@ def check_consistency(image_size: tuple[int, int], intrinsics: Intrinsics, pixel
         i = int(np.flatnonzero(outside.any(axis=1))[0])
         raise CalibrationError(f"markers.pixels[{i}] ({MARKER_NAMES[i]}): ({pixels[i, 0]:g}, {pixels[i, 1]:g}) "
                                f"lies outside the {w}x{h} image")
-    P = points_mm
-    uv = np.stack([intrinsics.fx * P[:, 0] / P[:, 2] + intrinsics.cx,
-                   intrinsics.fy * P[:, 1] / P[:, 2] + intrinsics.cy], axis=1)
+    return warn
+
+
+def _check_projection(intrinsics: Intrinsics, pixels: np.ndarray, points_mm: np.ndarray) -> None:
+    """``markers.pixels`` = the projection of ``markers.points_mm`` within CONSISTENCY_PX."""
+    uv = project(points_mm, intrinsics)
     off = np.linalg.norm(uv - pixels, axis=1)
     if np.any(off > CONSISTENCY_PX):
         i = int(np.argmax(off > CONSISTENCY_PX))
@@ -457,6 +475,10 @@ def check_consistency(image_size: tuple[int, int], intrinsics: Intrinsics, pixel
             f"markers.points_mm[{i}] ({MARKER_NAMES[i]}): projects to ({uv[i, 0]:.2f}, {uv[i, 1]:.2f}) px with "
             f"the intrinsics, not to markers.pixels[{i}] ({pixels[i, 0]:.2f}, {pixels[i, 1]:.2f})"
             + (f" (so do {n - 1} other markers: check the intrinsics)" if n > 1 else ""))
+
+
+def _check_frames(P: np.ndarray, g_w0c: RigidTransform, geometry: HandGeometry) -> None:
+    """``g_w0c`` and the chains = the frames and lengths re-derived from the marker points ``P``."""
     try:
         w0 = w0_from_points(P)
         derived = HandGeometry.from_points_w0(g_w0c.inverse().apply(P), geometry.handedness)
@@ -484,16 +506,44 @@ def check_consistency(image_size: tuple[int, int], intrinsics: Intrinsics, pixel
         if np.abs(geometry.link_lengths_mm[c] - derived.link_lengths_mm[c]).max() > CONSISTENCY_MM:
             raise CalibrationError(f"{name}.link_lengths_mm: {_fmt(geometry.link_lengths_mm[c])} does not match "
                                    f"the marker points, which are {_fmt(derived.link_lengths_mm[c])} mm apart")
-    wild = np.abs(initial_angles_deg) > 180.0 + 1e-9
-    if np.any(wild):
-        k = int(np.argmax(wild))
-        raise CalibrationError(f"initial_angles_deg[{k}] ({JOINT_NAMES[k]}): {initial_angles_deg[k]:g}° is "
-                               "outside −180…180°")
-    return warn
+
+
+_KNOWN_KEYS = {"format", "version", "handtrack_version", "image_size", "intrinsics", "source", "handedness",
+               "markers", "g_w0c", "chains", "initial_angles_deg", "ik_rms_mm", "detector", "warnings"}
 
 
 def calibration_from_dict(data: Any) -> Calibration:
     """Validate a parsed §5 document; :class:`CalibrationError` names the first bad field."""
+    size, intrinsics = _read_header(data)
+    recording, frame_index, handedness = _read_source(data)
+    markers = _get(data, "markers")
+    pixels, points = _read_markers(markers)
+    g_w0c = RigidTransform.from_dict(_get(data, "g_w0c"), "g_w0c")
+    geometry = HandGeometry.from_dict(_get(data, "chains"), handedness)
+    angles = _array(_get(data, "initial_angles_deg"), (N_JOINTS,), "initial_angles_deg")
+    intr = data["intrinsics"]
+    for extent in ("width", "height"):
+        if extent in intr and intr[extent] != size[extent == "height"]:
+            raise CalibrationError(f"intrinsics.{extent}: {intr[extent]!r} differs from image_size {size}")
+    consistency_warnings = check_consistency((size[0], size[1]), intrinsics, pixels, points, g_w0c,
+                                             geometry, angles)
+    detector = DetectorConfig.from_dict(_get(data, "detector"), field_name="detector")
+    warnings = data.get("warnings", [])
+    if not isinstance(warnings, list) or not all(isinstance(s, str) for s in warnings):
+        raise CalibrationError("warnings: expected a list of strings")
+    warnings = warnings + [w for w in consistency_warnings if w not in warnings]
+    rms = data.get("ik_rms_mm", float("nan"))
+    if isinstance(rms, bool) or not isinstance(rms, (int, float)):
+        raise CalibrationError(f"ik_rms_mm: expected a number, got {rms!r}")
+    return Calibration(image_size=(size[0], size[1]), intrinsics=intrinsics, source=recording,
+                       frame_index=frame_index, handedness=handedness, pixels=pixels, points_mm=points,
+                       g_w0c=g_w0c, geometry=geometry, initial_angles_deg=angles, detector=detector,
+                       warnings=tuple(warnings), ik_rms_mm=float(rms), depth=_read_depth_sampling(markers),
+                       extra={k: v for k, v in data.items() if k not in _KNOWN_KEYS})
+
+
+def _read_header(data: Any) -> tuple[list[int], Intrinsics]:
+    """``format``, ``version``, ``image_size`` and ``intrinsics`` of a §5 document, validated."""
     if not isinstance(data, Mapping):
         raise CalibrationError("document: expected a JSON object")
     if data.get("format") != FORMAT_NAME:
@@ -510,8 +560,12 @@ def calibration_from_dict(data: Any) -> Calibration:
     intr = _get(data, "intrinsics")
     fx, fy, cx, cy = (_number(_get(intr, k, "intrinsics"), f"intrinsics.{k}", positive=True)
                       for k in ("fx", "fy", "cx", "cy"))
-    intrinsics = Intrinsics(width=size[0], height=size[1], fx=fx, fy=fy, cx=cx, cy=cy,
+    return size, Intrinsics(width=size[0], height=size[1], fx=fx, fy=fy, cx=cx, cy=cy,
                             source=str(intr.get("source", "calibration")))
+
+
+def _read_source(data: Mapping[str, Any]) -> tuple[str, int, str]:
+    """(``source.recording``, ``source.frame_index``, ``handedness``), validated."""
     src = _get(data, "source")
     recording = _get(src, "recording", "source")
     if not isinstance(recording, str):
@@ -522,7 +576,11 @@ def calibration_from_dict(data: Any) -> Calibration:
     handedness = _get(data, "handedness")
     if handedness not in ("right", "left"):
         raise CalibrationError(f"handedness: expected 'right' or 'left', got {handedness!r}")
-    markers = _get(data, "markers")
+    return recording, frame_index, handedness
+
+
+def _read_markers(markers: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(``markers.pixels`` (21, 2), ``markers.points_mm`` (21, 3)) with the names in §1 order and z > 0."""
     names = _get(markers, "names", "markers")
     if names != list(MARKER_NAMES):
         raise CalibrationError("markers.names: expected the 21 marker names of conventions §1 in order")
@@ -531,43 +589,18 @@ def calibration_from_dict(data: Any) -> Calibration:
     if np.any(points[:, 2] <= 0):
         i = int(np.argmax(points[:, 2] <= 0))
         raise CalibrationError(f"markers.points_mm[{i}]: {MARKER_NAMES[i]} is not in front of the camera (z ≤ 0)")
-    g_w0c = RigidTransform.from_dict(_get(data, "g_w0c"), "g_w0c")
-    geometry = HandGeometry.from_dict(_get(data, "chains"), handedness)
-    angles = _array(_get(data, "initial_angles_deg"), (N_JOINTS,), "initial_angles_deg")
-    for extent in ("width", "height"):
-        if extent in intr and intr[extent] != size[extent == "height"]:
-            raise CalibrationError(f"intrinsics.{extent}: {intr[extent]!r} differs from image_size {size}")
-    consistency_warnings = check_consistency((size[0], size[1]), intrinsics, pixels, points, g_w0c,
-                                             geometry, angles)
-    det = _get(data, "detector")
-    if not isinstance(det, Mapping):
-        raise CalibrationError("detector: expected an object")
-    ColorModel.from_dict(_get(det, "color_model", "detector"), field_name="detector.color_model")
-    lo = _number(_get(det, "min_area_px", "detector"), "detector.min_area_px", positive=True)
-    hi = _number(_get(det, "max_area_px", "detector"), "detector.max_area_px", positive=True)
-    if hi < lo:
-        raise CalibrationError("detector.max_area_px: smaller than detector.min_area_px")
-    warnings = data.get("warnings", [])
-    if not isinstance(warnings, list) or not all(isinstance(s, str) for s in warnings):
-        raise CalibrationError("warnings: expected a list of strings")
-    warnings = warnings + [w for w in consistency_warnings if w not in warnings]
-    rms = data.get("ik_rms_mm", float("nan"))
-    if isinstance(rms, bool) or not isinstance(rms, (int, float)):
-        raise CalibrationError(f"ik_rms_mm: expected a number, got {rms!r}")
+    return pixels, points
+
+
+def _read_depth_sampling(markers: Mapping[str, Any]) -> DepthSampling:
+    """``markers.depth_window_px`` (default DEFAULT_DEPTH_WINDOW_PX) and ``markers.depth_frames`` (default 1)."""
     window = markers.get("depth_window_px", DEFAULT_DEPTH_WINDOW_PX)
     if isinstance(window, bool) or not isinstance(window, int) or window < 0:
         raise CalibrationError(f"markers.depth_window_px: expected a non-negative integer, got {window!r}")
     n_depth = markers.get("depth_frames", 1)
     if isinstance(n_depth, bool) or not isinstance(n_depth, int) or n_depth < 1:
         raise CalibrationError(f"markers.depth_frames: expected a positive integer, got {n_depth!r}")
-    known = {"format", "version", "handtrack_version", "image_size", "intrinsics", "source", "handedness",
-             "markers", "g_w0c", "chains", "initial_angles_deg", "ik_rms_mm", "detector", "warnings"}
-    return Calibration(image_size=(size[0], size[1]), intrinsics=intrinsics, source=recording,
-                       frame_index=frame_index, handedness=handedness, pixels=pixels, points_mm=points,
-                       g_w0c=g_w0c, geometry=geometry, initial_angles_deg=angles, detector=dict(det),
-                       warnings=tuple(warnings), ik_rms_mm=float(rms), depth_window_px=window,
-                       depth_frames=n_depth,
-                       extra={k: v for k, v in data.items() if k not in known})
+    return DepthSampling(window, n_depth)
 
 
 def _read_text(path: Path, what: str) -> str:

@@ -284,7 +284,7 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
                        f"saved {auto_cal_path}", err=True)
         for w in cal.warnings:
             click.echo(f"Warning: {w}", err=True)
-        color_model = cal.color_model
+        detector = cal.detector
         config = TrackerConfig(filter=HandFilterConfig(use_depth=not no_depth),
                                association=AssociationConfig(method=association),
                                fps=float(src.fps or 30.0), keep_history=smooth)
@@ -323,8 +323,7 @@ def command(replay, device, calibration_path, output, start, n_frames, duration,
                 _check_frame(frame, where)
                 # search where the tracked hand can be (the whole image when it is not tracked)
                 roi = tracker.search_roi()
-                det = detect_markers(frame.rgb, color_model=color_model, min_area_px=cal.min_area_px,
-                                     max_area_px=cal.max_area_px, roi=roi)
+                det = detect_markers(frame.rgb, detector, roi=roi)
                 est = step(det.centroids_px, depth_mm=frame.depth, timestamp_us=frame.timestamp_us,
                            frame_index=frame.index, roi=roi)
                 append(**writer_values(est))

@@ -47,6 +47,10 @@ import numpy as np
 
 from handtrack.errors import CalibrationError
 
+__all__ = ["BACKGROUND_MARGIN", "COV_FLOOR_RG", "ColorModel", "DEFAULT_MAX_AREA_PX_640", "DEFAULT_MIN_AREA_PX_640",
+           "DetectorConfig", "Detections", "MAX_CANDIDATE_SHARE", "MIN_SEED_PX", "MIN_SPLIT_RADIUS_PX",
+           "SPLIT_SADDLE_RATIO", "default_area_limits_px", "detect_markers"]
+
 # Quantisation of the RGB lookup table (bits per channel).
 _LUT_BITS = 6
 _REFERENCE_WIDTH_PX = 640.0
@@ -216,19 +220,7 @@ class ColorModel:
             mean = chroma[inl].mean(axis=0)
             cov = np.cov(chroma[inl].T)
         cov = cov + np.eye(2) * COV_FLOOR_RG ** 2
-        # Marker edges blend with skin and table, which can stretch the fit towards grey. The
-        # model must give no score to neutral surfaces or to the scene's dominant colour:
-        # shrink the covariance until both lie beyond d_max (+ BACKGROUND_MARGIN).
-        flat = rgb.reshape(-1, 3)[:: max(1, (h * w) // 20000)].astype(float)
-        flat = flat[flat.sum(axis=1) > 15.0]
-        refs = [np.array([1.0 / 3.0, 1.0 / 3.0])]
-        if len(flat):
-            refs.append(np.median(flat[:, :2] / flat.sum(axis=1, keepdims=True), axis=0))
-        icov = np.linalg.inv(cov)
-        d_ref = min(float(np.sqrt((r - mean) @ icov @ (r - mean))) for r in refs)
-        d_need = prior.d_max + BACKGROUND_MARGIN
-        if d_ref < d_need:
-            cov = cov * (d_ref / d_need) ** 2
+        cov = _shrink_from_background(cov, mean, rgb, prior.d_max + BACKGROUND_MARGIN)
         brightness = samples.mean(axis=1)
         min_brightness = float(np.clip(0.4 * np.percentile(brightness, 10), 8.0, 200.0))
         return cls(mean_rg=(float(mean[0]), float(mean[1])),
@@ -275,6 +267,24 @@ class ColorModel:
             raise CalibrationError(f"{field_name}: {exc}") from None
 
 
+def _shrink_from_background(cov: np.ndarray, mean: np.ndarray, rgb: np.ndarray, d_need: float) -> np.ndarray:
+    """``cov`` scaled by (d_ref / d_need)² when neutral grey or the image's median chromaticity lies at
+    Mahalanobis distance d_ref < ``d_need`` from ``mean``: marker edges blend with skin and table, which
+    can stretch the fit towards grey, and the model must give no score to neutral surfaces or to the
+    scene's dominant colour."""
+    h, w = rgb.shape[:2]
+    flat = rgb.reshape(-1, 3)[:: max(1, (h * w) // 20000)].astype(float)
+    flat = flat[flat.sum(axis=1) > 15.0]
+    refs = [np.array([1.0 / 3.0, 1.0 / 3.0])]
+    if len(flat):
+        refs.append(np.median(flat[:, :2] / flat.sum(axis=1, keepdims=True), axis=0))
+    icov = np.linalg.inv(cov)
+    d_ref = min(float(np.sqrt((r - mean) @ icov @ (r - mean))) for r in refs)
+    if d_ref < d_need:
+        cov = cov * (d_ref / d_need) ** 2
+    return cov
+
+
 @dataclass(frozen=True)
 class Detections:
     """Blobs of one frame: ``centroids_px`` (n, 2) float (u, v) = (column, row),
@@ -303,6 +313,118 @@ def default_area_limits_px(width: int) -> tuple[float, float]:
 def _default_model() -> ColorModel:
     """The blue prior (its lookup table is built once)."""
     return ColorModel()
+
+
+def _finite_number(data: Mapping[str, Any], key: str, field_name: str, *, positive: bool = False,
+                   optional: bool = False) -> float | None:
+    """``data[key]`` as a float; CalibrationError naming ``field_name.key`` if missing or not a finite number."""
+    if key not in data or (optional and data[key] is None):
+        if optional:
+            return None
+        raise CalibrationError(f"{field_name}.{key}: missing")
+    value = data[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise CalibrationError(f"{field_name}.{key}: expected a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise CalibrationError(f"{field_name}.{key}: must be positive, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Settings of :func:`detect_markers` (one record wherever detector settings appear).
+
+    ``color_model`` the marker colour (default: the built-in blue prior);
+    ``min_area_px`` / ``max_area_px`` blob area limits in pixels (pixels with s ≥
+    ``low_threshold``), None: :func:`default_area_limits_px` of the image width;
+    ``max_aspect`` largest moment-ellipse elongation (1 = round; 6 ≈ a disc tilted 80°);
+    ``min_fill`` least blob area over its ellipse's area (0..1);
+    ``threshold`` seed score and ``low_threshold`` grow score, 0 < low ≤ threshold ≤ 1;
+    ``split_merged`` cut touching markers apart.
+    Record only (how a calibration chose the limits; detection ignores them):
+    ``marker_area_px`` median blob area of the calibration's markers (px),
+    ``learn_radius_px`` sampling radius the colour model was learnt with (px).
+    """
+
+    color_model: ColorModel = field(default_factory=lambda: _default_model())
+    min_area_px: float | None = None
+    max_area_px: float | None = None
+    max_aspect: float = 6.0
+    min_fill: float = 0.5
+    threshold: float = 0.5
+    low_threshold: float = 0.25
+    split_merged: bool = True
+    marker_area_px: float | None = None
+    learn_radius_px: float | None = None
+
+    def __post_init__(self) -> None:
+        lo, hi = self.min_area_px, self.max_area_px
+        if lo is not None and not (math.isfinite(lo) and lo > 0):
+            raise ValueError(f"min_area_px must be a positive number, got {lo!r}")
+        if hi is not None and not (math.isfinite(hi) and hi > 0):
+            raise ValueError(f"max_area_px must be a positive number, got {hi!r}")
+        if lo is not None and hi is not None and hi < lo:
+            raise ValueError(f"max_area_px ({hi!r}) is smaller than min_area_px ({lo!r})")
+        if not self.max_aspect >= 1.0:
+            raise ValueError(f"max_aspect must be ≥ 1, got {self.max_aspect!r}")
+        if not 0.0 <= self.min_fill <= 1.0:
+            raise ValueError(f"min_fill must be in [0, 1], got {self.min_fill!r}")
+        if not 0.0 < self.low_threshold <= self.threshold <= 1.0:
+            raise ValueError(f"need 0 < low_threshold ≤ threshold ≤ 1, got {self.low_threshold!r}, "
+                             f"{self.threshold!r}")
+
+    def area_limits_px(self, width: int) -> tuple[float, float]:
+        """(min, max) blob area for an image ``width`` px wide: the set limits, else the defaults."""
+        lo, hi = default_area_limits_px(width)
+        return (lo if self.min_area_px is None else float(self.min_area_px),
+                hi if self.max_area_px is None else float(self.max_area_px))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The calibration's ``"detector"`` block (conventions "Calibration"): colour model, area limits,
+        the record fields, and the other settings only where they differ from the defaults."""
+        out: dict[str, Any] = {"color_model": self.color_model.to_dict(), "min_area_px": self.min_area_px,
+                               "max_area_px": self.max_area_px}
+        if self.marker_area_px is not None or self.learn_radius_px is not None:
+            out.update(marker_area_px=self.marker_area_px, learn_radius_px=self.learn_radius_px)
+        for key in _TUNING_KEYS:
+            if getattr(self, key) != getattr(DetectorConfig, key):
+                out[key] = getattr(self, key)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, field_name: str = "detector") -> "DetectorConfig":
+        """Read :meth:`to_dict` output (``color_model``, ``min_area_px``, ``max_area_px`` required);
+        CalibrationError names the bad field. Unknown keys are ignored."""
+        if not isinstance(data, Mapping):
+            raise CalibrationError(f"{field_name}: expected an object")
+        if "color_model" not in data:
+            raise CalibrationError(f"{field_name}.color_model: missing")
+        model = ColorModel.from_dict(data["color_model"], field_name=f"{field_name}.color_model")
+        lo = _finite_number(data, "min_area_px", field_name, positive=True)
+        hi = _finite_number(data, "max_area_px", field_name, positive=True)
+        if hi < lo:
+            raise CalibrationError(f"{field_name}.max_area_px: smaller than {field_name}.min_area_px")
+        kwargs: dict[str, Any] = {key: _finite_number(data, key, field_name, optional=True)
+                                  for key in ("marker_area_px", "learn_radius_px")}
+        for key in _TUNING_KEYS:
+            if key == "split_merged" and key in data:
+                if not isinstance(data[key], bool):
+                    raise CalibrationError(f"{field_name}.{key}: expected true or false, got {data[key]!r}")
+                kwargs[key] = data[key]
+            elif key in data:
+                kwargs[key] = _finite_number(data, key, field_name)
+        try:
+            return cls(color_model=model, min_area_px=lo, max_area_px=hi, **kwargs)
+        except ValueError as exc:
+            raise CalibrationError(f"{field_name}: {exc}") from None
+
+
+_TUNING_KEYS = ("max_aspect", "min_fill", "threshold", "low_threshold", "split_merged")
+
+
+@functools.cache
+def _default_config() -> DetectorConfig:
+    return DetectorConfig()
 
 
 _KERNEL_3X3 = np.ones((3, 3), np.uint8)
@@ -476,13 +598,10 @@ def _split_blobs(todo: np.ndarray, n: int, member: np.ndarray, ok: np.ndarray,
     return n, member, ok
 
 
-def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
-                   min_area_px: float | None = None, max_area_px: float | None = None,
-                   max_aspect: float = 6.0, min_fill: float = 0.5,
-                   threshold: float = 0.5, low_threshold: float = 0.25,
-                   roi: tuple[float, float, float, float] | None = None,
-                   split_merged: bool = True) -> Detections:
-    """Find marker-coloured blobs in an (H, W, 3) uint8 RGB image.
+def detect_markers(rgb: np.ndarray, config: DetectorConfig | None = None, *,
+                   roi: tuple[float, float, float, float] | None = None) -> Detections:
+    """Find marker-coloured blobs in an (H, W, 3) uint8 RGB image with the settings ``config``
+    (:class:`DetectorConfig`; default: the blue prior and the default limits).
 
     1. Candidates: the coarse (upper-bound) score of the image averaged over
        2×2 pixels ≥ ``threshold / 2`` (≥ ``threshold`` when that would select
@@ -512,11 +631,9 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"rgb must be an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
-    model = color_model if color_model is not None else _default_model()
+    cfg = config if config is not None else _default_config()
     h_img, w_img = rgb.shape[:2]
-    lo, hi = default_area_limits_px(w_img)
-    min_area = lo if min_area_px is None else float(min_area_px)
-    max_area = hi if max_area_px is None else float(max_area_px)
+    min_area, max_area = cfg.area_limits_px(w_img)
     u_off = v_off = 0
     crop = rgb
     if roi is not None:
@@ -525,8 +642,33 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
     h2, w2 = crop.shape[0] // 2, crop.shape[1] // 2
     if h2 < 2 or w2 < 2:
         return Detections.empty()
-
     # 1. half-resolution candidates
+    grown, pts = _candidates(crop, h2, w2, cfg.color_model, cfg.threshold)
+    if pts is None:
+        return Detections.empty()
+    # full-resolution pixels (x, y) of the candidates (relative to the roi), in the order of the
+    # half-resolution pixels (row-major) and then (0, 0), (1, 0), (0, 1), (1, 1) under each
+    x = _sub_pixels(2 * pts[:, 0], 1, 0)
+    y = _sub_pixels(2 * pts[:, 1], 0, 1)
+    # 2. exact score at full resolution; seeds grown by one pixel into s >= low_threshold
+    s = cfg.color_model.score_values(_gather_rgb(rgb, x, y, u_off, v_off))
+    seed = s >= cfg.threshold
+    if not seed.any():
+        return Detections.empty()
+    px = _label_blobs(grown, pts, x, y, s, seed, cfg.low_threshold, h2, w2)
+    ok, m_in, count, aspect, fill = _blob_limits(px, cfg.split_merged, min_area, max_area)
+    # 4. size and shape limits
+    ok &= (aspect <= cfg.max_aspect) & (fill >= cfg.min_fill)
+    kept = np.flatnonzero(ok)
+    if len(kept) == 0:
+        return Detections.empty()
+    return _centres(px, kept, m_in, count, u_off, v_off)
+
+
+def _candidates(crop: np.ndarray, h2: int, w2: int, model: ColorModel, threshold: float
+                ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Step 1 of :func:`detect_markers`: the grown half-resolution candidate mask (h2, w2) uint8 and its
+    nonzero positions (m, 2) (x, y), None if there are none."""
     small = cv2.resize(crop[:2 * h2, :2 * w2], (w2, h2), interpolation=cv2.INTER_AREA)
     small_score = model.coarse_score_u8(small)
     cand = small_score >= math.floor(127.5 * threshold)
@@ -534,18 +676,34 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
         cand = small_score >= math.floor(255.0 * threshold)    # the background itself is marker-ish
     grown = cv2.dilate(cand.view(np.uint8), _KERNEL_3X3)
     pts = cv2.findNonZero(grown)
-    if pts is None:
-        return Detections.empty()
-    # full-resolution pixels (x, y) of the candidates (relative to the roi), in the order of the
-    # half-resolution pixels (row-major) and then (0, 0), (1, 0), (0, 1), (1, 1) under each
-    pts = pts.reshape(-1, 2)
-    x = _sub_pixels(2 * pts[:, 0], 1, 0)
-    y = _sub_pixels(2 * pts[:, 1], 0, 1)
-    # 2. exact score at full resolution; seeds grown by one pixel into s >= low_threshold
-    s = model.score_values(_gather_rgb(rgb, x, y, u_off, v_off))
-    seed = s >= threshold
-    if not seed.any():
-        return Detections.empty()
+    return grown, (None if pts is None else pts.reshape(-1, 2))
+
+
+@dataclass
+class _BlobPixels:
+    """The seeds and their one-pixel ring, as 1-d arrays in candidate order: ``flat`` index in the
+    squeezed box (row length ``wb``; least candidate position (x0, y0)), score ``s``, ``seed``,
+    ``inner`` (blob pixel: s ≥ low threshold), ``member`` label (a ring pixel takes its neighbours'),
+    position (``xf``, ``yf``); ``labels`` and ``seed_box`` images of the box; ``n`` labels."""
+
+    flat: np.ndarray
+    s: np.ndarray
+    seed: np.ndarray
+    inner: np.ndarray
+    member: np.ndarray
+    xf: np.ndarray
+    yf: np.ndarray
+    labels: np.ndarray
+    seed_box: np.ndarray
+    wb: int
+    x0: int
+    y0: int
+    n: int
+
+
+def _label_blobs(grown: np.ndarray, pts: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.ndarray,
+                 seed: np.ndarray, low_threshold: float, h2: int, w2: int) -> _BlobPixels:
+    """Step 2 of :func:`detect_markers`: blobs = 8-connected seeds grown by one pixel into s ≥ low."""
     # the candidates' box (hb, wb), without the empty rows and columns between them (a gap of
     # one half-resolution row or column is left: pixels are 8-neighbours there iff they are in the
     # image); ``flat`` indexes it
@@ -575,37 +733,45 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
     if labels.dtype != np.uint16:
         labels = labels.astype(np.float32)            # (exact below 2^24 labels) for cv2.dilate
     member = np.take(cv2.dilate(labels, _KERNEL_3X3).reshape(-1), flat, mode="clip").astype(np.intp)
-    xf = (x[keep]).astype(np.float64)
-    yf = (y[keep]).astype(np.float64)
     # (a seed's or blob pixel's member label is its own blob's)
-    seeds = np.bincount(member[seed], minlength=n)
-    m_in, x_in, y_in = member[inner], xf[inner], yf[inner]
-    count, aspect, fill = _shape_stats(m_in, x_in, y_in, n)
+    return _BlobPixels(flat=flat, s=s, seed=seed, inner=inner, member=member,
+                       xf=(x[keep]).astype(np.float64), yf=(y[keep]).astype(np.float64),
+                       labels=labels, seed_box=seed_box, wb=wb, x0=x0, y0=y0, n=n)
+
+
+def _blob_limits(px: _BlobPixels, split_merged: bool, min_area: float, max_area: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 2-3 of :func:`detect_markers`: blobs with enough seeds and an area within the limits,
+    touching markers split (``px.n`` and ``px.member`` updated) → (ok, member label of the blob pixels,
+    count, aspect, fill) per label."""
+    seeds = np.bincount(px.member[px.seed], minlength=px.n)
+    m_in = px.member[px.inner]
+    count, aspect, fill = _shape_stats(m_in, px.xf[px.inner], px.yf[px.inner], px.n)
     ok = (seeds >= MIN_SEED_PX) & (count >= min_area) & (count <= max_area)
     ok[0] = False
+    if not split_merged:
+        return ok, m_in, count, aspect, fill
+    todo = (ok & (count >= 2 * max(min_area, 8.0)) & ((aspect > 1.3) | (fill < 0.85))
+            & (seeds >= _MIN_SPLIT_SEEDS))        # (fewer seeds: _split_parts would find no cut)
+    if todo.any():
+        n_before = px.n
+        px.n, px.member, ok = _split_blobs(todo, px.n, px.member, ok, px.inner, px.flat, px.wb, px.xf,
+                                           px.yf, px.x0, px.y0, px.labels, px.seed_box, min_area)
+        if px.n > n_before:
+            seeds = np.bincount(px.member[px.seed], minlength=px.n)
+            m_in = px.member[px.inner]
+            count, aspect, fill = _shape_stats(m_in, px.xf[px.inner], px.yf[px.inner], px.n)
+            ok &= (seeds >= MIN_SEED_PX) & (count >= min_area) & (count <= max_area)
+    return ok, m_in, count, aspect, fill
 
-    # 3. split touching markers
-    if split_merged:
-        todo = (ok & (count >= 2 * max(min_area, 8.0)) & ((aspect > 1.3) | (fill < 0.85))
-                & (seeds >= _MIN_SPLIT_SEEDS))        # (fewer seeds: _split_parts would find no cut)
-        if todo.any():
-            n_before = n
-            n, member, ok = _split_blobs(todo, n, member, ok, inner, flat, wb, xf, yf, x0, y0,
-                                              labels, seed_box, min_area)
-            if n > n_before:
-                seeds = np.bincount(member[seed], minlength=n)
-                m_in = member[inner]
-                count, aspect, fill = _shape_stats(m_in, x_in, y_in, n)
-                ok &= (seeds >= MIN_SEED_PX) & (count >= min_area) & (count <= max_area)
 
-    # 4. size and shape limits
-    ok &= (aspect <= max_aspect) & (fill >= min_fill)
-    kept = np.flatnonzero(ok)
-    if len(kept) == 0:
-        return Detections.empty()
-    # 5. centres: mean over the seeds grown by one pixel, weighted by the score above the blob's
-    #    background level (lower quartile of its non-seed pixels; ~0 unless the table is bluish)
-    w = s.astype(np.float64)
+def _centres(px: _BlobPixels, kept: np.ndarray, m_in: np.ndarray, count: np.ndarray,
+             u_off: int, v_off: int) -> Detections:
+    """Step 5 of :func:`detect_markers`: centres of the ``kept`` blobs, mean over the seeds grown by one
+    pixel, weighted by the score above the blob's background level (lower quartile of its non-seed
+    pixels; ~0 unless the table is bluish)."""
+    n, member, seed, inner = px.n, px.member, px.seed, px.inner
+    w = px.s.astype(np.float64)
     sin = np.bincount(m_in, w[inner], n)
     edge = ~seed
     m_edge, w_edge = member[edge], w[edge]
@@ -625,8 +791,8 @@ def detect_markers(rgb: np.ndarray, *, color_model: ColorModel | None = None,
         w -= background[member]
         np.maximum(w, 0.0, out=w)
     sw = np.bincount(member, w, n)
-    su = np.bincount(member, w * xf, n)
-    sv = np.bincount(member, w * yf, n)
+    su = np.bincount(member, w * px.xf, n)
+    sv = np.bincount(member, w * px.yf, n)
     sw = sw[kept]
     centroids = np.empty((len(kept), 2))
     np.divide(su[kept], sw, out=centroids[:, 0])

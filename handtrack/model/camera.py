@@ -14,7 +14,7 @@ import numpy as np
 from drivers.base import Intrinsics
 
 __all__ = ["DEFAULT_DEPTH_WINDOW_PX", "DEPTH_INLIER_MM", "backproject", "marker_depths_mm",
-           "marker_depths_multi_mm", "project", "sample_depth"]
+           "marker_depths_multi_mm", "project", "rays", "sample_depth"]
 
 DEFAULT_DEPTH_WINDOW_PX = 2
 DEPTH_INLIER_MM = 6.0
@@ -41,6 +41,16 @@ def backproject(pixels_uv: np.ndarray, z_mm: np.ndarray, intrinsics: Intrinsics)
     x = (pix[:, 0] - intrinsics.cx) * z / intrinsics.fx
     y = (pix[:, 1] - intrinsics.cy) * z / intrinsics.fy
     return np.stack([x, y, z], axis=1)
+
+
+def rays(pixels_uv: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Directions ``(..., 3)`` of the rays through pixels ``(..., 2)``, scaled to Z = 1:
+    ``((u − cx) / fx, (v − cy) / fy, 1)``."""
+    pix = np.asarray(pixels_uv, dtype=float)
+    out = np.ones(pix.shape[:-1] + (3,))
+    out[..., 0] = (pix[..., 0] - intrinsics.cx) / intrinsics.fx
+    out[..., 1] = (pix[..., 1] - intrinsics.cy) / intrinsics.fy
+    return out
 
 
 def sample_depth(depth_mm: np.ndarray, uv_px: np.ndarray, *, window_px: int = 2,

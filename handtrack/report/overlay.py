@@ -4,7 +4,7 @@ Drawn on the colour frame ``time/frame_index[k]`` of the recording:
 
 - the estimated skeleton: ``markers/position`` (FK, camera frame, mm) projected
   with the calibration's pinhole intrinsics, ``u = fx X/Z + cx``,
-  ``v = fy Y/Z + cy`` (conventions §2), bones along each chain from WRIST, the
+  ``v = fy Y/Z + cy`` (:mod:`handtrack.model.camera`), bones along each chain from WRIST, the
   MCP knuckle line, dots at the 21 markers (green);
 - the associated measurements ``markers/observed`` (px), with a thin line to the
   marker they were given to (yellow);
@@ -26,6 +26,8 @@ from typing import Any, Iterator
 import cv2
 import numpy as np
 
+from drivers.base import Intrinsics
+from handtrack.model.camera import project
 from handtrack.model.conventions import CHAIN_MARKERS, MARKER_NAMES
 from handtrack.errors import InputFileError, TrackFileError
 from handtrack.io.export import atomic_output
@@ -39,25 +41,25 @@ COLOR_OBSERVED = (0, 220, 255)
 COLOR_CLUTTER = (40, 40, 255)
 
 
-def intrinsics_from_track(track: TrackData) -> tuple[float, float, float, float]:
-    """(fx, fy, cx, cy) from the ``calibration`` JSON root attribute (TrackFileError if absent)."""
+def intrinsics_from_track(track: TrackData) -> Intrinsics:
+    """The pinhole intrinsics of the ``calibration`` JSON root attribute (TrackFileError if absent)."""
     cal = track.calibration_dict()
     intr = cal.get("intrinsics")
     try:
-        return tuple(float(intr[k]) for k in ("fx", "fy", "cx", "cy"))  # type: ignore[return-value]
+        fx, fy, cx, cy = (float(intr[k]) for k in ("fx", "fy", "cx", "cy"))
+        width, height = (int(n) for n in cal.get("image_size", (0, 0)))
     except (TypeError, KeyError, ValueError) as exc:
         raise TrackFileError(f"{track.path}: the 'calibration' attribute has no intrinsics "
                              f"fx, fy, cx, cy") from exc
+    return Intrinsics(width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy, source="calibration")
 
 
-def project(points_mm: np.ndarray, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
-    """(..., 3) camera-frame mm -> (..., 2) px; NaN where Z <= 0 or the point is NaN."""
+def marker_pixels(points_mm: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """(..., 3) camera-frame mm → (..., 2) px by :func:`handtrack.model.camera.project`; NaN where Z ≤ 0
+    or any coordinate is not finite (a frame without an estimate)."""
     p = np.asarray(points_mm, dtype=float)
-    z = p[..., 2]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        uv = np.stack([fx * p[..., 0] / z + cx, fy * p[..., 1] / z + cy], axis=-1)
-    uv[~(z > 0) | ~np.all(np.isfinite(p), axis=-1)] = np.nan
-    return uv
+    p = np.where(np.all(np.isfinite(p), axis=-1, keepdims=True), p, np.nan)
+    return project(p, intrinsics)
 
 
 def _diamonds(uv: np.ndarray, r: float) -> list[np.ndarray]:
@@ -147,8 +149,7 @@ def render_overlay(recording: str | os.PathLike, track_path: str | os.PathLike,
     track = read_track(track_path)
     if track.n_frames == 0:
         raise TrackFileError(f"{track.path}: no tracked frames to draw")
-    fx, fy, cx, cy = intrinsics_from_track(track)
-    model_px = project(track.markers_position_mm, fx, fy, cx, cy)           # (N,21,2)
+    model_px = marker_pixels(track.markers_position_mm, intrinsics_from_track(track))     # (N,21,2)
     clutter = track.extra.get(CLUTTER_DATASET)
     if clutter is not None and (clutter.ndim != 3 or clutter.shape[-1] != 2):
         clutter = None

@@ -21,7 +21,7 @@ import numpy as np
 from handtrack.model.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, MARKER_NAMES, N_MARKERS
 from handtrack.model.geometry import RigidTransform
 from handtrack.model.kinematics import chain_frames, markers_in_camera, markers_in_w0
-from handtrack.model.camera import project
+from handtrack.model.camera import project, rays
 from handtrack.model.rotations import euler_zyx_to_matrix, rot_x
 from handtrack.synth.motions import HOLD_S, motion_spec, sample_motion, wrist_translation_mm
 from handtrack.synth.renderer import (
@@ -441,7 +441,7 @@ class SyntheticClip:
         """W0 (x, y) bounds of the table area seen by the camera (from the four image corners)."""
         K = self.intrinsics
         corners = np.array([[0, 0], [K.width - 1, 0], [0, K.height - 1], [K.width - 1, K.height - 1]], float)
-        d = np.column_stack([(corners[:, 0] - K.cx) / K.fx, (corners[:, 1] - K.cy) / K.fy, np.ones(4)])
+        d = rays(corners, K)
         n_c = self.g_w0c.R @ np.array([0.0, 0.0, 1.0])
         q_c = self.g_w0c.apply(np.array([0.0, 0.0, self.hand.table_z_mm]))
         t = (q_c @ n_c) / (d @ n_c)

@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from drivers.base import Intrinsics
+from handtrack.model.camera import project, rays
 
 LIGHT_DIR_CAM = np.array([-0.30, -0.45, -1.0]) / np.linalg.norm([-0.30, -0.45, -1.0])  # towards the light
 AMBIENT = 0.42
@@ -112,11 +113,8 @@ class RenderResult:
 
 def pixel_rays(intrinsics: Intrinsics) -> np.ndarray:
     """Unit rays ``(H, W, 3)`` through the pixel centres."""
-    u = np.arange(intrinsics.width, dtype=float)
-    v = np.arange(intrinsics.height, dtype=float)
-    x = (u[None, :] - intrinsics.cx) / intrinsics.fx
-    y = (v[:, None] - intrinsics.cy) / intrinsics.fy
-    d = np.stack(np.broadcast_arrays(x, y, np.ones_like(x * y)), axis=-1)
+    v, u = np.mgrid[0:intrinsics.height, 0:intrinsics.width].astype(float)
+    d = rays(np.stack([u, v], axis=-1), intrinsics)
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
@@ -266,8 +264,7 @@ class Renderer:
                 return None
             return slice(0, self.H), slice(0, self.W)
         K = self.intrinsics
-        u = K.fx * points_mm[:, 0] / Z + K.cx
-        v = K.fy * points_mm[:, 1] / Z + K.cy
+        u, v = project(points_mm, K).T
         pad_u = K.fx * pad_mm / Z.min() + 2.0
         pad_v = K.fy * pad_mm / Z.min() + 2.0
         u0, u1 = int(max(0, np.floor(u.min() - pad_u))), int(min(self.W, np.ceil(u.max() + pad_u) + 1))
@@ -336,8 +333,8 @@ class Renderer:
         s = (P @ n - self.table_point @ n) / (n @ l)
         Q = P[s > 1.0] - s[s > 1.0, None] * l[None, :]
         K = self.intrinsics
-        u = np.rint(K.fx * Q[:, 0] / Q[:, 2] + K.cx).astype(np.int64)
-        v = np.rint(K.fy * Q[:, 1] / Q[:, 2] + K.cy).astype(np.int64)
+        with np.errstate(invalid="ignore"):
+            u, v = np.rint(project(Q, K)).astype(np.int64).T
         ok = (u >= 0) & (u < self.W) & (v >= 0) & (v < self.H)
         if not np.any(ok):
             return
@@ -366,8 +363,7 @@ class Renderer:
             return front_px, drawn_px
         K = self.intrinsics
         Z = np.maximum(C[:, 2], 50.0)
-        uc = K.fx * C[:, 0] / Z + K.cx
-        vc = K.fy * C[:, 1] / Z + K.cy
+        uc, vc = project(np.column_stack([C[:, :2], Z]), K).T
         half = int(np.ceil(max(K.fx, K.fy) * r.max() / Z.min())) + 1
         offs = np.arange(-half, half + 1)
         uu = np.rint(uc)[:, None, None].astype(np.int64) + offs[None, None, :]       # (n, 1, w)

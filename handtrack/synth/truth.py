@@ -84,9 +84,9 @@ def calibration_dict(clip, recording: str) -> dict:
 def true_detector_settings(width_px: int) -> dict:
     """The §5 ``detector`` block of the true calibration: the built-in blue prior and the default blob-area
     limits for the image width (what :func:`handtrack.calib.calibration.load_calibration` requires)."""
-    from handtrack.detect.detector import ColorModel, default_area_limits_px
+    from handtrack.detect.detector import DetectorConfig, default_area_limits_px
     lo, hi = default_area_limits_px(int(width_px))
-    return {"color_model": ColorModel().to_dict(), "min_area_px": float(lo), "max_area_px": float(hi)}
+    return DetectorConfig(min_area_px=float(lo), max_area_px=float(hi)).to_dict()
 
 
 def calibration_json(clip, recording: str) -> str:
