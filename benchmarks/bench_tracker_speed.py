@@ -84,6 +84,7 @@ def time_filterpy(cal, labels, frames, repeat: int) -> float:
     t = Tracker.from_calibration(cal, TrackerConfig())
     hf = t.filter
     cfg = hf.config
+    sp = cfg.sigma_points
     dt = 1.0 / 30.0
 
     def fx(x, dt):
@@ -102,14 +103,14 @@ def time_filterpy(cal, labels, frames, repeat: int) -> float:
     best = np.inf
     for _ in range(repeat):
         ukf = UnscentedKalmanFilter(STATE_DIM, 42, dt, hx=hx, fx=fx,
-                                    points=MerweScaledSigmaPoints(STATE_DIM, cfg.alpha, cfg.beta, cfg.kappa,
+                                    points=MerweScaledSigmaPoints(STATE_DIM, sp.alpha, sp.beta, sp.kappa,
                                                                   subtract=resid),
                                     x_mean_fn=mean_fn, residual_x=resid)
         ukf.x = hf.x.copy()
         ukf.P = hf.initial_covariance()
         q = np.zeros(STATE_DIM)
-        q[3:6] = (cfg.accel_mm_s2 * dt) ** 2
-        q[6:9] = (cfg.omega_rad_s * dt) ** 2
+        q[3:6] = (cfg.noise.accel_mm_s2 * dt) ** 2
+        q[6:9] = (cfg.noise.omega_rad_s * dt) ** 2
         q[9:] = (cfg.theta_sigma_rad_s() * dt) ** 2
         ukf.Q = np.diag(q)
         t0 = time.perf_counter()

@@ -20,7 +20,8 @@ import pytest
 from drivers.base import Intrinsics
 from handtrack.model.conventions import JOINT_INDEX, SLICE_EULER, SLICE_T, SLICE_THETA, SLICE_V
 from handtrack.model.geometry import HandGeometry, RigidTransform
-from handtrack.filter.hand_filter import HandFilter, HandFilterConfig, depth_sigma_mm, state_mean
+from handtrack.filter.hand_filter import (HandFilter, HandFilterConfig, ProcessNoise, SigmaPointConfig, depth_sigma_mm,
+                                          state_mean)
 from handtrack.model.camera import sample_depth
 from handtrack.model.kinematics import (joint_limits_deg, markers_in_camera, named_pose_deg,
     synthetic_calibration_points)
@@ -249,7 +250,7 @@ def test_depth_noise_grows_quadratically():
     cfg = HandFilterConfig()
     s = depth_sigma_mm(np.array([500.0, 1000.0, 2000.0]), cfg)
     assert np.all(np.diff(s) > 0)
-    np.testing.assert_allclose(s - cfg.depth_sigma0_mm, cfg.depth_sigma_k_per_mm * np.array([500.0, 1000.0, 2000.0])**2)
+    np.testing.assert_allclose(s - cfg.depth.sigma0_mm, cfg.depth.sigma_k_per_mm * np.array([500.0, 1000.0, 2000.0])**2)
 
 
 def test_augment_all_matches_rotation_only_on_a_clip():
@@ -257,7 +258,7 @@ def test_augment_all_matches_rotation_only_on_a_clip():
     out = {}
     for aug in ("rotation", "all"):
         f = HandFilter(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
-                       config=HandFilterConfig(augment=aug, use_depth=False))
+                       config=HandFilterConfig(sigma_points=SigmaPointConfig(augment=aug), use_depth=False))
         assert f.ukf.sigmas_f.shape[1] == 26
         for k in range(20):
             f.predict(1 / 30 if k else 0.0)
@@ -269,7 +270,7 @@ def test_augment_all_matches_rotation_only_on_a_clip():
 
 @pytest.mark.parametrize("rho1,rho2", [(0.0, 0.0), (0.5, 0.3), (0.9, 0.8)])
 def test_joint_noise_correlation_is_a_valid_correlation(rho1, rho2):
-    C = HandFilterConfig(rho_mcp_pip=rho1, rho_fingers=rho2).theta_noise_correlation()
+    C = HandFilterConfig(noise=ProcessNoise(rho_mcp_pip=rho1, rho_fingers=rho2)).theta_noise_correlation()
     np.testing.assert_allclose(C, C.T)
     np.testing.assert_allclose(np.diag(C), 1.0)
     assert np.linalg.eigvalsh(C).min() > -1e-12
@@ -291,7 +292,7 @@ def test_coupled_noise_moves_an_unobserved_pip_with_its_mcp():
     seen = np.array([i for i in range(21) if i not in (7, 8)])
     pip = {}
     for rho in (0.0, 0.6):
-        f = _filter(rho_mcp_pip=rho, rho_fingers=0.0)
+        f = _filter(noise=ProcessNoise(rho_mcp_pip=rho, rho_fingers=0.0))
         for _ in range(10):
             f.predict(1 / 30)
             f.update(f.predict_measurements(), seen, project(P3, intr)[seen], P3[seen, 2])
@@ -328,7 +329,7 @@ def test_additive_noise_scales_with_dt_squared():
     np.testing.assert_array_equal(f.ukf.Qa, Qa)
     np.testing.assert_allclose(f.ukf.Q, 4.0 * Q1, rtol=1e-12)
     cfg = f.config
-    np.testing.assert_allclose(np.diag(f.ukf.Q)[SLICE_V], (cfg.accel_mm_s2 / 15) ** 2, rtol=1e-12)
+    np.testing.assert_allclose(np.diag(f.ukf.Q)[SLICE_V], (cfg.noise.accel_mm_s2 / 15) ** 2, rtol=1e-12)
     assert np.all(f.ukf.Q[:3] == 0.0) and np.all(f.ukf.Q[SLICE_EULER] == 0.0)
 
 
@@ -352,8 +353,8 @@ def test_constrain_clamps_fe_and_theta_and_wraps_aa_ps():
 def test_set_joint_noise_changes_the_joint_random_walk_variance(augment):
     """After set_joint_noise(σ) a predict over dt adds σ_j² dt² to each joint's variance (and the
     correlation structure of the configured noise), whichever way the noise enters the filter."""
-    cfg = HandFilterConfig(augment=augment)
-    f_def, f_set = _filter(augment=augment), _filter(augment=augment)
+    cfg = HandFilterConfig(sigma_points=SigmaPointConfig(augment=augment))
+    f_def, f_set = _filter(sigma_points=cfg.sigma_points), _filter(sigma_points=cfg.sigma_points)
     sigma = np.linspace(0.2, 1.5, 17)
     f_set.set_joint_noise(sigma)
     dt = 0.05

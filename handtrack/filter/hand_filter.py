@@ -43,7 +43,7 @@ depths Z. 2D noise: σ_px on u and v. Depth (optional): the registered depth
 image sampled around the associated blob centroid, σ_z(Z) = σ_z0 + k_z Z²
 (the stereo-disparity error of structured-light sensors grows with Z²),
 rejected when the window has too few valid pixels, spans a depth edge, or
-lies further than ``depth_gate_sigma`` standard deviations from the predicted
+lies further than ``DepthModel.gate_sigma`` standard deviations from the predicted
 marker depth (off the hand, holes, background).
 """
 
@@ -84,56 +84,26 @@ _FE_IDX = 7
 
 
 @dataclass(frozen=True)
-class HandFilterConfig:
-    """Noise levels and options of the hand filter (defaults: see docs/tracker.md).
+class ProcessNoise:
+    """σ of the random walks (defaults: see docs/tracker.md): ``accel_mm_s2`` of η_v (mm/s²),
+    ``omega_rad_s`` of η_ω (rad/s), ``flex_rad_s`` / ``abd_rad_s`` of η_θ for flexion / abduction
+    joints (rad/s); ``rho_mcp_pip`` correlation of one finger's flexions, ``rho_fingers`` of the
+    same joint of neighbouring long fingers."""
 
-    ``sigma_px`` 2D measurement noise (px, per coordinate); ``accel_mm_s2`` σ of η_v;
-    ``omega_rad_s`` σ of η_ω; ``flex_rad_s`` / ``abd_rad_s`` σ of η_θ for flexion /
-    abduction joints; ``use_depth`` add depth measurements; ``depth_sigma0_mm`` and
-    ``depth_sigma_k_per_mm`` σ_z(Z) = σ_z0 + k Z²; ``depth_window_px`` half-size of
-    the sampling window; ``depth_edge_mm`` max depth spread inside the window;
-    ``depth_gate_sigma`` innovation gate of a depth reading; ``augment``
-    ("rotation" | "all"); ``alpha, beta, kappa`` sigma-point parameters;
-    ``init_sigma_*`` the initial standard deviations; ``max_sigma_*`` caps on the
-    standard deviations (a random walk without measurements would grow without
-    bound and push sigma points behind the camera).
-    """
-
-    sigma_px: float = 1.5
     accel_mm_s2: float = 3000.0
     omega_rad_s: float = 3.0
     flex_rad_s: float = 2.0
     abd_rad_s: float = 1.0
-    use_depth: bool = True
-    depth_sigma0_mm: float = 2.0
-    depth_sigma_k_per_mm: float = 2.85e-6
-    depth_window_px: int = 2
-    depth_edge_mm: float = 25.0
-    depth_gate_sigma: float = 4.0
-    augment: Augment = "rotation"
-    alpha: float = 0.5
-    beta: float = 2.0
-    kappa: float = 0.0
-    fe_max_deg: float = 85.0
-    limit_margin_deg: float = 5.0
-    init_sigma_T_mm: float = 3.0
-    init_sigma_v_mm_s: float = 20.0
-    init_sigma_euler_deg: float = 2.0
-    init_sigma_theta_deg: float = 4.0
-    max_sigma_T_mm: float = 60.0
-    max_sigma_v_mm_s: float = 300.0
-    max_sigma_euler_deg: float = 25.0
-    max_sigma_theta_deg: float = 30.0
     rho_mcp_pip: float = 0.8
     rho_fingers: float = 0.3
 
     def __post_init__(self) -> None:
-        if self.augment not in ("rotation", "all"):
-            raise ValueError(f"augment must be 'rotation' or 'all', got {self.augment!r}")
-        for name in ("sigma_px", "accel_mm_s2", "omega_rad_s", "flex_rad_s", "abd_rad_s",
-                     "depth_sigma0_mm"):
+        for name in ("accel_mm_s2", "omega_rad_s", "flex_rad_s", "abd_rad_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("rho_mcp_pip", "rho_fingers"):
+            if not -1.0 < getattr(self, name) < 1.0:
+                raise ValueError(f"{name} must be in (-1, 1), got {getattr(self, name)!r}")
 
     def theta_noise_correlation(self) -> np.ndarray:
         """(17, 17) correlation of η_θ: flexions of one finger (MCP–PIP, thumb MCP–IP) correlate by
@@ -149,15 +119,117 @@ class HandFilterConfig:
         return C
 
     def theta_sigma_rad_s(self) -> np.ndarray:
+        """(17,) σ of η_θ (rad/s): ``flex_rad_s``, ``abd_rad_s`` at the abduction joints."""
         s = np.full(N_JOINTS, self.flex_rad_s)
         s[list(ABDUCTION_JOINTS)] = self.abd_rad_s
         return s
 
 
+@dataclass(frozen=True)
+class DepthModel:
+    """Depth readings at the blobs: σ_z(Z) = ``sigma0_mm`` + ``sigma_k_per_mm`` Z² (mm); sampled over a
+    (2 ``window_px`` + 1)² window (px) whose valid readings span at most ``edge_mm``; a reading farther
+    than ``gate_sigma`` σ from the predicted marker depth is not used."""
+
+    sigma0_mm: float = 2.0
+    sigma_k_per_mm: float = 2.85e-6
+    window_px: int = 2
+    edge_mm: float = 25.0
+    gate_sigma: float = 4.0
+
+    def __post_init__(self) -> None:
+        if not self.sigma0_mm > 0:
+            raise ValueError(f"sigma0_mm must be positive, got {self.sigma0_mm!r}")
+        if self.sigma_k_per_mm < 0 or self.window_px < 0 or not self.edge_mm > 0 or not self.gate_sigma > 0:
+            raise ValueError(f"invalid depth model {self!r}")
+
+
+@dataclass(frozen=True)
+class SigmaPointConfig:
+    """``augment`` the noise terms that are sigma-point dimensions ("rotation": η_ω only, "all");
+    ``alpha``, ``beta``, ``kappa`` the scaled sigma-point parameters (Van der Merwe)."""
+
+    augment: Augment = "rotation"
+    alpha: float = 0.5
+    beta: float = 2.0
+    kappa: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.augment not in ("rotation", "all"):
+            raise ValueError(f"augment must be 'rotation' or 'all', got {self.augment!r}")
+        if not self.alpha > 0:
+            raise ValueError(f"alpha must be positive, got {self.alpha!r}")
+
+
+@dataclass(frozen=True)
+class StateSpread:
+    """Standard deviations of the state parts (T mm, v mm/s, Euler deg, θ deg): ``init_*`` the initial
+    ones, ``max_*`` their caps (a random walk without measurements would grow without bound and push
+    sigma points behind the camera)."""
+
+    init_T_mm: float = 3.0
+    init_v_mm_s: float = 20.0
+    init_euler_deg: float = 2.0
+    init_theta_deg: float = 4.0
+    max_T_mm: float = 60.0
+    max_v_mm_s: float = 300.0
+    max_euler_deg: float = 25.0
+    max_theta_deg: float = 30.0
+
+    def __post_init__(self) -> None:
+        for name, value in vars(self).items():
+            if not value > 0:
+                raise ValueError(f"{name} must be positive, got {value!r}")
+
+
+@dataclass(frozen=True)
+class HandFilterConfig:
+    """Options of the hand filter (defaults: see docs/tracker.md).
+
+    ``sigma_px`` 2D measurement noise (px, per coordinate); ``use_depth`` add depth measurements;
+    ``noise`` the process noise; ``depth`` the depth measurement model; ``sigma_points`` the UKF's
+    sigma points; ``spread`` initial and largest standard deviations; ``fe_max_deg`` bound of
+    |fe| (deg); ``limit_margin_deg`` the joint limits widened by this (deg).
+    """
+
+    sigma_px: float = 1.5
+    use_depth: bool = True
+    noise: ProcessNoise = ProcessNoise()
+    depth: DepthModel = DepthModel()
+    sigma_points: SigmaPointConfig = SigmaPointConfig()
+    spread: StateSpread = StateSpread()
+    fe_max_deg: float = 85.0
+    limit_margin_deg: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not self.sigma_px > 0:
+            raise ValueError(f"sigma_px must be positive, got {self.sigma_px!r}")
+        if not 0 < self.fe_max_deg < 90 or self.limit_margin_deg < 0:
+            raise ValueError(f"need 0 < fe_max_deg < 90 and limit_margin_deg ≥ 0, got {self.fe_max_deg!r}, "
+                             f"{self.limit_margin_deg!r}")
+
+    # (read by the tracker)
+    @property
+    def depth_window_px(self) -> int:
+        return self.depth.window_px
+
+    @property
+    def depth_edge_mm(self) -> float:
+        return self.depth.edge_mm
+
+    def theta_noise_correlation(self) -> np.ndarray:
+        """:meth:`ProcessNoise.theta_noise_correlation` of ``noise``."""
+        return self.noise.theta_noise_correlation()
+
+    def theta_sigma_rad_s(self) -> np.ndarray:
+        """:meth:`ProcessNoise.theta_sigma_rad_s` of ``noise``."""
+        return self.noise.theta_sigma_rad_s()
+
+
 def depth_sigma_mm(z_mm: np.ndarray, config: HandFilterConfig) -> np.ndarray:
     """σ_z(Z) = σ_z0 + k Z² (mm)."""
     z = np.asarray(z_mm, dtype=float)
-    return config.depth_sigma0_mm + config.depth_sigma_k_per_mm * z * z
+    return config.depth.sigma0_mm + config.depth.sigma_k_per_mm * z * z
 
 
 def _circular_mean(a: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -226,8 +298,9 @@ class HandFilter:
         self.fe_max_rad = np.deg2rad(config.fe_max_deg)
         self._clamp_lo = np.concatenate([[-self.fe_max_rad, -np.inf], self.theta_min_rad])
         self._clamp_hi = np.concatenate([[self.fe_max_rad, np.inf], self.theta_max_rad])
-        q = 3 if config.augment == "rotation" else 23
-        points = MerweScaledSigmaPoints(STATE_DIM + q, config.alpha, config.beta, config.kappa)
+        sp = config.sigma_points
+        q = 3 if sp.augment == "rotation" else 23
+        points = MerweScaledSigmaPoints(STATE_DIM + q, sp.alpha, sp.beta, sp.kappa)
         self.ukf = AugmentedUKF(STATE_DIM, q, self._fx, points=points, x_mean_fn=state_mean,
                                 residual_x=state_residual, state_constraint=self.constrain)
         self._sig_theta = config.theta_sigma_rad_s()
@@ -250,12 +323,12 @@ class HandFilter:
 
     def initial_covariance(self, scale: float = 1.0, *, theta_sigma_deg: float | None = None,
                            T_sigma_mm: float | None = None) -> np.ndarray:
-        c = self.config
+        c = self.config.spread
         sd = np.empty(STATE_DIM)
-        sd[SLICE_T] = c.init_sigma_T_mm if T_sigma_mm is None else T_sigma_mm
-        sd[SLICE_V] = c.init_sigma_v_mm_s
-        sd[SLICE_EULER] = np.deg2rad(c.init_sigma_euler_deg)
-        sd[SLICE_THETA] = np.deg2rad(c.init_sigma_theta_deg if theta_sigma_deg is None else theta_sigma_deg)
+        sd[SLICE_T] = c.init_T_mm if T_sigma_mm is None else T_sigma_mm
+        sd[SLICE_V] = c.init_v_mm_s
+        sd[SLICE_EULER] = np.deg2rad(c.init_euler_deg)
+        sd[SLICE_THETA] = np.deg2rad(c.init_theta_deg if theta_sigma_deg is None else theta_sigma_deg)
         return np.diag((sd * scale) ** 2)
 
     def reset(self, *, theta_rad: np.ndarray | None = None, T_mm: np.ndarray | None = None,
@@ -309,7 +382,7 @@ class HandFilter:
 
     def _noise_rates(self) -> tuple[np.ndarray, np.ndarray]:
         """Qa (q, q) and the per-second² additive noise Q / dt² (26, 26) (both independent of dt)."""
-        c = self.config
+        c = self.config.noise
         q = self.ukf.dim_w
         Qa = np.zeros((q, q))
         Qa[0:3, 0:3] = np.eye(3) * c.omega_rad_s ** 2
@@ -341,16 +414,16 @@ class HandFilter:
         self.ukf.Q = Q_rate * dt * dt
 
     def max_sigma(self) -> np.ndarray:
-        c = self.config
+        c = self.config.spread
         sd = np.empty(STATE_DIM)
-        sd[SLICE_T] = c.max_sigma_T_mm
-        sd[SLICE_V] = c.max_sigma_v_mm_s
-        sd[SLICE_EULER] = np.deg2rad(c.max_sigma_euler_deg)
-        sd[SLICE_THETA] = np.deg2rad(c.max_sigma_theta_deg)
+        sd[SLICE_T] = c.max_T_mm
+        sd[SLICE_V] = c.max_v_mm_s
+        sd[SLICE_EULER] = np.deg2rad(c.max_euler_deg)
+        sd[SLICE_THETA] = np.deg2rad(c.max_theta_deg)
         return sd
 
     def cap_covariance(self) -> None:
-        """Scale rows/columns of P so no standard deviation exceeds ``max_sigma_*`` (correlations kept)."""
+        """Scale rows/columns of P so no standard deviation exceeds ``StateSpread.max_*`` (correlations kept)."""
         P = self.ukf.P
         sd = np.sqrt(np.maximum(P.diagonal(), 1e-300))
         scale = np.minimum(1.0, self._max_sd / sd)
@@ -408,7 +481,7 @@ class HandFilter:
             z_pred = pm.z_pred_mm[idx]
             sig = depth_sigma_mm(z_pred, cfg)
             with np.errstate(invalid="ignore"):
-                ok = np.isfinite(d) & (np.abs(d - z_pred) <= cfg.depth_gate_sigma * np.sqrt(pm.z_var_mm2[idx] + sig ** 2))
+                ok = np.isfinite(d) & (np.abs(d - z_pred) <= cfg.depth.gate_sigma * np.sqrt(pm.z_var_mm2[idx] + sig ** 2))
             n_depth = int(np.count_nonzero(ok))
         # [u, v of the markers | depth of those with an accepted reading], filled in place
         n2 = 2 * m

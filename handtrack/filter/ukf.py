@@ -339,17 +339,30 @@ class AugmentedUKF:
             raise ValueError(f"update: z has {z.size} values, sigmas_h {sigmas_h.shape[1]}")
         zp = self.Wm @ sigmas_h
         dz = self.residual_z(sigmas_h, zp)
-        dx = self.residual_x(self.sigmas_f, self.x)
-        if unconstrained_rows is not None and self.sigmas_x is not None:
-            rows = np.asarray(unconstrained_rows, dtype=bool)
-            if rows.any():
-                np.copyto(dx, self.residual_x(self.sigmas_x, self.x), where=rows)
         dzw = dz.T * self.Wc                    # (m, K) Wc-weighted residuals, shared by S and P_zx
         S = dzw @ dz
         if R is not None:
             S += R
         S = S + S.T
         S *= 0.5
+        L, A, b, y = self._whitened_gain(z, zp, dzw, S, unconstrained_rows)
+        self._apply_correction(A, b)
+        self.y = y
+        self.S = S
+        self._gain_factors = (L, A)           # K = P_xz S⁻¹ = (L⁻ᵀ A)ᵀ, computed on demand
+        self.nis = float(b @ b)
+        self.x_post = self.x.copy()
+        self.P_post = self.P.copy()
+
+    def _whitened_gain(self, z: np.ndarray, zp: np.ndarray, dzw: np.ndarray, S: np.ndarray,
+                       unconstrained_rows: np.ndarray | None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """With S = L Lᵀ: (L, A = L⁻¹ P_zx (m, n), b = L⁻¹ y (m,), innovation y = z − ẑ)."""
+        dx = self.residual_x(self.sigmas_f, self.x)
+        if unconstrained_rows is not None and self.sigmas_x is not None:
+            rows = np.asarray(unconstrained_rows, dtype=bool)
+            if rows.any():
+                np.copyto(dx, self.residual_x(self.sigmas_x, self.x), where=rows)
         n = self.dim_x
         # [P_zx | y] in one (Fortran-ordered, as LAPACK takes it) array, so one triangular solve gives
         # both L⁻¹ P_zx and L⁻¹ y
@@ -362,8 +375,10 @@ class AugmentedUKF:
         Ab, info = dtrtrs(L, Zy, lower=1)
         if info != 0:
             raise np.linalg.LinAlgError(f"update: triangular solve failed (info={info})")
-        A = Ab[:, :n]                          # L⁻¹ P_zx  (m, n)
-        b = Ab[:, n]                           # L⁻¹ y     (m,)
+        return L, Ab[:, :n], Ab[:, n], y
+
+    def _apply_correction(self, A: np.ndarray, b: np.ndarray) -> None:
+        """x = x⁻ + Aᵀ b (= P_xz S⁻¹ y), constrained; P = P⁻ − Aᵀ A, symmetrised."""
         dx_post = A.T @ b                      # P_xz S⁻¹ y
         P = self.P - A.T @ A                   # P⁻ − P_xz S⁻¹ P_zx
         x = self.x + dx_post
@@ -375,9 +390,3 @@ class AugmentedUKF:
         P = P + P.T
         P *= 0.5
         self.P = P
-        self.y = y
-        self.S = S
-        self._gain_factors = (L, A)           # K = P_xz S⁻¹ = (L⁻ᵀ A)ᵀ, computed on demand
-        self.nis = float(b @ b)
-        self.x_post = self.x.copy()
-        self.P_post = self.P.copy()

@@ -13,6 +13,7 @@ differences evaluated as one batched forward-kinematics call.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -147,7 +148,28 @@ def solve_ik(geometry: HandGeometry, g_w0c: RigidTransform, points_cam_mm: np.nd
     if fallback.shape != (N_JOINTS,):
         raise IKError(f"solve_ik: theta0_rad must have shape (17,), got {fallback.shape}")
 
-    # Wrist start.
+    R0, T0 = _wrist_start(geometry, q, observed, solve_wrist, T0_mm, euler0_rad)
+    q_w = (q - T0) @ R0                                                     # Rᵀ (q − T), current wrist frame
+    model = _marker_model(geometry, observed, R0)
+    # Joint start: analytic, or theta0 if it fits better.
+    start = analytic_start(geometry, q_w, fallback)
+    if theta0_rad is not None:
+        cands = np.stack([start, fallback])
+        m = model(cands, np.zeros((2, 3)), np.broadcast_to(T0, (2, 3)))
+        cost = np.sum((m - q_obs) ** 2, axis=(1, 2))
+        start = cands[int(np.argmin(cost))]
+    theta, omega, T = _fit(model, q_obs, start, T0, solve_wrist)
+    R = R0 @ so3_exp(omega[0])
+    r = model(theta, omega, T)[0] - q_obs
+    rms = float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
+    return IKResult(theta_rad=canonical_branch(theta[0]), T_mm=np.array(T[0], dtype=float),
+                    euler_rad=matrix_to_euler_zyx(R), rms_mm=rms)
+
+
+def _wrist_start(geometry: HandGeometry, q: np.ndarray, observed: np.ndarray, solve_wrist: bool,
+                 T0_mm: np.ndarray | None, euler0_rad: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(R0, T0) of the wrist start: Kabsch on the observed palm markers ``q`` (W0) when they span a
+    plane, else ``euler0_rad`` / ``T0_mm``, else identity (always identity without ``solve_wrist``)."""
     R0, T0 = np.eye(3), np.zeros(3)
     if solve_wrist:
         palm = np.array(PALM_MARKERS)
@@ -160,22 +182,24 @@ def solve_ik(geometry: HandGeometry, g_w0c: RigidTransform, points_cam_mm: np.nd
                 R0 = euler_zyx_to_matrix(np.asarray(euler0_rad, dtype=float))
             if T0_mm is not None:
                 T0 = np.asarray(T0_mm, dtype=float).copy()
-    q_w = (q - T0) @ R0                                                     # Rᵀ (q − T), current wrist frame
+    return R0, T0
 
+
+def _marker_model(geometry: HandGeometry, observed: np.ndarray, R0: np.ndarray
+                  ) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """``model(theta (B, 17), omega (B, 3), T (B, 3))`` → (B, n_obs, 3) observed model markers in W0,
+    the wrist rotated by R0 exp(ω)."""
     def model(theta: np.ndarray, omega: np.ndarray, T: np.ndarray) -> np.ndarray:
-        """(B, n_obs, 3) model markers in W0 for B parameter sets."""
         p = markers_in_w0(geometry, theta)[:, observed]
         R = R0 @ so3_exp(omega)
         return np.einsum("bij,bnj->bni", R, p) + T[:, None, :]
+    return model
 
-    # Joint start: analytic, or theta0 if it fits better.
-    start = analytic_start(geometry, q_w, fallback)
-    if theta0_rad is not None:
-        cands = np.stack([start, fallback])
-        m = model(cands, np.zeros((2, 3)), np.broadcast_to(T0, (2, 3)))
-        cost = np.sum((m - q_obs) ** 2, axis=(1, 2))
-        start = cands[int(np.argmin(cost))]
 
+def _fit(model: Callable[..., np.ndarray], q_obs: np.ndarray, start: np.ndarray, T0: np.ndarray,
+         solve_wrist: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Levenberg–Marquardt on the marker residuals plus the PRIOR_WEIGHT pull to the start
+    (central-difference Jacobian) → (theta (1, 17), omega (1, 3), T (1, 3))."""
     n_par = N_JOINTS + (6 if solve_wrist else 0)
     x_init = np.concatenate([start, np.zeros(3), T0]) if solve_wrist else start.copy()
 
@@ -200,12 +224,7 @@ def solve_ik(geometry: HandGeometry, g_w0c: RigidTransform, points_cam_mm: np.nd
 
     sol = least_squares(residual, x_init, jac=jacobian, method="lm", x_scale="jac",
                         xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
-    theta, omega, T = unpack(sol.x)
-    R = R0 @ so3_exp(omega[0])
-    r = model(theta, omega, T)[0] - q_obs
-    rms = float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
-    return IKResult(theta_rad=canonical_branch(theta[0]), T_mm=np.array(T[0], dtype=float),
-                    euler_rad=matrix_to_euler_zyx(R), rms_mm=rms)
+    return unpack(sol.x)
 
 
 def joint_sensitivity_mm_per_rad(geometry: HandGeometry, theta_rad: np.ndarray, *,
