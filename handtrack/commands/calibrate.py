@@ -117,8 +117,7 @@ def command(replay, device, frame_index, depth_frames, player, output, check, po
       handtrack calibrate --device first -o calibration.json --no-browser
       handtrack calibrate --check calibration.json
     """
-    from handtrack.calib.calibration import (calibrate_from_pixels, infer_handedness_from_pixels, load_calibration,
-                                       read_points_csv, save_calibration, write_points_csv)
+    from handtrack.calib.calibration import load_calibration, read_points_csv, write_points_csv
 
     if check is not None:
         if replay or device or output or points or auto or save_points:
@@ -128,6 +127,24 @@ def command(replay, device, frame_index, depth_frames, player, output, check, po
             click.echo(f"Warning: {w}", err=True)
         _print_summary(cal, check, verb="Checked")
         return
+    _check_options(replay, device, output, points, auto, force)
+    pixels = read_points_csv(points) if points is not None else None
+    frame, extra_depths, intrinsics, source = _grab_frame(replay, device, frame_index, player, depth_frames)
+    if pixels is None and not auto:
+        cal = _run_click_page(frame, intrinsics, source=source, hand=hand, output=output,
+                              open_browser=not no_browser, extra_depths=extra_depths)
+    else:
+        cal = _calibrate_without_page(frame, pixels, intrinsics, source=source, hand=hand, output=output,
+                                      extra_depths=extra_depths)
+    for w in cal.warnings:
+        click.echo(f"Warning: {w}", err=True)
+    if save_points is not None:
+        write_points_csv(save_points, cal.pixels)
+    _print_summary(cal, output)
+
+
+def _check_options(replay, device, output: Path | None, points, auto: bool, force: bool) -> None:
+    """UsageError / OutputExistsError / InputFileError for option sets that cannot calibrate."""
     if output is None:
         raise click.UsageError("give the calibration file to write with -o FILE")
     if (replay is None) == (device is None):
@@ -138,38 +155,37 @@ def command(replay, device, frame_index, depth_frames, player, output, check, po
         raise OutputExistsError(f"{output} exists; use --force to overwrite it")
     if not output.parent.exists():
         raise InputFileError(f"{output.parent}: folder does not exist")
-    pixels = read_points_csv(points) if points is not None else None
+
+
+def _grab_frame(replay: Path | None, device: str | None, frame_index: int, player: str, depth_frames: int):
+    """(calibration frame, the depth images after it, intrinsics, source name) from --replay or --device."""
     if replay is not None:
         if not replay.exists():
             raise InputFileError(f"{replay}: recording not found")
         frame, extra_depths, intrinsics = _grab_replay(replay, frame_index, player, depth_frames)
-        source = str(replay)
-    else:
-        frame, extra_depths, intrinsics = _grab_device(None if device == "first" else device, depth_frames)
-        source = f"device:{device}"
-    if frame.index != frame_index and replay is not None:
-        frame = dataclasses.replace(frame, index=frame_index)
+        if frame.index != frame_index:
+            frame = dataclasses.replace(frame, index=frame_index)
+        return frame, extra_depths, intrinsics, str(replay)
+    frame, extra_depths, intrinsics = _grab_device(None if device == "first" else device, depth_frames)
+    return frame, extra_depths, intrinsics, f"device:{device}"
 
-    if pixels is None and not auto:
-        cal = _run_click_page(frame, intrinsics, source=source, hand=hand, output=output,
-                              open_browser=not no_browser, extra_depths=extra_depths)
+
+def _calibrate_without_page(frame, pixels, intrinsics, *, source: str, hand: str | None, output: Path,
+                            extra_depths):
+    """--auto (label the detected blobs) or --points (``pixels``): calibrate and save."""
+    from handtrack.calib.calibration import calibrate_from_pixels, infer_handedness_from_pixels, save_calibration
+
+    if pixels is None:
+        from handtrack.detect.autolabel import auto_label
+        from handtrack.detect.detector import detect_markers
+        pixels, handedness = auto_label(detect_markers(frame.rgb), frame.depth, intrinsics, hand=hand)
+        click.echo(f"Auto-labelled a {handedness} hand.", err=True)
     else:
-        if auto:
-            from handtrack.detect.autolabel import auto_label
-            from handtrack.detect.detector import detect_markers
-            pixels, found_hand = auto_label(detect_markers(frame.rgb), frame.depth, intrinsics, hand=hand)
-            handedness = found_hand
-            click.echo(f"Auto-labelled a {handedness} hand.", err=True)
-        else:
-            handedness = hand or infer_handedness_from_pixels(frame, pixels, intrinsics)
-        cal = calibrate_from_pixels(frame, np.asarray(pixels), intrinsics, handedness=handedness, source=source,
-                                    extra_depths=extra_depths)
-        save_calibration(cal, output)
-    for w in cal.warnings:
-        click.echo(f"Warning: {w}", err=True)
-    if save_points is not None:
-        write_points_csv(save_points, cal.pixels)
-    _print_summary(cal, output)
+        handedness = hand or infer_handedness_from_pixels(frame, pixels, intrinsics)
+    cal = calibrate_from_pixels(frame, np.asarray(pixels), intrinsics, handedness=handedness, source=source,
+                                extra_depths=extra_depths)
+    save_calibration(cal, output)
+    return cal
 
 
 def _run_click_page(frame, intrinsics, *, source, hand, output: Path, open_browser: bool, extra_depths):

@@ -134,8 +134,26 @@ def command(output: Path, motion: str, seconds: float | None, seed: int, clutter
     """
     from handtrack.synth import SynthError
     from handtrack.synth.clip import SyntheticClip
-    from handtrack.synth.motions import default_seconds
-    from handtrack.synth.scene import CameraConfig, SceneConfig
+
+    truth_path, points_path, cal_path = _output_paths(output, force)
+    config = _scene_config(click.get_current_context(), randomize)
+    clip = SyntheticClip(config)
+    for problem in clip.frame0_problems():
+        click.echo(f"warning: {problem}", err=True)
+    n = config.n_frames
+    progress = _Progress(n)
+    tmp = {p: p.with_name(f".{p.name}.{os.getpid()}.tmp") for p in (truth_path, points_path, cal_path)}
+    try:
+        _write(output, clip, tmp, truth_path, points_path, cal_path, lossless, progress)
+    except OSError as exc:
+        raise SynthError(f"{exc.filename or output}: cannot write ({exc.strerror or exc})") from None
+    vis = clip.truth.visible
+    click.echo(f"wrote {output} ({n} frames, {n / config.fps:.1f} s, {config.motion}), {truth_path.name}, "
+               f"{points_path.name}, {cal_path.name}; markers visible in {100.0 * vis.mean():.0f}% of marker-frames")
+
+
+def _output_paths(output: Path, force: bool) -> tuple[Path, Path, Path]:
+    """(truth, points, true calibration) paths beside ``output``; BadParameter / OutputExistsError."""
     from handtrack.synth.truth import truth_calibration_path, truth_paths
 
     if output.suffix.lower() != ".oni":
@@ -149,52 +167,49 @@ def command(output: Path, motion: str, seconds: float | None, seed: int, clutter
         for p in (output, truth_path, points_path, cal_path):
             if p.exists():
                 raise OutputExistsError(f"{p}: already exists (use --force to overwrite it)")
+    return truth_path, points_path, cal_path
+
+
+def _scene_config(ctx: click.Context, randomize: bool):
+    """The :class:`~handtrack.synth.scene.SceneConfig` of the command's options; with ``randomize`` a
+    randomised scene from --seed in which only the options given explicitly are set."""
+    from handtrack.synth.motions import default_seconds
+    from handtrack.synth.scene import CameraConfig, SceneConfig
+
+    o = ctx.params
     # scene field -> (value, the click parameter it comes from)
     given = {
-        "motion": (motion, "motion"), "hand_scale": (hand_scale, "hand_scale"),
-        "handedness": ("left" if left_hand else "right", "left_hand"), "speed": (speed, "speed"),
-        "n_clutter": (clutter, "clutter"), "dropout": (dropout, "dropout"), "occluder": (occluder, "occluder"),
-        "leave_view": (leave_view, "leave_view"), "exposure_ms": (15.0 if motion_blur else 0.0, "motion_blur"),
-        "blur_samples": (int(blur_samples), "blur_samples"),
-        "link_variation": (hand_variation, "hand_variation"), "finger_thickness": (finger_thickness, "finger_thickness"),
-        "marker_diameter_mm": (marker_size, "marker_size"),
-        "marker_size_spread_mm": (marker_size_spread, "marker_size_spread"),
-        "marker_offset_mm": (marker_offset, "marker_offset"), "skin_tone": (skin or "", "skin"),
-        "brightness": (brightness, "brightness"), "white_balance": (tuple(white_balance), "white_balance"),
-        "vignetting": (vignetting, "vignetting"), "light_gradient": (light_gradient, "light_gradient"),
-        "n_clutter_near": (clutter_near, "clutter_near"), "blue_sleeve": (blue_sleeve, "blue_sleeve"),
-        "n_blue_patches": (blue_patches, "blue_patches"),
+        "motion": (o["motion"], "motion"), "hand_scale": (o["hand_scale"], "hand_scale"),
+        "handedness": ("left" if o["left_hand"] else "right", "left_hand"), "speed": (o["speed"], "speed"),
+        "n_clutter": (o["clutter"], "clutter"), "dropout": (o["dropout"], "dropout"),
+        "occluder": (o["occluder"], "occluder"), "leave_view": (o["leave_view"], "leave_view"),
+        "exposure_ms": (15.0 if o["motion_blur"] else 0.0, "motion_blur"),
+        "blur_samples": (int(o["blur_samples"]), "blur_samples"),
+        "link_variation": (o["hand_variation"], "hand_variation"),
+        "finger_thickness": (o["finger_thickness"], "finger_thickness"),
+        "marker_diameter_mm": (o["marker_size"], "marker_size"),
+        "marker_size_spread_mm": (o["marker_size_spread"], "marker_size_spread"),
+        "marker_offset_mm": (o["marker_offset"], "marker_offset"), "skin_tone": (o["skin"] or "", "skin"),
+        "brightness": (o["brightness"], "brightness"), "white_balance": (tuple(o["white_balance"]), "white_balance"),
+        "vignetting": (o["vignetting"], "vignetting"), "light_gradient": (o["light_gradient"], "light_gradient"),
+        "n_clutter_near": (o["clutter_near"], "clutter_near"), "blue_sleeve": (o["blue_sleeve"], "blue_sleeve"),
+        "n_blue_patches": (o["blue_patches"], "blue_patches"),
     }
-    cam_given = {"height_mm": (camera_height, "camera_height"), "tilt_deg": (camera_tilt, "camera_tilt"),
-                 "roll_deg": (camera_roll, "camera_roll"), "aim_offset_mm": (tuple(aim_offset), "aim_offset")}
-    if randomize:
-        import dataclasses
+    cam_given = {"height_mm": (o["camera_height"], "camera_height"), "tilt_deg": (o["camera_tilt"], "camera_tilt"),
+                 "roll_deg": (o["camera_roll"], "camera_roll"),
+                 "aim_offset_mm": (tuple(o["aim_offset"]), "aim_offset")}
+    if not randomize:
+        seconds = o["seconds"] if o["seconds"] is not None else default_seconds(o["motion"])
+        return SceneConfig(seconds=seconds, seed=o["seed"], camera=CameraConfig(**{k: v for k, (v, _) in cam_given.items()}),
+                           **{k: v for k, (v, _) in given.items()})
+    import dataclasses
 
-        from handtrack.synth.variety import randomize_scene
-        ctx = click.get_current_context()
-        explicit = lambda name: ctx.get_parameter_source(name) not in (  # noqa: E731
-            click.core.ParameterSource.DEFAULT, click.core.ParameterSource.DEFAULT_MAP)
-        base = randomize_scene(seed, motion=motion if explicit("motion") else None, seconds=seconds)
-        cam = dataclasses.replace(base.camera, **{k: v for k, (v, p) in cam_given.items() if explicit(p)})
-        config = dataclasses.replace(base, camera=cam, **{k: v for k, (v, p) in given.items() if explicit(p)})
-        motion = config.motion
-    else:
-        config = SceneConfig(
-            seconds=seconds if seconds is not None else default_seconds(motion), seed=seed,
-            camera=CameraConfig(**{k: v for k, (v, _) in cam_given.items()}), **{k: v for k, (v, _) in given.items()})
-    clip = SyntheticClip(config)
-    for problem in clip.frame0_problems():
-        click.echo(f"warning: {problem}", err=True)
-    n = config.n_frames
-    progress = _Progress(n)
-    tmp = {p: p.with_name(f".{p.name}.{os.getpid()}.tmp") for p in (truth_path, points_path, cal_path)}
-    try:
-        _write(output, clip, tmp, truth_path, points_path, cal_path, lossless, progress)
-    except OSError as exc:
-        raise SynthError(f"{exc.filename or output}: cannot write ({exc.strerror or exc})") from None
-    vis = clip.truth.visible
-    click.echo(f"wrote {output} ({n} frames, {n / config.fps:.1f} s, {motion}), {truth_path.name}, "
-               f"{points_path.name}, {cal_path.name}; markers visible in {100.0 * vis.mean():.0f}% of marker-frames")
+    from handtrack.synth.variety import randomize_scene
+    explicit = lambda name: ctx.get_parameter_source(name) not in (  # noqa: E731
+        click.core.ParameterSource.DEFAULT, click.core.ParameterSource.DEFAULT_MAP)
+    base = randomize_scene(o["seed"], motion=o["motion"] if explicit("motion") else None, seconds=o["seconds"])
+    cam = dataclasses.replace(base.camera, **{k: v for k, (v, p) in cam_given.items() if explicit(p)})
+    return dataclasses.replace(base, camera=cam, **{k: v for k, (v, p) in given.items() if explicit(p)})
 
 
 def _write(output: Path, clip, tmp: dict[Path, Path], truth_path: Path, points_path: Path, cal_path: Path,

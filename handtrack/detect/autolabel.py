@@ -250,36 +250,53 @@ def auto_label(detections: Detections, depth: np.ndarray, intrinsics: Intrinsics
         raise DetectionError("no two blobs are as far apart as a wrist and a knuckle: no hand in view")
     axes = _frames(pts, wi, mi, normal)                                   # (H, 3, 3)
     local = np.einsum("hij,hnj->hni", axes, pts[None] - pts[wi][:, None])  # (H, n, 3)
+    fits = [_refined_fit(local[h], placed, gate, handed)
+            for _, h, handed, placed, gate in _coarse_candidates(local, mi, [hand] if hand else ["right", "left"])]
+    best = _unique_hand(fits, n, hand)
+    return uv[keep][best.assignment], best.handedness
+
+
+def _coarse_candidates(local: np.ndarray, mi: np.ndarray, hands: list[str]) -> list[tuple]:
+    """The N_REFINE best (score, hypothesis, handedness, placed template (21, 3), gate) over the
+    wrist–knuckle hypotheses ``local`` (H, n, 3) with knuckle index ``mi`` (H,): the template scaled to
+    each hypothesis, scored by its markers' capped distances to the nearest blobs (palm first)."""
     tmpl_r = _template_right_mm()
-    hands = [hand] if hand else ["right", "left"]
     candidates = []
     for handed in hands:
         sign = 1.0 if handed == "right" else -1.0
         t = tmpl_r * np.array([1.0, sign, 1.0])
-        scale = np.linalg.norm(local[np.arange(len(wi)), mi, :2], axis=1) / np.linalg.norm(t[9, :2])
+        scale = np.linalg.norm(local[np.arange(len(mi)), mi, :2], axis=1) / np.linalg.norm(t[9, :2])
         placed = t[None] * scale[:, None, None]                           # (H, 21, 3)
-        gate = GATE_FRACTION * np.linalg.norm(local[np.arange(len(wi)), mi, :2], axis=1)
-        score = np.empty(len(wi))
-        for c in range(0, len(wi), _CHUNK):                              # (chunk, 21, n) at a time
+        gate = GATE_FRACTION * np.linalg.norm(local[np.arange(len(mi)), mi, :2], axis=1)
+        score = np.empty(len(mi))
+        for c in range(0, len(mi), _CHUNK):                              # (chunk, 21, n) at a time
             d2 = _weighted_d2(placed[c:c + _CHUNK], local[c:c + _CHUNK])
             g2 = gate[c:c + _CHUNK, None] ** 2
             capped = np.minimum(d2.min(axis=2), g2) / g2                 # (chunk, 21) in [0, 1]
             score[c:c + _CHUNK] = capped[:, PALM].sum(axis=1) + FINGER_RANK_WEIGHT * capped.sum(axis=1)
         for h in np.argsort(score)[:N_REFINE]:
             candidates.append((score[h], h, handed, placed[h], gate[h]))
-    fits: list[_Fit] = []
-    for _, h, handed, placed, gate in sorted(candidates, key=lambda c: c[0])[:N_REFINE]:
-        assign, dist2, _ = _refine(local[h], placed, gate)
-        n_in = int(np.sum(dist2 < gate ** 2))
-        sign = 1.0 if handed == "right" else -1.0
-        ok, why = (False, f"{N_MARKERS - n_in} markers unmatched")
-        if n_in == N_MARKERS:
-            ok, why = _plausible(local[h][assign], sign)
-        fits.append(_Fit(float(np.sum(dist2) / gate ** 2), n_in, assign, handed, ok, why))
+    return sorted(candidates, key=lambda c: c[0])[:N_REFINE]
+
+
+def _refined_fit(local: np.ndarray, placed: np.ndarray, gate: float, handed: str) -> _Fit:
+    """One candidate refined (:func:`_refine`) and checked for a plausible hand (:func:`_plausible`)."""
+    assign, dist2, _ = _refine(local, placed, gate)
+    n_in = int(np.sum(dist2 < gate ** 2))
+    sign = 1.0 if handed == "right" else -1.0
+    ok, why = (False, f"{N_MARKERS - n_in} markers unmatched")
+    if n_in == N_MARKERS:
+        ok, why = _plausible(local[assign], sign)
+    return _Fit(float(np.sum(dist2) / gate ** 2), n_in, assign, handed, ok, why)
+
+
+def _unique_hand(fits: list[_Fit], n_blobs: int, hand: str | None) -> _Fit:
+    """The cheapest plausible fit; DetectionError if there is none, or two different hand-like groups,
+    or (``hand`` None) a right and a left fit of about the same cost."""
     good = sorted((f for f in fits if f.plausible), key=lambda f: f.cost)
     if not good:
         best = max(fits, key=lambda f: (f.n_inliers, -f.cost))
-        raise DetectionError(f"no plausible hand in the calibration posture among {n} blobs with depth "
+        raise DetectionError(f"no plausible hand in the calibration posture among {n_blobs} blobs with depth "
                              f"(best try: {best.reason}); use the click page or --points")
     best = good[0]
     chosen = set(best.assignment.tolist())
@@ -290,7 +307,6 @@ def auto_label(detections: Detections, depth: np.ndarray, intrinsics: Intrinsics
                                  "use the click page or --points")
         if other.handedness != best.handedness and hand is None and other.cost < 1.1 * best.cost:
             raise DetectionError("cannot tell a right from a left hand in this frame: give --hand left|right")
-    return uv[keep][best.assignment], best.handedness
-
+    return best
 
 __all__ = ["auto_label"]

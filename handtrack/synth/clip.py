@@ -123,6 +123,56 @@ class Frame:
     depth: np.ndarray
 
 
+def _hand_variation(lv: float, var: np.random.Generator) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(link length factors (5, 3), palm point offsets (6, 3) mm) for relative variation ``lv``; (None, None)
+    at 0 (no draws)."""
+    if lv <= 0:
+        return None, None
+    link_factors = np.clip(1.0 + lv * (0.7 * var.standard_normal((5, 1)) + 0.7 * var.standard_normal((5, 3))),
+                           1.0 - 2.5 * lv, 1.0 + 2.5 * lv)
+    from handtrack.model.kinematics import _PALM_DESIGN_RIGHT_MM
+    width = 1.0 + lv * var.standard_normal()
+    palm_offsets = np.zeros((6, 3))
+    # MCPs: ±35F mm along, ±12F across, ±4F up; THUMB_TM less (it sits beside the palm slab)
+    palm_offsets[1:, 0] = lv * np.array([15.0, 35.0, 35.0, 35.0, 35.0]) * var.standard_normal(5)
+    palm_offsets[1:, 1] = (_PALM_DESIGN_RIGHT_MM[1:, 1] * (width - 1.0)
+                           + lv * np.array([8.0, 12.0, 12.0, 12.0, 12.0]) * var.standard_normal(5))
+    palm_offsets[1:, 2] = lv * 4.0 * var.standard_normal(5)
+    return link_factors, palm_offsets
+
+
+def _marker_sizes(config: SceneConfig, var: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(marker radii (21,) mm, offsets (21, 2) mm along and across the bone) of the scene's markers."""
+    d_m = config.marker_diameter_mm + config.marker_size_spread_mm * var.uniform(-1.0, 1.0, N_MARKERS)
+    radius_mm = np.clip(d_m, 5.0, 14.0) / 2.0
+    offset_mm = np.zeros((N_MARKERS, 2))
+    if config.marker_offset_mm > 0:
+        rho = config.marker_offset_mm * np.sqrt(var.uniform(0.0, 1.0, len(_OFFSET_MARKERS)))
+        phi = var.uniform(0.0, 2 * np.pi, len(_OFFSET_MARKERS))
+        offset_mm[_OFFSET_MARKERS] = np.column_stack([rho * np.cos(phi), rho * np.sin(phi)])
+    return radius_mm, offset_mm
+
+
+def _jittered_camera(cam: CameraConfig, jitter: np.random.Generator) -> CameraConfig:
+    """``cam`` with the per-seed variation of its height (±40 mm), tilt (±3°) and yaw (±8°)."""
+    return CameraConfig(
+        width=cam.width, height=cam.height, hfov_rad=cam.hfov_rad, vfov_rad=cam.vfov_rad,
+        height_mm=cam.height_mm + jitter.uniform(-40.0, 40.0),
+        tilt_deg=cam.tilt_deg + jitter.uniform(-3.0, 3.0),
+        yaw_deg=cam.yaw_deg + jitter.uniform(-8.0, 8.0),
+        projector_baseline_mm=cam.projector_baseline_mm, roll_deg=cam.roll_deg, aim_offset_mm=cam.aim_offset_mm)
+
+
+def _skin_albedo(skin_tone: str, jitter: np.random.Generator, var: np.random.Generator) -> np.ndarray:
+    """RGB skin albedo: the default jittered per seed, or the named ``skin_tone`` (varied slightly)."""
+    albedo = np.clip(SKIN_ALBEDO * jitter.uniform(0.85, 1.05) + jitter.uniform(-0.03, 0.03, 3), 0.0, 1.0)
+    albedo[2] = min(albedo[2], 0.8 * albedo[0])
+    if skin_tone:
+        albedo = np.clip(np.array(SKIN_TONES[skin_tone]) * var.uniform(0.95, 1.05)
+                         + var.uniform(-0.015, 0.015, 3), 0.0, 1.0)
+    return albedo
+
+
 class SyntheticClip:
     """Lays out the scene of ``config`` and renders its frames on demand (deterministic per seed)."""
 
@@ -132,51 +182,47 @@ class SyntheticClip:
         # the variety options draw from their own stream, so the original streams (and clips) are unchanged
         var = np.random.default_rng([config.seed, 11])
         self.spec = motion_spec(config.motion, config.seed)
-        link_factors = palm_offsets = None
-        if config.link_variation > 0:
-            lv = config.link_variation
-            link_factors = np.clip(1.0 + lv * (0.7 * var.standard_normal((5, 1)) + 0.7 * var.standard_normal((5, 3))),
-                                   1.0 - 2.5 * lv, 1.0 + 2.5 * lv)
-            from handtrack.model.kinematics import _PALM_DESIGN_RIGHT_MM
-            width = 1.0 + lv * var.standard_normal()
-            palm_offsets = np.zeros((6, 3))
-            # MCPs: ±35F mm along, ±12F across, ±4F up; THUMB_TM less (it sits beside the palm slab)
-            palm_offsets[1:, 0] = lv * np.array([15.0, 35.0, 35.0, 35.0, 35.0]) * var.standard_normal(5)
-            palm_offsets[1:, 1] = (_PALM_DESIGN_RIGHT_MM[1:, 1] * (width - 1.0)
-                                   + lv * np.array([8.0, 12.0, 12.0, 12.0, 12.0]) * var.standard_normal(5))
-            palm_offsets[1:, 2] = lv * 4.0 * var.standard_normal(5)
+        link_factors, palm_offsets = _hand_variation(config.link_variation, var)
         self.hand: HandBody = make_hand(config.hand_scale, config.handedness, link_factors=link_factors,
                                         palm_offsets_mm=palm_offsets, thickness=config.finger_thickness)
-        d_m = config.marker_diameter_mm + config.marker_size_spread_mm * var.uniform(-1.0, 1.0, N_MARKERS)
-        self.marker_radius_mm = np.clip(d_m, 5.0, 14.0) / 2.0                      # (21,) mm
-        self.marker_offset_mm = np.zeros((N_MARKERS, 2))               # (along the bone, across it)
-        if config.marker_offset_mm > 0:
-            rho = config.marker_offset_mm * np.sqrt(var.uniform(0.0, 1.0, len(_OFFSET_MARKERS)))
-            phi = var.uniform(0.0, 2 * np.pi, len(_OFFSET_MARKERS))
-            self.marker_offset_mm[_OFFSET_MARKERS] = np.column_stack([rho * np.cos(phi), rho * np.sin(phi)])
+        self.marker_radius_mm, self.marker_offset_mm = _marker_sizes(config, var)
         self._light_dir2 = _unit(var.standard_normal(2))               # direction of the shading gradient
         self._sleeve_start_mm = var.uniform(40.0, 90.0) * config.hand_scale
         self._sleeve_albedo = SLEEVE_ALBEDOS[int(var.integers(len(SLEEVE_ALBEDOS)))] * var.uniform(0.85, 1.1)
-        cam = config.camera
         # per-seed variation of the set-up (seed 0 included): camera height/tilt/yaw, skin tone, light
         jitter = np.random.default_rng([config.seed, 1])
-        cam = CameraConfig(
-            width=cam.width, height=cam.height, hfov_rad=cam.hfov_rad, vfov_rad=cam.vfov_rad,
-            height_mm=cam.height_mm + jitter.uniform(-40.0, 40.0),
-            tilt_deg=cam.tilt_deg + jitter.uniform(-3.0, 3.0),
-            yaw_deg=cam.yaw_deg + jitter.uniform(-8.0, 8.0),
-            projector_baseline_mm=cam.projector_baseline_mm, roll_deg=cam.roll_deg, aim_offset_mm=cam.aim_offset_mm)
-        self.camera = cam
+        cam = self.camera = _jittered_camera(config.camera, jitter)
         self.intrinsics = cam.intrinsics
-        self.skin_albedo = np.clip(SKIN_ALBEDO * jitter.uniform(0.85, 1.05) +
-                                   jitter.uniform(-0.03, 0.03, 3), 0.0, 1.0)
-        self.skin_albedo[2] = min(self.skin_albedo[2], 0.8 * self.skin_albedo[0])
-        if config.skin_tone:
-            self.skin_albedo = np.clip(np.array(SKIN_TONES[config.skin_tone]) * var.uniform(0.95, 1.05)
-                                       + var.uniform(-0.015, 0.015, 3), 0.0, 1.0)
+        self.skin_albedo = _skin_albedo(config.skin_tone, jitter, var)
         n = config.n_frames
         self.t_s = np.arange(n) / config.fps
         self.timestamp_us = np.rint(self.t_s * 1e6).astype(np.int64)
+        self._lay_out_motion(cam)
+        self.truth = self._frame_truth()
+        if config.marker_size_spread_mm or config.marker_offset_mm or config.marker_diameter_mm > 9.0:
+            self.marker_radius_mm = _separate_discs(self.marker_radius_mm, self.truth.markers_cam_mm[0],
+                                                    MIN_MARKER_GAP_MM)
+        self._hidden = self._dropout_schedule(rng)
+        self._rendered = np.zeros(n, bool)
+        light = LIGHT_DIR_CAM + np.array([*jitter.uniform(-0.25, 0.25, 2), 0.0])   # the lamp moves per seed
+        # each paper marker a slightly different blue (cut from different sheets, handled, faded)
+        self.marker_albedo = np.clip(MARKER_ALBEDO + jitter.uniform(-0.03, 0.03, (N_MARKERS, 3)), 0.0, 1.0)
+        self.renderer = Renderer(self.intrinsics, light)
+        self.sensor = SensorModel(self.intrinsics, np.random.default_rng([config.seed, 3]),
+                                  baseline_mm=cam.projector_baseline_mm, depth_noise=config.depth_noise,
+                                  colour_noise=config.color_noise, vignetting=config.vignetting,
+                                  gain=self._illumination_gain())
+        self._static_clutter, self._moving_clutter = self._clutter_layout(rng)
+        if config.n_clutter_near:
+            self._add_clutter_near(var)
+        self._patches = self._patch_layout(var)
+        self._setup_table(rng)
+        self._occluder = self._occluder_layout() if config.occluder else None
+
+    def _lay_out_motion(self, cam: CameraConfig) -> None:
+        """The camera pose aimed at the hand, the grasped object, and the poses of every frame (and of
+        the motion-blur sub-exposures)."""
+        config = self.config
         pts0 = self.hand.calibration_points_w0()
         palm_xy = pts0[[0, 1, 5, 9, 13, 17], :2].mean(axis=0)
         reach_x = 65.0 if config.motion == "grasp" else 0.0
@@ -194,30 +240,16 @@ class SyntheticClip:
         offsets = (-e / 3, e / 3) if m == 3 else tuple(e * ((j + 0.5) / m - 0.5) for j in range(m) if 2 * j + 1 != m)
         self._blur_poses = [self._poses(self.t_s + off) for off in offsets] if e > 0 else []
         self.arm_mm = self.pose.arm_mm
+
+    def _frame_truth(self) -> "ClipTruth":
+        """The true state and marker pixels of every frame (visibility filled in while rendering)."""
+        n, cam = self.config.n_frames, self.camera
         markers_cam = self.pose.markers_cam_mm
         pixels = project(markers_cam, self.intrinsics)
         in_view = (np.isfinite(pixels).all(axis=-1) & (pixels[..., 0] >= 0) & (pixels[..., 1] >= 0)
                    & (pixels[..., 0] <= cam.width - 1) & (pixels[..., 1] <= cam.height - 1))
-        self.truth = ClipTruth(self.timestamp_us, self.pose.theta_rad, self.pose.euler_rad, self.pose.T_w0_mm,
-                               markers_cam, pixels, in_view, np.zeros((n, N_MARKERS), bool), np.zeros(n, np.int32))
-        if config.marker_size_spread_mm or config.marker_offset_mm or config.marker_diameter_mm > 9.0:
-            self.marker_radius_mm = _separate_discs(self.marker_radius_mm, markers_cam[0], MIN_MARKER_GAP_MM)
-        self._hidden = self._dropout_schedule(rng)
-        self._rendered = np.zeros(n, bool)
-        light = LIGHT_DIR_CAM + np.array([*jitter.uniform(-0.25, 0.25, 2), 0.0])   # the lamp moves per seed
-        # each paper marker a slightly different blue (cut from different sheets, handled, faded)
-        self.marker_albedo = np.clip(MARKER_ALBEDO + jitter.uniform(-0.03, 0.03, (N_MARKERS, 3)), 0.0, 1.0)
-        self.renderer = Renderer(self.intrinsics, light)
-        self.sensor = SensorModel(self.intrinsics, np.random.default_rng([config.seed, 3]),
-                                  baseline_mm=cam.projector_baseline_mm, depth_noise=config.depth_noise,
-                                  colour_noise=config.color_noise, vignetting=config.vignetting,
-                                  gain=self._illumination_gain())
-        self._static_clutter, self._moving_clutter = self._clutter_layout(rng)
-        if config.n_clutter_near:
-            self._add_clutter_near(var)
-        self._patches = self._patch_layout(var)
-        self._setup_table(rng)
-        self._occluder = self._occluder_layout() if config.occluder else None
+        return ClipTruth(self.timestamp_us, self.pose.theta_rad, self.pose.euler_rad, self.pose.T_w0_mm,
+                         markers_cam, pixels, in_view, np.zeros((n, N_MARKERS), bool), np.zeros(n, np.int32))
 
     # -- layout --------------------------------------------------------------------------------
     def _poses(self, t_s: np.ndarray) -> "_Poses":
@@ -556,11 +588,35 @@ class SyntheticClip:
 
     # -- per-frame primitives --------------------------------------------------------------------
     def _primitives(self, k: int, pose: _Poses) -> tuple[Capsules, list[Slab], Discs]:
+        """Frame ``k``'s capsules (hand, forearm, moving clutter, occluder), palm slab and marker discs."""
         hand, g = self.hand, self.g_w0c
         Rk = euler_zyx_to_matrix(pose.euler_rad[k])
         M = g.R @ Rk                                       # hand (W0 at g = identity) → camera
         t = g.R @ pose.T_w0_mm[k] + g.T_mm
-        Rf, pf = pose.frames_R[k], pose.frames_p[k]        # (5, 6, 3, 3), (5, 6, 3) in W0
+        hand_A, hand_B, hand_r, n_marker = self._hand_capsules(pose.frames_R[k], pose.frames_p[k])
+        parts = [self._skin_capsules(k, pose, hand_A @ M.T + t, hand_B @ M.T + t, hand_r)]
+        mv = self._moving_clutter
+        if len(mv["radius"]):
+            tk = pose.t_s[k]
+            xy = mv["base"] + mv["amp"] * np.sin(mv["omega"] * tk + mv["phase"])
+            centre = np.column_stack([xy, hand.table_z_mm + mv["radius"]])
+            cc = g.apply(centre)
+            parts.append(Capsules(cc, cc, mv["radius"], mv["albedo"], np.full(len(cc), 0.15)))
+        occ = self._occluder_caps(pose.t_s[k])
+        if occ is not None:
+            parts.append(occ)
+        caps = Capsules.concat(parts)
+        slab = Slab(hand.palm_polygon_w0_mm @ M.T + t, M @ hand.palm_normal_w0, hand.palm_half_thickness_mm,
+                    self.skin_albedo, 0.10)
+        radius = self.marker_radius_mm if np.ptp(self.marker_radius_mm) > 0 else float(self.marker_radius_mm[0])
+        discs = Discs(pose.markers_cam_mm[k], n_marker @ M.T, radius, self.marker_albedo, ~self._hidden[k])
+        return caps, [slab], discs
+
+    def _hand_capsules(self, Rf: np.ndarray, pf: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Skin capsules of the hand in its own frame (W0 at g = identity) from the chain frames
+        ``Rf (5, 6, 3, 3)``, ``pf (5, 6, 3)``: (ends A (m, 3), B (m, 3), radii (m,), marker normals (21, 3))."""
+        hand = self.hand
         c_idx = np.arange(5)[:, None]
         start, end = pf[c_idx, _SEG[..., 0]], pf[c_idx, _SEG[..., 1]]          # (5, 3, 3)
         axis = Rf[c_idx, _SEG[..., 2]][..., :, 2]                               # z axes (5, 3, 3)
@@ -585,10 +641,14 @@ class SyntheticClip:
         r_th = THENAR_RADIUS_MM * hand.scale
         tA = (tm - (r_th + MARKER_LIFT_MM) * n_palm)[None]
         tB = (centre - (r_th + 10.0 * hand.scale) * n_palm)[None]
-        hand_A = np.vstack([A.reshape(-1, 3), kA, tA]) @ M.T + t
-        hand_B = np.vstack([B.reshape(-1, 3), kB, tB]) @ M.T + t
-        hand_r = np.concatenate([r.reshape(-1), np.full(len(kA), kr), [r_th]])
-        # forearm: an elliptic tapered tube (3 capsules); translates with the arm, turns with P/S only
+        return (np.vstack([A.reshape(-1, 3), kA, tA]), np.vstack([B.reshape(-1, 3), kB, tB]),
+                np.concatenate([r.reshape(-1), np.full(len(kA), kr), [r_th]]), n_marker)
+
+    def _skin_capsules(self, k: int, pose: _Poses, hand_A: np.ndarray, hand_B: np.ndarray,
+                       hand_r: np.ndarray) -> Capsules:
+        """The hand's capsules (camera frame) and the forearm: an elliptic tapered tube (3 capsules) that
+        translates with the arm and turns with P/S only (a blue sleeve on it with ``blue_sleeve``)."""
+        hand, g = self.hand, self.g_w0c
         c = hand.wrist_centre_w0_mm
         el = math.radians(FOREARM_ELEVATION_DEG)
         e = np.array([-math.cos(el), 0.0, math.sin(el)])
@@ -614,24 +674,8 @@ class SyntheticClip:
             albedo[-2:] = self._sleeve_albedo
             spec_k[-2:] = 0.02
             frr[1:] = [x + 3.0 * sc for x in frr[1:]]
-        parts = [Capsules(np.vstack([hand_A, fa]), np.vstack([hand_B, fb]), np.concatenate([hand_r, frr]),
-                          albedo, spec_k, sq_dir, sq)]
-        mv = self._moving_clutter
-        if len(mv["radius"]):
-            tk = pose.t_s[k]
-            xy = mv["base"] + mv["amp"] * np.sin(mv["omega"] * tk + mv["phase"])
-            centre = np.column_stack([xy, hand.table_z_mm + mv["radius"]])
-            cc = g.apply(centre)
-            parts.append(Capsules(cc, cc, mv["radius"], mv["albedo"], np.full(len(cc), 0.15)))
-        occ = self._occluder_caps(pose.t_s[k])
-        if occ is not None:
-            parts.append(occ)
-        caps = Capsules.concat(parts)
-        slab = Slab(hand.palm_polygon_w0_mm @ M.T + t, M @ n_palm, hand.palm_half_thickness_mm,
-                    self.skin_albedo, 0.10)
-        radius = self.marker_radius_mm if np.ptp(self.marker_radius_mm) > 0 else float(self.marker_radius_mm[0])
-        discs = Discs(pose.markers_cam_mm[k], n_marker @ M.T, radius, self.marker_albedo, ~self._hidden[k])
-        return caps, [slab], discs
+        return Capsules(np.vstack([hand_A, fa]), np.vstack([hand_B, fb]), np.concatenate([hand_r, frr]),
+                        albedo, spec_k, sq_dir, sq)
 
     def _occluder_caps(self, t_s: float) -> Capsules | None:
         occ = self._occluder

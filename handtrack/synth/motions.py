@@ -162,6 +162,15 @@ def _build() -> dict[str, MotionSpec]:
         grasp_s=h + 2.8,
         description="reach forward opening the hand, cylindrical grasp with thumb opposition, release, return")
     assert tuple(specs) == MOTION_NAMES
+    specs.update(_build_extra())
+    return specs
+
+
+def _build_extra() -> dict[str, MotionSpec]:
+    """The motions beyond MOTION_NAMES: opposition and tapping."""
+    z3 = [0.0, 0.0, 0.0]
+    h = HOLD_S
+    specs = {}
     # opposition: thumb tip to each fingertip in turn (index, middle, ring, little), the finger flexing
     # to meet it; 0.7 s to each contact, 0.3 s held, back to a half-open hand between contacts
     t, th = [0.0, h], [CAL, CAL]

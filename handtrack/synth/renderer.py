@@ -392,8 +392,15 @@ class Renderer:
         with np.errstate(invalid="ignore"):
             zmean = np.where(unocc_s, zz_s, 0.0).sum(axis=(-2, -1)) / np.maximum(unocc_s.sum(axis=(-2, -1)), 1)
         idx = np.flatnonzero(alpha.reshape(-1) > 0)
-        if idx.size == 0:
-            return front_px, drawn_px
+        if idx.size:
+            drawn_px[:] = self._blend_discs(discs, idx, alpha, zmean, vi, ui, z, colour, label)
+        return front_px, drawn_px
+
+    def _blend_discs(self, discs: Discs, idx: np.ndarray, alpha: np.ndarray, zmean: np.ndarray,
+                     vi: np.ndarray, ui: np.ndarray, z, colour, label) -> np.ndarray:
+        """Blend the window pixels ``idx`` (flat, α > 0) of the discs into the images, the nearer disc
+        owning a pixel two windows share; → the pixels (n,) each disc owns with α ≥ 1/2."""
+        n = len(discs.centre_mm)
         flat_pix = (vi.reshape(-1) * self.W + ui.reshape(-1))[idx]
         zvals = zmean.reshape(-1)[idx]
         # two discs may overlap in a window: the nearer one owns the pixel
@@ -404,14 +411,13 @@ class Renderer:
         a = alpha.reshape(-1)[idx][own]
         mk = np.repeat(np.arange(n), alpha[0].size)[idx][own]
         centre_ray = self.rays.reshape(-1, 3)[pix]
-        col = shade(discs.albedo[mk], Nrm[mk], centre_ray, 0.02, self.light)
+        col = shade(discs.albedo[mk], discs.normal[mk], centre_ray, 0.02, self.light)
         cflat = colour.reshape(-1, 3)
         cflat[pix] = a[:, None] * col + (1.0 - a[:, None]) * cflat[pix]
         solid = a >= 0.5
         z.reshape(-1)[pix[solid]] = zv[solid]
         label.reshape(-1)[pix[solid]] = MARKER_LABEL0 + mk[solid]
-        drawn_px[:] = np.bincount(mk[solid], minlength=n)[:n]
-        return front_px, drawn_px
+        return np.bincount(mk[solid], minlength=n)[:n]
 
 
 # -- sensor models ----------------------------------------------------------------------------------
