@@ -26,12 +26,12 @@ SCENES = {
     "wrist": SceneConfig(motion="wrist", seconds=9.0),
     "grasp+occluder+clutter 9": SceneConfig(motion="grasp", seconds=6.5, occluder=True, n_clutter=9),
     "abd_add+dropout 0.2+leave_view": SceneConfig(motion="abd_add", seconds=4.5, dropout=0.2, leave_view=True),
-    "opposition+variety (all new opts)": SceneConfig(
+    "opposition+variety (all new opts)": SceneConfig.from_options(
         motion="opposition", seconds=7.5, link_variation=0.08, marker_size_spread_mm=2.0, marker_offset_mm=3.0,
         skin_tone="brown", brightness=0.8, light_gradient=0.2, n_clutter=6, n_clutter_near=4, blue_sleeve=True,
         n_blue_patches=2, camera=CameraConfig(height_mm=560.0, tilt_deg=22.0, roll_deg=35.0)),
     "random, camera 450 mm": SceneConfig(motion="random", seconds=10.0, camera=CameraConfig(height_mm=450.0)),
-    "tapping x2 + blur 5 samples": SceneConfig(motion="tapping", seconds=4.5, speed=2.0, exposure_ms=20.0,
+    "tapping x2 + blur 5 samples": SceneConfig.from_options(motion="tapping", seconds=4.5, speed=2.0, exposure_ms=20.0,
                                                blur_samples=5),
     "randomize seed 0 (no blur)": randomize_scene(0),
     "randomize seed 1 (blur, 3 samples)": randomize_scene(1),

@@ -49,12 +49,12 @@ def _blob_centroids(colour: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def flex_clip() -> SyntheticClip:
-    return SyntheticClip(SceneConfig(motion="flex_ext", seconds=4.5, depth_noise=True, color_noise=False))
+    return SyntheticClip(SceneConfig.from_options(motion="flex_ext", seconds=4.5, depth_noise=True, color_noise=False))
 
 
 @pytest.fixture(scope="module")
 def wrist_clip() -> SyntheticClip:
-    return SyntheticClip(SceneConfig(motion="wrist", seconds=9.0, seed=3, color_noise=False))
+    return SyntheticClip(SceneConfig.from_options(motion="wrist", seconds=9.0, seed=3, color_noise=False))
 
 
 # -- ray casting ------------------------------------------------------------------------------------
@@ -312,8 +312,8 @@ def test_frame0_always_shows_all_21_markers(config):
 
 def test_motion_blur_smears_a_moving_marker_along_its_path():
     k = int(3.65 * 30)                                  # radial deviation at full speed: fingertips sweep
-    sharp = SyntheticClip(SceneConfig(motion="wrist", seconds=4.0, color_noise=False))
-    blurred = SyntheticClip(SceneConfig(motion="wrist", seconds=4.0, color_noise=False, exposure_ms=20.0))
+    sharp = SyntheticClip(SceneConfig.from_options(motion="wrist", seconds=4.0, color_noise=False))
+    blurred = SyntheticClip(SceneConfig.from_options(motion="wrist", seconds=4.0, color_noise=False, exposure_ms=20.0))
     sharp.frame(k)
     speed_px = np.linalg.norm(sharp.truth.pixels[k + 1] - sharp.truth.pixels[k - 1], axis=1)
     i = int(np.argmax(np.where(sharp.truth.visible[k], speed_px, 0.0)))    # the fastest visible marker
@@ -338,7 +338,7 @@ def test_motion_blur_smears_a_moving_marker_along_its_path():
 
 # -- variety options --------------------------------------------------------------------------------
 
-VARIED = SceneConfig(
+VARIED = SceneConfig.from_options(
     motion="opposition", seconds=7.5, seed=5, color_noise=False, link_variation=0.1, finger_thickness=1.2,
     marker_diameter_mm=9.5, marker_size_spread_mm=2.5, marker_offset_mm=3.0, skin_tone="dark",
     brightness=0.8, white_balance=(1.1, 1.0, 0.88), vignetting=0.3, light_gradient=0.25, n_clutter=4,
@@ -401,7 +401,7 @@ def test_offset_markers_move_rigidly_with_their_bone(varied_clip):
 
 
 def test_occlusion_still_hides_markers_behind_fingers_in_a_varied_scene():
-    cfg = SceneConfig(motion="flex_ext", seconds=4.5, color_noise=False, marker_offset_mm=2.5,
+    cfg = SceneConfig.from_options(motion="flex_ext", seconds=4.5, color_noise=False, marker_offset_mm=2.5,
                       marker_size_spread_mm=2.0, finger_thickness=1.3, link_variation=0.08, seed=2,
                       camera=CameraConfig(tilt_deg=20.0, roll_deg=-30.0))
     clip = SyntheticClip(cfg)
@@ -434,9 +434,9 @@ def test_blue_distractors_are_drawn_but_not_counted_as_markers(varied_clip):
 
 def test_light_options_scale_the_colour_and_defaults_are_unchanged():
     base = SyntheticClip(SceneConfig(motion="wrist", seconds=1.0, seed=1))
-    again = SyntheticClip(SceneConfig(motion="wrist", seconds=1.0, seed=1, marker_offset_mm=0.0, link_variation=0.0))
+    again = SyntheticClip(SceneConfig.from_options(motion="wrist", seconds=1.0, seed=1, marker_offset_mm=0.0, link_variation=0.0))
     np.testing.assert_array_equal(base.frame(3).rgb, again.frame(3).rgb)
-    dim = SyntheticClip(SceneConfig(motion="wrist", seconds=1.0, seed=1, brightness=0.6, white_balance=(1.0, 1.0, 0.8)))
+    dim = SyntheticClip(SceneConfig.from_options(motion="wrist", seconds=1.0, seed=1, brightness=0.6, white_balance=(1.0, 1.0, 0.8)))
     a, b = base.frame(3).rgb.astype(float), dim.frame(3).rgb.astype(float)
     ratio = b.reshape(-1, 3).mean(axis=0) / a.reshape(-1, 3).mean(axis=0)
     np.testing.assert_allclose(ratio, [0.6, 0.6, 0.48], rtol=0.06)
@@ -469,9 +469,9 @@ def test_randomize_is_reproducible_by_seed_and_varies_with_it():
     np.testing.assert_array_equal(fa.rgb, fb.rgb)
     np.testing.assert_array_equal(fa.depth, fb.depth)
     draws = [randomize_scene(s) for s in range(40)]
-    assert len({d.motion for d in draws}) == 7 and len({d.skin_tone for d in draws}) >= 5
-    d_mm = np.array([[d.marker_diameter_mm - d.marker_size_spread_mm, d.marker_diameter_mm + d.marker_size_spread_mm]
-                     for d in draws])
+    assert len({d.motion for d in draws}) == 7 and len({d.variety.skin_tone for d in draws}) >= 5
+    d_mm = np.array([[d.variety.marker_diameter_mm - d.variety.marker_size_spread_mm,
+                      d.variety.marker_diameter_mm + d.variety.marker_size_spread_mm] for d in draws])
     assert d_mm.min() >= 7.0 and d_mm.max() <= 12.0
     cams = np.array([[d.camera.height_mm, d.camera.tilt_deg, d.camera.roll_deg] for d in draws])
     assert cams[:, 0].min() >= 450 and cams[:, 0].max() <= 900 and cams[:, 1].max() <= 25.0
@@ -484,7 +484,7 @@ def test_benchmark_suite_names_valid_scene_sets():
     assert set(suite) == {"clean", "hard", "stress", "held_out"}
     assert set(suite["clean"]) == {"flex_ext", "abd_add", "wrist", "grasp", "opposition", "tapping", "random"}
     assert len(suite["held_out"]) == 3 and all(c.seconds == 2.0 for s in suite.values() for c in s.values())
-    assert suite["hard"]["grasp"].occluder and suite["stress"]["skin_dark"].skin_tone == "dark"
+    assert suite["hard"]["grasp"].occluder and suite["stress"]["skin_dark"].variety.skin_tone == "dark"
     assert benchmark_suite(seconds=2.0, seed=1, n_held_out=3) == suite
 
 
@@ -519,3 +519,18 @@ def test_wrist_motion_keeps_the_markers_visible_above_the_table(wrist_clip):
     assert vis[fe_aa].sum(axis=1).min() >= 19                # palmar flexion included (the hand was in the table)
     assert vis[np.abs(euler[:, 1]) > 40].sum(axis=1).min() >= 19
     assert vis.mean() >= 0.9                                 # pronation/supination may hide a few
+
+
+def test_scene_options_are_grouped_and_named_flat():
+    from handtrack.synth.scene import ImagingConfig, SceneVariety
+    cfg = SceneConfig.from_options(motion="wrist", seconds=1.0, color_noise=False, skin_tone="dark", n_clutter=3)
+    assert cfg.imaging == ImagingConfig(color_noise=False) and cfg.variety == SceneVariety(skin_tone="dark")
+    assert cfg.n_clutter == 3 and cfg.replace(brightness=0.8).imaging.brightness == 0.8
+    flat = cfg.flat_dict()
+    assert flat["skin_tone"] == "dark" and flat["color_noise"] is False and "imaging" not in flat
+    with pytest.raises(ValueError, match="exposure_ms"):
+        SceneConfig.from_options(fps=30.0, exposure_ms=40.0)
+    with pytest.raises(ValueError, match="skin_tone"):
+        SceneVariety(skin_tone="green")
+    with pytest.raises(TypeError):
+        cfg.replace(no_such_option=1)

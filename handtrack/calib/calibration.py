@@ -684,3 +684,12 @@ def points_csv_text(pixels: np.ndarray) -> str:
 def write_points_csv(path: str | os.PathLike, pixels: np.ndarray) -> None:
     """Write (21, 2) px as the §5 points CSV (atomically)."""
     _atomic_write_text(path, points_csv_text(pixels))
+
+
+__all__ = ["calibrate_from_pixels", "Calibration", "calibration_from_dict", "check_consistency",
+           "check_pixels", "CONSISTENCY_MM", "CONSISTENCY_PX", "CONSISTENCY_ROT", "DepthSampling",
+           "FORMAT_NAME", "FORMAT_VERSION", "HARD_LINK_RANGE_MM", "HUMAN_LINK_RANGE_MM", "IK_RMS_WARN_MM",
+           "infer_handedness", "infer_handedness_from_pixels", "learn_detector_config", "load_calibration",
+           "MARKER_DIAMETER_MM", "MOVING_SPREAD_MM", "PALM_PLANE_TOLERANCE_MM", "parse_points_csv",
+           "PIXEL_MARGIN_PX", "points_csv_text", "PRINCIPAL_POINT_WARN", "read_points_csv",
+           "sanity_warnings", "save_calibration", "WIDE_DEPTH_WINDOW_PX", "write_points_csv"]

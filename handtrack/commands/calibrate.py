@@ -211,3 +211,6 @@ def _run_click_page(frame, intrinsics, *, source, hand, output: Path, open_brows
         sys.stderr.flush()
 
     return run_page(session, open_browser=open_browser, announce=announce)
+
+
+__all__ = ["command", "DEVICE_WARMUP_FRAMES"]

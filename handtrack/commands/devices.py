@@ -57,3 +57,6 @@ def command(uri: str | None, redist: str | None) -> None:
         click.echo(f"  USB id:       {info.usb_vendor_id:04x}:{info.usb_product_id:04x}")
         click.echo(f"  colour modes: {_modes_text(info.color_modes)}")
         click.echo(f"  depth modes:  {_modes_text(info.depth_modes)}")
+
+
+__all__ = ["command", "REDIST_HELP"]

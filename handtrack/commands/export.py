@@ -31,3 +31,6 @@ def command(track: Path, fmt: str, output: Path, force: bool) -> None:
 
     out = export(track, fmt, output, overwrite=force)
     click.echo(f"Wrote {out}")
+
+
+__all__ = ["command"]

@@ -30,3 +30,6 @@ def command(recording: Path, track: Path, output: Path, force: bool) -> None:
 
     n = render_overlay(recording, track, output, overwrite=force)
     click.echo(f"Wrote {output} ({n} frames)")
+
+
+__all__ = ["command"]

@@ -105,3 +105,6 @@ def command(output: Path, uri: str | None, duration: float | None, frames: int |
     click.echo(f"wrote {output}: {n} frames (colour {result.color_frames}, depth {result.depth_frames}), "
                f"{result.width}x{result.height} @ {result.fps:g} fps, {'lossy' if result.lossy else 'lossless'}, "
                f"{result.elapsed_s:.1f} s, {result.dropped} dropped")
+
+
+__all__ = ["command"]

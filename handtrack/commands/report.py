@@ -32,3 +32,6 @@ def command(tracks: tuple[Path, ...], output: Path, png_dir: Path | None, force:
 
     out = build_report(tracks, output, png_dir=png_dir, overwrite=force)
     click.echo(f"Wrote {out} ({len(tracks)} session(s))" + (f"; figures in {png_dir}" if png_dir else ""))
+
+
+__all__ = ["command"]

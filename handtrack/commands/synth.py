@@ -200,8 +200,9 @@ def _scene_config(ctx: click.Context, randomize: bool):
                  "aim_offset_mm": (tuple(o["aim_offset"]), "aim_offset")}
     if not randomize:
         seconds = o["seconds"] if o["seconds"] is not None else default_seconds(o["motion"])
-        return SceneConfig(seconds=seconds, seed=o["seed"], camera=CameraConfig(**{k: v for k, (v, _) in cam_given.items()}),
-                           **{k: v for k, (v, _) in given.items()})
+        return SceneConfig.from_options(seconds=seconds, seed=o["seed"],
+                                        camera=CameraConfig(**{k: v for k, (v, _) in cam_given.items()}),
+                                        **{k: v for k, (v, _) in given.items()})
     import dataclasses
 
     from handtrack.synth.variety import randomize_scene
@@ -209,7 +210,7 @@ def _scene_config(ctx: click.Context, randomize: bool):
         click.core.ParameterSource.DEFAULT, click.core.ParameterSource.DEFAULT_MAP)
     base = randomize_scene(o["seed"], motion=o["motion"] if explicit("motion") else None, seconds=o["seconds"])
     cam = dataclasses.replace(base.camera, **{k: v for k, (v, p) in cam_given.items() if explicit(p)})
-    return dataclasses.replace(base, camera=cam, **{k: v for k, (v, p) in given.items() if explicit(p)})
+    return base.replace(camera=cam, **{k: v for k, (v, p) in given.items() if explicit(p)})
 
 
 def _write(output: Path, clip, tmp: dict[Path, Path], truth_path: Path, points_path: Path, cal_path: Path,
@@ -236,3 +237,6 @@ def _write(output: Path, clip, tmp: dict[Path, Path], truth_path: Path, points_p
         for temp in tmp.values():
             if temp.exists():
                 temp.unlink()
+
+
+__all__ = ["command", "MOTION_CHOICES", "SKIN_CHOICES"]

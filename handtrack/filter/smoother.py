@@ -53,3 +53,6 @@ def rts_smooth(x_post: np.ndarray, P_post: np.ndarray, predicts: Sequence[Predic
         Pk = rec.P + G @ (Ps[k + 1] - rec.P_prior) @ G.T
         Ps[k] = 0.5 * (Pk + Pk.T)
     return xs, Ps
+
+
+__all__ = ["rts_smooth"]

@@ -390,3 +390,7 @@ class AugmentedUKF:
         P = P + P.T
         P *= 0.5
         self.P = P
+
+
+__all__ = ["AugmentedUKF", "FilterNumericalError", "MeanFn", "MerweScaledSigmaPoints", "PredictRecord",
+           "psd_sqrt", "ResidualFn", "unscented_transform"]

@@ -211,3 +211,8 @@ def wrist_clinical_rom(rom_min_deg: np.ndarray, rom_max_deg: np.ndarray,
                        handedness: str) -> tuple[np.ndarray, np.ndarray]:
     """Model wrist ROM (3,) min/max -> clinical (min, max) in (aa, fe, ps) order."""
     return _signed_rom(rom_min_deg, rom_max_deg, wrist_signs(handedness))
+
+
+__all__ = ["AAOS", "below_normal", "CLINICAL_JOINTS", "CLINICAL_NAMES", "CLINICAL_REF", "clinical_rom",
+           "clinical_signs", "ClinicalJoint", "DIP_NORMAL_DEG", "EATON", "to_clinical", "WRIST_ANGLES",
+           "WRIST_CLINICAL_NAMES", "wrist_clinical_rom", "wrist_rom", "wrist_signs", "wrist_to_clinical"]

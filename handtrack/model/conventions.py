@@ -60,3 +60,9 @@ SLICE_THETA = slice(9, 26)
 
 # Association labels: 0 = clutter, j + 1 = marker j.
 LABEL_CLUTTER = 0
+
+
+__all__ = ["CHAIN_JOINTS", "CHAIN_MARKERS", "CHAIN_NAMES", "DIP_NAMES", "DIP_PIP_RATIO", "EULER_NAMES",
+           "JOINT_INDEX", "JOINT_NAMES", "LABEL_CLUTTER", "LONG_FINGERS", "MARKER_INDEX", "MARKER_NAMES",
+           "N_JOINTS", "N_MARKERS", "PALM_MARKERS", "SLICE_EULER", "SLICE_T", "SLICE_THETA", "SLICE_V",
+           "STATE_DIM"]

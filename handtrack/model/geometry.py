@@ -244,3 +244,6 @@ class HandGeometry:
     def __repr__(self) -> str:
         return (f"HandGeometry(handedness={self.handedness!r}, "
                 f"link_lengths_mm={np.round(self.link_lengths_mm, 2).tolist()})")
+
+
+__all__ = ["base_frames_from_palm", "HANDEDNESS", "HandGeometry", "RigidTransform", "w0_from_points"]

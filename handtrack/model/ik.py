@@ -255,3 +255,7 @@ def joint_sensitivity_mm_per_rad(geometry: HandGeometry, theta_rad: np.ndarray, 
     eps = 1e-12 * np.max(np.diag(JtJ))
     inv_diag = np.diag(np.linalg.inv(JtJ + eps * np.eye(n_par)))
     return 1.0 / np.sqrt(inv_diag[:N_JOINTS])
+
+
+__all__ = ["analytic_start", "canonical_branch", "IKError", "IKResult", "joint_sensitivity_mm_per_rad",
+           "PRIOR_WEIGHT", "solve_ik"]

@@ -177,3 +177,7 @@ def so3_log(R: np.ndarray) -> np.ndarray:
         sign = np.where(np.sum(n * s, axis=-1) < 0, -1.0, 1.0)
         omega = np.where(near_pi[..., None], (sign * theta)[..., None] * n, omega)
     return omega
+
+
+__all__ = ["euler_zyx_to_matrix", "hat", "matrix_to_euler_zyx", "rot_x", "rot_y", "rot_z", "so3_exp",
+           "so3_log", "vee", "wrap_angle"]

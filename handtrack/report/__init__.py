@@ -295,3 +295,7 @@ def build_report(paths: Sequence[str | os.PathLike], out_html: str | os.PathLike
     with atomic_output(out_html, overwrite=overwrite) as tmp:
         tmp.write_text(doc, encoding="utf-8")
     return out_html
+
+
+__all__ = ["build_report", "CSS", "HALF_MARKERS", "KNOWN_ATTRS", "load_sessions", "render_report",
+           "rom_rows", "RomRows", "session_date", "session_facts", "SessionFacts"]

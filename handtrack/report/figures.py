@@ -207,3 +207,6 @@ def png_bytes(fig: Figure) -> bytes:
     fig.savefig(buf, format="png")
     return buf.getvalue()
 
+
+__all__ = ["FE_AA", "joint_angles_figure", "png_bytes", "progress_figure", "rom_figure", "uncertain_frames",
+           "wrist_figure", "wrist_orientation_figure", "WRIST_PANELS"]

@@ -189,3 +189,7 @@ def render_overlay(recording: str | os.PathLike, track_path: str | os.PathLike,
             raise TrackFileError(f"{track.path}: only {n_written} of {track.n_frames} tracked frames "
                                  f"found in {recording}")
     return n_written
+
+
+__all__ = ["BONES", "CLUTTER_DATASET", "COLOR_CLUTTER", "COLOR_OBSERVED", "COLOR_SKELETON", "draw_frame",
+           "intrinsics_from_track", "marker_pixels", "render_overlay"]

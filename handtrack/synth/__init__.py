@@ -9,3 +9,6 @@ from handtrack.errors import HandtrackError
 
 class SynthError(HandtrackError):
     """A synthetic recording cannot be written (the message names the file and why)."""
+
+
+__all__ = ["SynthError"]

@@ -28,8 +28,8 @@ from handtrack.synth.renderer import (
     LIGHT_DIR_CAM, TABLE_LABEL, Capsules, Discs, Renderer, SensorModel, Slab,
 )
 from handtrack.synth.scene import (
-    FOREARM_ELEVATION_DEG, MARKER_LIFT_MM, SKIN_TONES, CameraConfig, HandBody, SceneConfig, camera_pose,
-    make_hand,
+    FOREARM_ELEVATION_DEG, MARKER_LIFT_MM, SKIN_TONES, CameraConfig, HandBody, SceneConfig, SceneVariety,
+    camera_pose, make_hand,
 )
 
 FOREARM_ASPECT = 1.45             # forearm width / thickness
@@ -141,13 +141,13 @@ def _hand_variation(lv: float, var: np.random.Generator) -> tuple[np.ndarray | N
     return link_factors, palm_offsets
 
 
-def _marker_sizes(config: SceneConfig, var: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _marker_sizes(variety: SceneVariety, var: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """(marker radii (21,) mm, offsets (21, 2) mm along and across the bone) of the scene's markers."""
-    d_m = config.marker_diameter_mm + config.marker_size_spread_mm * var.uniform(-1.0, 1.0, N_MARKERS)
+    d_m = variety.marker_diameter_mm + variety.marker_size_spread_mm * var.uniform(-1.0, 1.0, N_MARKERS)
     radius_mm = np.clip(d_m, 5.0, 14.0) / 2.0
     offset_mm = np.zeros((N_MARKERS, 2))
-    if config.marker_offset_mm > 0:
-        rho = config.marker_offset_mm * np.sqrt(var.uniform(0.0, 1.0, len(_OFFSET_MARKERS)))
+    if variety.marker_offset_mm > 0:
+        rho = variety.marker_offset_mm * np.sqrt(var.uniform(0.0, 1.0, len(_OFFSET_MARKERS)))
         phi = var.uniform(0.0, 2 * np.pi, len(_OFFSET_MARKERS))
         offset_mm[_OFFSET_MARKERS] = np.column_stack([rho * np.cos(phi), rho * np.sin(phi)])
     return radius_mm, offset_mm
@@ -182,10 +182,10 @@ class SyntheticClip:
         # the variety options draw from their own stream, so the original streams (and clips) are unchanged
         var = np.random.default_rng([config.seed, 11])
         self.spec = motion_spec(config.motion, config.seed)
-        link_factors, palm_offsets = _hand_variation(config.link_variation, var)
+        link_factors, palm_offsets = _hand_variation(config.variety.link_variation, var)
         self.hand: HandBody = make_hand(config.hand_scale, config.handedness, link_factors=link_factors,
-                                        palm_offsets_mm=palm_offsets, thickness=config.finger_thickness)
-        self.marker_radius_mm, self.marker_offset_mm = _marker_sizes(config, var)
+                                        palm_offsets_mm=palm_offsets, thickness=config.variety.finger_thickness)
+        self.marker_radius_mm, self.marker_offset_mm = _marker_sizes(config.variety, var)
         self._light_dir2 = _unit(var.standard_normal(2))               # direction of the shading gradient
         self._sleeve_start_mm = var.uniform(40.0, 90.0) * config.hand_scale
         self._sleeve_albedo = SLEEVE_ALBEDOS[int(var.integers(len(SLEEVE_ALBEDOS)))] * var.uniform(0.85, 1.1)
@@ -193,13 +193,14 @@ class SyntheticClip:
         jitter = np.random.default_rng([config.seed, 1])
         cam = self.camera = _jittered_camera(config.camera, jitter)
         self.intrinsics = cam.intrinsics
-        self.skin_albedo = _skin_albedo(config.skin_tone, jitter, var)
+        self.skin_albedo = _skin_albedo(config.variety.skin_tone, jitter, var)
         n = config.n_frames
         self.t_s = np.arange(n) / config.fps
         self.timestamp_us = np.rint(self.t_s * 1e6).astype(np.int64)
         self._lay_out_motion(cam)
         self.truth = self._frame_truth()
-        if config.marker_size_spread_mm or config.marker_offset_mm or config.marker_diameter_mm > 9.0:
+        v = config.variety
+        if v.marker_size_spread_mm or v.marker_offset_mm or v.marker_diameter_mm > 9.0:
             self.marker_radius_mm = _separate_discs(self.marker_radius_mm, self.truth.markers_cam_mm[0],
                                                     MIN_MARKER_GAP_MM)
         self._hidden = self._dropout_schedule(rng)
@@ -209,11 +210,11 @@ class SyntheticClip:
         self.marker_albedo = np.clip(MARKER_ALBEDO + jitter.uniform(-0.03, 0.03, (N_MARKERS, 3)), 0.0, 1.0)
         self.renderer = Renderer(self.intrinsics, light)
         self.sensor = SensorModel(self.intrinsics, np.random.default_rng([config.seed, 3]),
-                                  baseline_mm=cam.projector_baseline_mm, depth_noise=config.depth_noise,
-                                  colour_noise=config.color_noise, vignetting=config.vignetting,
+                                  baseline_mm=cam.projector_baseline_mm, depth_noise=config.imaging.depth_noise,
+                                  colour_noise=config.imaging.color_noise, vignetting=config.imaging.vignetting,
                                   gain=self._illumination_gain())
         self._static_clutter, self._moving_clutter = self._clutter_layout(rng)
-        if config.n_clutter_near:
+        if config.variety.n_clutter_near:
             self._add_clutter_near(var)
         self._patches = self._patch_layout(var)
         self._setup_table(rng)
@@ -233,10 +234,10 @@ class SyntheticClip:
         self._grasped = self._grasp_layout() if self.spec.grasp_s is not None else None
         self._table_floor = True
         self.pose = self._poses(self.t_s)
-        e = config.exposure_ms * 1e-3
+        e = config.imaging.exposure_ms * 1e-3
         # motion blur: the exposure's blur_samples sub-intervals sampled at their middles (the middle one is
         # the frame time, rendered anyway); 3 samples keep the original (−e/3, e/3) offsets exactly
-        m = config.blur_samples
+        m = config.imaging.blur_samples
         offsets = (-e / 3, e / 3) if m == 3 else tuple(e * ((j + 0.5) / m - 0.5) for j in range(m) if 2 * j + 1 != m)
         self._blur_poses = [self._poses(self.t_s + off) for off in offsets] if e > 0 else []
         self.arm_mm = self.pose.arm_mm
@@ -356,12 +357,13 @@ class SyntheticClip:
         """(H, W, 3) camera gain × lighting: ``brightness · white_balance · (1 + light_gradient · ramp)``,
         ramp ∈ [−1, 1] a linear gradient across the view in a per-seed direction; None = all 1."""
         c = self.config
-        if c.brightness == 1.0 and tuple(c.white_balance) == (1.0, 1.0, 1.0) and c.light_gradient == 0.0:
+        im = c.imaging
+        if im.brightness == 1.0 and tuple(im.white_balance) == (1.0, 1.0, 1.0) and im.light_gradient == 0.0:
             return None
         H, W = self.intrinsics.height, self.intrinsics.width
         yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
         ramp = ((xx - W / 2) * self._light_dir2[0] + (yy - H / 2) * self._light_dir2[1]) / (0.5 * math.hypot(W, H))
-        g = c.brightness * (1.0 + c.light_gradient * ramp)[..., None] * np.asarray(c.white_balance, np.float32)
+        g = im.brightness * (1.0 + im.light_gradient * ramp)[..., None] * np.asarray(im.white_balance, np.float32)
         return g.astype(np.float32)
 
     def _near_hand_xy(self, var: np.random.Generator, n: int, lo_mm: float, hi_mm: float,
@@ -384,7 +386,7 @@ class SyntheticClip:
     def _add_clutter_near(self, var: np.random.Generator) -> None:
         """``n_clutter_near`` marker-like blue bits next to the hand: half paper bits on the table, half
         balls rolling close by (Lissajous, 15–40 mm amplitude); at frame 0 none touches a marker."""
-        n = self.config.n_clutter_near
+        n = self.config.variety.n_clutter_near
         n_mov = n // 2
         n_sta = n - n_mov
         s = self.hand.scale
@@ -407,7 +409,7 @@ class SyntheticClip:
     def _patch_layout(self, var: np.random.Generator) -> dict:
         """``n_blue_patches`` large blue cloth/paper patches (rounded rectangles, 35–110 mm sides) on
         the table, clear of the frame-0 hand: what the detector must reject by size and shape."""
-        n = self.config.n_blue_patches
+        n = self.config.variety.n_blue_patches
         half = np.column_stack([var.uniform(18.0, 55.0, n), var.uniform(12.0, 35.0, n)])
         lo, hi = self._table_region_w0()
         pts = self.hand.calibration_points_w0()[:, :2]
@@ -656,7 +658,7 @@ class SyntheticClip:
         fr, sc = hand.forearm_radius_mm, hand.scale
         drop = np.array([0.0, 0.0, -4.0 * sc])          # axis a little below the joint centre
         stations = np.array([-6.0, 70.0, 160.0, 330.0]) * sc
-        if self.config.blue_sleeve:
+        if self.config.variety.blue_sleeve:
             stations[1] = self._sleeve_start_mm
         radii = np.array([1.0, 1.08, 1.2]) * (fr + 4.0 * sc)
         P = drop + stations[:, None] * e[None, :]
@@ -670,7 +672,7 @@ class SyntheticClip:
         sq_dir = np.vstack([np.tile([1.0, 0.0, 0.0], (len(hand_r), 1)), np.tile(lateral, (len(frr), 1))])
         albedo = np.tile(self.skin_albedo, (nh, 1))
         spec_k = np.full(nh, 0.10)
-        if self.config.blue_sleeve:                     # a blue sleeve (cloth: matt, a little wider)
+        if self.config.variety.blue_sleeve:             # a blue sleeve (cloth: matt, a little wider)
             albedo[-2:] = self._sleeve_albedo
             spec_k[-2:] = 0.02
             frr[1:] = [x + 3.0 * sc for x in frr[1:]]
@@ -791,3 +793,9 @@ def cv2_resize(img: np.ndarray, W: int, H: int) -> np.ndarray:
     import cv2
     out = cv2.resize(img, (W, H), interpolation=cv2.INTER_CUBIC)
     return out / max(float(out.std()), 1e-6)
+
+
+__all__ = ["BAR_ALBEDO", "ClipTruth", "cv2_resize", "FOREARM_ASPECT", "Frame", "MARKER_ALBEDO",
+           "MIN_MARKER_GAP_MM", "MIN_VISIBLE_PX", "N_SKIN_CAPSULES", "OBJECT_ALBEDO", "PATCH_LABEL",
+           "POST_ALBEDO", "POST_RADIUS_MM", "SKIN_ALBEDO", "SLEEVE_ALBEDOS", "SyntheticClip",
+           "TABLE_ALBEDOS", "THENAR_RADIUS_MM", "VIEW_MARGIN_PX"]

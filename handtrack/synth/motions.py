@@ -356,3 +356,9 @@ def wrist_translation_mm(euler_rad: np.ndarray, arm_mm: np.ndarray, centre_w0_mm
     R = euler_zyx_to_matrix(np.asarray(euler_rad, float))
     c = np.asarray(centre_w0_mm, float)
     return np.asarray(arm_mm, float) + c - R @ c
+
+
+__all__ = ["ADDUCT", "CAL", "default_seconds", "FIST", "GRASP", "GRASP_OPEN", "HALF_OPEN", "HOLD_S",
+           "JOINT_LAG_S", "Keyframes", "MAX_RANDOM_SPEED_DEG_S", "min_jerk", "motion_spec", "MOTIONS",
+           "MotionSample", "MotionSpec", "OPEN", "OPPOSE", "random_motion", "RANDOM_PERIOD_S",
+           "sample_motion", "SPREAD", "TAP_READY", "wrist_translation_mm"]

@@ -549,3 +549,10 @@ def sensor_colour(colour: np.ndarray, rng: np.random.Generator, *, noise: bool =
         n = rng.standard_normal(img.shape, dtype=np.float32) if noise_field is None else noise_field
         img += n * (1.5 + 0.015 * img)
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+__all__ = ["AMBIENT", "Capsules", "CORRELATION_PX", "depth_sigma_mm", "DIFFUSE", "Discs",
+           "disparity_step_mm", "LIGHT_DIR_CAM", "MARKER_LABEL0", "NoiseBank", "pixel_rays", "ray_capsule",
+           "ray_slab", "ray_spheres", "ray_squashed_capsule", "Renderer", "RenderResult", "sensor_colour",
+           "sensor_depth", "SensorModel", "shade", "SHADOW_BLUR_PX", "SHADOW_DEPTH", "Slab", "SLAB_LABEL0",
+           "TABLE_LABEL"]

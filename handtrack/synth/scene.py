@@ -15,6 +15,7 @@ through its two markers. The wrist joint centre sits ``WRIST_CENTRE_W0_MM``
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -101,6 +102,74 @@ class CameraConfig:
         return Intrinsics.from_fov(self.width, self.height, self.hfov_rad, self.vfov_rad, source="recording")
 
 
+def _check_ranges(obj, checks: list[tuple[str, bool]]) -> None:
+    for name, ok in checks:
+        if not ok:
+            raise ValueError(f"{name}: out of range ({getattr(obj, name)!r})")
+
+
+@dataclass(frozen=True)
+class ImagingConfig:
+    """The camera's images (each default reproduces the original renderer): ``depth_noise`` /
+    ``color_noise`` the sensor noise models on; ``exposure_ms`` colour exposure time for motion blur
+    (0 = none), sampled by ``blur_samples`` renders; light: ``brightness`` and ``white_balance``
+    (R, G, B gains of the camera), ``vignetting`` (fractional loss in the corners),
+    ``light_gradient`` (fractional illumination ramp across the view, direction per seed)."""
+
+    depth_noise: bool = True
+    color_noise: bool = True
+    exposure_ms: float = 0.0
+    blur_samples: int = 3
+    brightness: float = 1.0
+    white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    vignetting: float = 0.18
+    light_gradient: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_ranges(self, [
+            ("exposure_ms", self.exposure_ms >= 0.0), ("blur_samples", self.blur_samples in (3, 5, 7, 9)),
+            ("brightness", 0.3 <= self.brightness <= 2.0),
+            ("white_balance", len(self.white_balance) == 3 and all(0.5 <= g <= 1.5 for g in self.white_balance)),
+            ("vignetting", 0.0 <= self.vignetting <= 0.6), ("light_gradient", 0.0 <= self.light_gradient <= 0.6)])
+
+
+@dataclass(frozen=True)
+class SceneVariety:
+    """Variety of the subject and the distractors (each default reproduces the original renderer):
+    ``link_variation`` relative std of every link length and of the palm's proportions (per seed);
+    ``finger_thickness`` capsule-radius factor; markers of ``marker_diameter_mm`` ±
+    ``marker_size_spread_mm`` (uniform per marker), stuck up to ``marker_offset_mm`` off the joint
+    line (along and across the bone, per marker); ``skin_tone`` a :data:`SKIN_TONES` name;
+    ``n_clutter_near`` extra marker-like blue bits next to the hand (half of them moving);
+    ``blue_sleeve`` a blue sleeve on the forearm; ``n_blue_patches`` large blue cloth/paper patches
+    on the table."""
+
+    link_variation: float = 0.0
+    finger_thickness: float = 1.0
+    marker_diameter_mm: float = MARKER_DIAMETER_MM
+    marker_size_spread_mm: float = 0.0
+    marker_offset_mm: float = 0.0
+    skin_tone: str = ""
+    n_clutter_near: int = 0
+    blue_sleeve: bool = False
+    n_blue_patches: int = 0
+
+    def __post_init__(self) -> None:
+        if self.skin_tone and self.skin_tone not in SKIN_TONES:
+            raise ValueError(f"skin_tone: expected one of {', '.join(SKIN_TONES)}, got {self.skin_tone!r}")
+        _check_ranges(self, [
+            ("link_variation", 0.0 <= self.link_variation <= 0.2),
+            ("finger_thickness", 0.6 <= self.finger_thickness <= 1.5),
+            ("marker_diameter_mm", 5.0 <= self.marker_diameter_mm <= 14.0),
+            ("marker_size_spread_mm", 0.0 <= self.marker_size_spread_mm <= 4.0),
+            ("marker_offset_mm", 0.0 <= self.marker_offset_mm <= 6.0),
+            ("n_clutter_near", self.n_clutter_near >= 0), ("n_blue_patches", self.n_blue_patches >= 0)])
+
+
+_IMAGING_FIELDS = frozenset(f.name for f in dataclasses.fields(ImagingConfig))
+_VARIETY_FIELDS = frozenset(f.name for f in dataclasses.fields(SceneVariety))
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     """Everything that defines one synthetic clip (the CLI options, see ``handtrack synth --help``).
@@ -110,20 +179,9 @@ class SceneConfig:
     static paper bits on the table, one third moving balls; ``occluder``: a
     cylinder (the grasped object for ``grasp``, a bar held above the fingers
     otherwise); ``leave_view``: the hand drifts sideways until about half of it
-    is out of the image, and back; ``speed``: motion time-scale factor; ``exposure_ms``: colour
-    exposure time for motion blur (0 = none), sampled by ``blur_samples`` renders.
-
-    Variety (each default reproduces the original renderer): ``link_variation``
-    relative std of every link length and of the palm's proportions (per seed);
-    ``finger_thickness`` capsule-radius factor; markers of ``marker_diameter_mm``
-    ± ``marker_size_spread_mm`` (uniform per marker), stuck up to
-    ``marker_offset_mm`` off the joint line (along and across the bone, per marker);
-    ``skin_tone`` a :data:`SKIN_TONES` name; light: ``brightness`` and
-    ``white_balance`` (R, G, B gains of the camera), ``vignetting`` (fractional
-    loss in the corners), ``light_gradient`` (fractional illumination ramp across
-    the view, direction per seed); ``n_clutter_near`` extra marker-like blue bits
-    next to the hand (half of them moving); ``blue_sleeve`` a blue sleeve on the
-    forearm; ``n_blue_patches`` large blue cloth/paper patches on the table.
+    is out of the image, and back; ``speed``: motion time-scale factor;
+    ``imaging`` noise, motion blur and light (:class:`ImagingConfig`); ``variety`` the
+    subject's and the distractors' variety (:class:`SceneVariety`).
     """
 
     motion: str = "grasp"
@@ -138,54 +196,44 @@ class SceneConfig:
     dropout_episode_frames: float = 8.0
     occluder: bool = False
     leave_view: bool = False
-    exposure_ms: float = 0.0
     camera: CameraConfig = field(default_factory=CameraConfig)
-    depth_noise: bool = True
-    color_noise: bool = True
-    # -- variety (defaults = the original renderer) --
-    link_variation: float = 0.0
-    finger_thickness: float = 1.0
-    marker_diameter_mm: float = MARKER_DIAMETER_MM
-    marker_size_spread_mm: float = 0.0
-    marker_offset_mm: float = 0.0
-    skin_tone: str = ""
-    brightness: float = 1.0
-    white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    vignetting: float = 0.18
-    light_gradient: float = 0.0
-    n_clutter_near: int = 0
-    blue_sleeve: bool = False
-    n_blue_patches: int = 0
-    blur_samples: int = 3
+    imaging: ImagingConfig = field(default_factory=ImagingConfig)
+    variety: SceneVariety = field(default_factory=SceneVariety)
 
     def __post_init__(self) -> None:
         if self.motion not in ALL_MOTION_NAMES:
             raise ValueError(f"motion: expected one of {', '.join(ALL_MOTION_NAMES)}, got {self.motion!r}")
-        if self.skin_tone and self.skin_tone not in SKIN_TONES:
-            raise ValueError(f"skin_tone: expected one of {', '.join(SKIN_TONES)}, got {self.skin_tone!r}")
         if self.handedness not in ("right", "left"):
             raise ValueError(f"handedness: expected 'right' or 'left', got {self.handedness!r}")
-        checks = [("seconds", self.seconds > 0), ("fps", self.fps > 0), ("speed", self.speed > 0),
-                  ("hand_scale", 0.5 <= self.hand_scale <= 1.6), ("dropout", 0.0 <= self.dropout < 1.0),
-                  ("n_clutter", self.n_clutter >= 0), ("exposure_ms", 0.0 <= self.exposure_ms <= 1000.0 / self.fps),
-                  ("link_variation", 0.0 <= self.link_variation <= 0.2),
-                  ("finger_thickness", 0.6 <= self.finger_thickness <= 1.5),
-                  ("marker_diameter_mm", 5.0 <= self.marker_diameter_mm <= 14.0),
-                  ("marker_size_spread_mm", 0.0 <= self.marker_size_spread_mm <= 4.0),
-                  ("marker_offset_mm", 0.0 <= self.marker_offset_mm <= 6.0),
-                  ("brightness", 0.3 <= self.brightness <= 2.0),
-                  ("white_balance", len(self.white_balance) == 3 and all(0.5 <= g <= 1.5 for g in self.white_balance)),
-                  ("vignetting", 0.0 <= self.vignetting <= 0.6),
-                  ("light_gradient", 0.0 <= self.light_gradient <= 0.6),
-                  ("n_clutter_near", self.n_clutter_near >= 0), ("n_blue_patches", self.n_blue_patches >= 0),
-                  ("blur_samples", self.blur_samples in (3, 5, 7, 9))]
-        for name, ok in checks:
-            if not ok:
-                raise ValueError(f"{name}: out of range ({getattr(self, name)!r})")
+        _check_ranges(self, [
+            ("seconds", self.seconds > 0), ("fps", self.fps > 0), ("speed", self.speed > 0),
+            ("hand_scale", 0.5 <= self.hand_scale <= 1.6), ("dropout", 0.0 <= self.dropout < 1.0),
+            ("n_clutter", self.n_clutter >= 0)])
+        if not self.imaging.exposure_ms <= 1000.0 / self.fps:
+            raise ValueError(f"exposure_ms: out of range ({self.imaging.exposure_ms!r})")
 
     @property
     def n_frames(self) -> int:
         return max(1, int(round(self.seconds * self.fps)))
+
+    @classmethod
+    def from_options(cls, **options) -> "SceneConfig":
+        """A scene from options named flat, as the CLI does (``color_noise``, ``skin_tone``, ... included)."""
+        return cls().replace(**options)
+
+    def replace(self, **options) -> "SceneConfig":
+        """A copy with ``options`` changed, named flat (the fields of ``imaging`` and ``variety`` too)."""
+        imaging = {k: options.pop(k) for k in list(options) if k in _IMAGING_FIELDS}
+        variety = {k: options.pop(k) for k in list(options) if k in _VARIETY_FIELDS}
+        return dataclasses.replace(self, imaging=dataclasses.replace(self.imaging, **imaging),
+                                   variety=dataclasses.replace(self.variety, **variety), **options)
+
+    def flat_dict(self) -> dict:
+        """The options as one flat mapping (``camera`` nested), as the CLI names them."""
+        out = dataclasses.asdict(self)
+        out.update(out.pop("imaging"))
+        out.update(out.pop("variety"))
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -325,3 +373,10 @@ def camera_pose(camera: CameraConfig, hand: HandBody, target_w0_mm: np.ndarray) 
     centre = target - s * axis
     R_w0c = M.T
     return RigidTransform(R_w0c, -R_w0c @ centre)
+
+
+__all__ = ["ALL_MOTION_NAMES", "CALIBRATION_POSE_DEG", "camera_pose", "CameraConfig", "EXTRA_MOTION_NAMES",
+           "FINGER_RADII_MM", "FINGERTIP_OVERHANG_MM", "FOREARM_ELEVATION_DEG", "FOREARM_RADIUS_MM",
+           "HandBody", "ImagingConfig", "KNUCKLE_RADIUS_MM", "make_hand", "MARKER_DIAMETER_MM",
+           "MARKER_LIFT_MM", "MOTION_NAMES", "PALM_HALF_THICKNESS_MM", "SceneConfig", "SceneVariety",
+           "SKIN_TONES", "WRIST_CENTRE_W0_MM"]

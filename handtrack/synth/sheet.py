@@ -18,7 +18,7 @@ from handtrack.synth.scene import CameraConfig, SceneConfig
 from handtrack.synth.variety import randomize_scene
 
 # (caption, scene, time in s)
-_VAR_HAND = SceneConfig(motion="flex_ext", seconds=4.5, seed=7, link_variation=0.1, finger_thickness=1.25,
+_VAR_HAND = SceneConfig.from_options(motion="flex_ext", seconds=4.5, seed=7, link_variation=0.1, finger_thickness=1.25,
                         marker_diameter_mm=9.5, marker_size_spread_mm=2.5, marker_offset_mm=3.0, skin_tone="olive",
                         camera=CameraConfig(height_mm=480.0))
 TILES: tuple[tuple[str, SceneConfig, float], ...] = (
@@ -26,21 +26,21 @@ TILES: tuple[tuple[str, SceneConfig, float], ...] = (
     ("flex_ext: fist", SceneConfig(motion="flex_ext", seconds=4.5, seed=1), 2.1),
     ("grasp: holding the object, clutter 6", SceneConfig(motion="grasp", seconds=6.5, seed=4, n_clutter=6,
                                                          occluder=True), 3.3),
-    ("opposition: thumb to middle, dark skin, tilt 20", SceneConfig(
+    ("opposition: thumb to middle, dark skin, tilt 20", SceneConfig.from_options(
         motion="opposition", seconds=7.5, seed=8, skin_tone="dark", camera=CameraConfig(height_mm=520.0,
                                                                                           tilt_deg=20.0)), 2.85),
-    ("tapping x2, motion blur 20 ms", SceneConfig(motion="tapping", seconds=4.5, seed=9, speed=2.0,
+    ("tapping x2, motion blur 20 ms", SceneConfig.from_options(motion="tapping", seconds=4.5, seed=9, speed=2.0,
                                                   exposure_ms=20.0, blur_samples=5,
                                                   camera=CameraConfig(height_mm=520.0)), 1.05),
-    ("random motion (seed 4)", SceneConfig(motion="random", seconds=10.0, seed=4, skin_tone="tan"), 4.0),
+    ("random motion (seed 4)", SceneConfig.from_options(motion="random", seconds=10.0, seed=4, skin_tone="tan"), 4.0),
     ("links +-10 %, thick fingers, markers 7-12 mm off-line", _VAR_HAND, 0.0),
-    ("camera 850 mm, tilt 22, roll 40, off-centre", SceneConfig(
+    ("camera 850 mm, tilt 22, roll 40, off-centre", SceneConfig.from_options(
         motion="abd_add", seconds=4.5, seed=10, skin_tone="brown",
         camera=CameraConfig(height_mm=850.0, tilt_deg=22.0, roll_deg=40.0, aim_offset_mm=(60.0, -70.0))), 1.7),
-    ("blue sleeve, patches, clutter near the hand", SceneConfig(
+    ("blue sleeve, patches, clutter near the hand", SceneConfig.from_options(
         motion="wrist", seconds=9.0, seed=11, n_clutter=8, n_clutter_near=6, blue_sleeve=True, n_blue_patches=2,
         skin_tone="medium"), 2.5),
-    ("dim, warm white balance, vignetting, gradient", SceneConfig(
+    ("dim, warm white balance, vignetting, gradient", SceneConfig.from_options(
         motion="grasp", seconds=6.5, seed=12, brightness=0.7, white_balance=(1.15, 1.0, 0.85), vignetting=0.35,
         light_gradient=0.3, n_clutter=4), 1.6),
     ("--randomize --seed 1", randomize_scene(1), 1.5),
@@ -91,3 +91,6 @@ def make_contact_sheet(path: str | Path, tiles=TILES, columns: int = 3, scale: f
 if __name__ == "__main__":  # pragma: no cover
     out = make_contact_sheet(sys.argv[1] if len(sys.argv) > 1 else "docs/contact_sheet.png")
     print(out)
+
+
+__all__ = ["colourise_depth", "make_contact_sheet", "TILES"]

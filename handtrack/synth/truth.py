@@ -106,7 +106,7 @@ def marker_geometry(clip):
 
 def scene_json(clip) -> str:
     """The scene configuration (and the derived camera) as JSON text."""
-    cfg = dataclasses.asdict(clip.config)
+    cfg = clip.config.flat_dict()
     cfg["camera_used"] = dataclasses.asdict(clip.camera)
     cfg["wrist_centre_w0_mm"] = clip.hand.wrist_centre_w0_mm.tolist()
     cfg["table_z_w0_mm"] = clip.hand.table_z_mm
@@ -148,3 +148,7 @@ def write_points_csv(path: str | os.PathLike, pixels: np.ndarray) -> None:
         w.writerow(["marker", "u", "v"])
         for name, (u, v) in zip(MARKER_NAMES, pixels):
             w.writerow([name, f"{u:.3f}", f"{v:.3f}"])
+
+
+__all__ = ["calibration_dict", "calibration_json", "marker_geometry", "scene_json", "true_detector_settings",
+           "truth_calibration_path", "TRUTH_EXTRA", "truth_paths", "write_points_csv", "write_truth"]

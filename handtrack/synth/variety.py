@@ -15,7 +15,8 @@ from dataclasses import replace
 import numpy as np
 
 from handtrack.synth.motions import default_seconds
-from handtrack.synth.scene import ALL_MOTION_NAMES, MOTION_NAMES, SKIN_TONES, CameraConfig, SceneConfig
+from handtrack.synth.scene import (ALL_MOTION_NAMES, MOTION_NAMES, SKIN_TONES, CameraConfig, ImagingConfig,
+                                   SceneConfig, SceneVariety)
 
 
 def randomize_scene(seed: int, motion: str | None = None, seconds: float | None = None) -> SceneConfig:
@@ -41,20 +42,21 @@ def randomize_scene(seed: int, motion: str | None = None, seconds: float | None 
     camera = CameraConfig(height_mm=float(rng.uniform(450.0, 900.0)), tilt_deg=float(rng.uniform(0.0, 24.0)),
                           roll_deg=float(rng.uniform(-45.0, 45.0)),
                           aim_offset_mm=(float(rng.uniform(-60.0, 60.0)), float(rng.uniform(-60.0, 60.0))))
-    return SceneConfig(
-        motion=motion, seconds=float(seconds) if seconds is not None else default_seconds(motion), seed=int(seed),
-        hand_scale=float(rng.uniform(0.8, 1.2)), handedness="left" if rng.random() < 0.3 else "right",
-        speed=float(rng.uniform(0.7, 2.5)), n_clutter=int(rng.integers(0, 13)),
-        dropout=float(rng.uniform(0.0, 0.15)), occluder=bool(rng.random() < 0.3),
-        leave_view=bool(rng.random() < 0.1), exposure_ms=float(rng.uniform(8.0, 25.0)) if blur else 0.0,
-        camera=camera,
-        link_variation=float(rng.uniform(0.03, 0.10)), finger_thickness=float(rng.uniform(0.85, 1.2)),
-        marker_diameter_mm=d, marker_size_spread_mm=spread, marker_offset_mm=float(rng.uniform(1.0, 4.0)),
-        skin_tone=str(rng.choice(list(SKIN_TONES))), brightness=float(rng.uniform(0.7, 1.3)), white_balance=wb,
-        vignetting=float(rng.uniform(0.10, 0.35)), light_gradient=float(rng.uniform(0.0, 0.3)),
-        n_clutter_near=int(rng.integers(0, 7)), blue_sleeve=bool(rng.random() < 0.35),
-        n_blue_patches=int(rng.integers(0, 3)),
-    )
+    # (drawn in this order: the same clips as when the options were one flat list)
+    core = dict(hand_scale=float(rng.uniform(0.8, 1.2)), handedness="left" if rng.random() < 0.3 else "right",
+                speed=float(rng.uniform(0.7, 2.5)), n_clutter=int(rng.integers(0, 13)),
+                dropout=float(rng.uniform(0.0, 0.15)), occluder=bool(rng.random() < 0.3),
+                leave_view=bool(rng.random() < 0.1))
+    exposure_ms = float(rng.uniform(8.0, 25.0)) if blur else 0.0
+    subject = dict(link_variation=float(rng.uniform(0.03, 0.10)), finger_thickness=float(rng.uniform(0.85, 1.2)),
+                   marker_diameter_mm=d, marker_size_spread_mm=spread, marker_offset_mm=float(rng.uniform(1.0, 4.0)),
+                   skin_tone=str(rng.choice(list(SKIN_TONES))))
+    imaging = ImagingConfig(exposure_ms=exposure_ms, brightness=float(rng.uniform(0.7, 1.3)), white_balance=wb,
+                            vignetting=float(rng.uniform(0.10, 0.35)), light_gradient=float(rng.uniform(0.0, 0.3)))
+    variety = SceneVariety(**subject, n_clutter_near=int(rng.integers(0, 7)), blue_sleeve=bool(rng.random() < 0.35),
+                           n_blue_patches=int(rng.integers(0, 3)))
+    return SceneConfig(motion=motion, seconds=float(seconds) if seconds is not None else default_seconds(motion),
+                       seed=int(seed), camera=camera, imaging=imaging, variety=variety, **core)
 
 
 def benchmark_suite(seconds: float | None = 4.0, seed: int = 0, n_held_out: int = 8) -> dict[str, dict[str, SceneConfig]]:
@@ -78,18 +80,21 @@ def benchmark_suite(seconds: float | None = 4.0, seed: int = 0, n_held_out: int 
             for m in MOTION_NAMES}
     base = SceneConfig(motion="flex_ext", seconds=sec("flex_ext"), seed=seed)
     stress = {
-        "skin_dark": replace(base, skin_tone="dark"),
+        "skin_dark": base.replace(skin_tone="dark"),
         "camera_tilt_roll": replace(base, camera=CameraConfig(height_mm=800.0, tilt_deg=22.0, roll_deg=35.0,
                                                               aim_offset_mm=(40.0, -50.0))),
-        "marker_variation": replace(base, marker_diameter_mm=9.5, marker_size_spread_mm=2.5, marker_offset_mm=3.0),
-        "hand_variation": replace(base, link_variation=0.1, finger_thickness=1.25, hand_scale=0.85),
-        "blue_distractors": replace(base, n_clutter=10, n_clutter_near=6, blue_sleeve=True, n_blue_patches=2),
-        "light": replace(base, brightness=0.7, white_balance=(1.12, 1.0, 0.88), vignetting=0.35, light_gradient=0.3),
-        "fast_blur": replace(base, speed=4.0, exposure_ms=20.0, blur_samples=5),
+        "marker_variation": base.replace(marker_diameter_mm=9.5, marker_size_spread_mm=2.5, marker_offset_mm=3.0),
+        "hand_variation": base.replace(link_variation=0.1, finger_thickness=1.25, hand_scale=0.85),
+        "blue_distractors": base.replace(n_clutter=10, n_clutter_near=6, blue_sleeve=True, n_blue_patches=2),
+        "light": base.replace(brightness=0.7, white_balance=(1.12, 1.0, 0.88), vignetting=0.35, light_gradient=0.3),
+        "fast_blur": base.replace(speed=4.0, exposure_ms=20.0, blur_samples=5),
     }
     mixed = dict(n_clutter=6, n_clutter_near=3, marker_offset_mm=2.0, link_variation=0.06, skin_tone="tan",
                  camera=CameraConfig(height_mm=700.0, tilt_deg=15.0, roll_deg=-25.0))
     for m in ("opposition", "tapping", "random"):
-        stress[f"{m}_mixed"] = SceneConfig(motion=m, seconds=sec(m), seed=seed, **mixed)
+        stress[f"{m}_mixed"] = SceneConfig.from_options(motion=m, seconds=sec(m), seed=seed, **mixed)
     held_out = {f"held_out_{seed + i}": randomize_scene(seed + i, seconds=seconds) for i in range(n_held_out)}
     return {"clean": clean, "hard": hard, "stress": stress, "held_out": held_out}
+
+
+__all__ = ["benchmark_suite", "randomize_scene"]
