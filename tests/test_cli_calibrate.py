@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import re
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from handtrack.detect.detector import detect_markers
 from test_calibration import hand_scene, rotation_angle_deg
 from test_calibration_page import CHROMIUM, CHROMIUM_ARGS, click_markers, snapped
 
-HANDTRACK = Path(__file__).resolve().parents[1] / ".venv" / "bin" / "handtrack"
+HANDTRACK = Path(sys.executable).parent / "handtrack"      # the entry point of the running interpreter
 
 
 def write_oni(path: Path, scene, *, n_frames: int = 3, depth=None) -> Path:

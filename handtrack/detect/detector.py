@@ -615,18 +615,15 @@ def detect_markers(rgb: np.ndarray, config: DetectorConfig | None = None, *,
     3. ``split_merged``: an elongated or non-convex blob is cut into discs
        where the distance transform of its seeds has two or more cores
        joined by a neck (two markers touching in a fist).
-    4. Kept: ``min_area_px ≤ area ≤ max_area_px`` (pixels with s ≥
-       ``low_threshold``; defaults scale with the image width, see
-       :func:`default_area_limits_px`), moment-ellipse elongation ≤
-       ``max_aspect`` (a disc tilted 80°) and fill (area over the
-       ellipse's area) ≥ ``min_fill``. Large blue areas, cables and specks fail.
+    4. Kept: ``min_area_px ≤ area ≤ max_area_px`` (pixels with s ≥ ``low_threshold``),
+       moment-ellipse elongation ≤ ``max_aspect`` and fill (area over the ellipse's
+       area) ≥ ``min_fill``. Large blue areas, cables and specks fail.
     5. Centre: mean of the seeds grown by one pixel, weighted by s minus the
        blob's background level (lower quartile of s on its non-seed pixels).
 
-    ``roi`` = (u0, v0, u1, v1): search only pixels with u0 ≤ u < u1 and
-    v0 ≤ v < v1 (rounded outwards, clipped to the image), e.g. around the
-    tracker's predicted hand; coordinates stay those of the whole image and
-    the default area limits those of the whole image's width.
+    ``roi`` = (u0, v0, u1, v1): search only u0 ≤ u < u1, v0 ≤ v < v1 (rounded outwards,
+    clipped), e.g. around the predicted hand; coordinates and default area limits stay
+    those of the whole image.
     """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
