@@ -89,6 +89,7 @@ def time_filterpy(cal, labels, frames, repeat: int) -> float:
     t = Tracker.from_calibration(cal, TrackerConfig())
     hf = t.filter
     cfg = hf.config
+    sp = cfg.sigma_points
     dt = 1.0 / 30.0
 
     def fx(x, dt):
@@ -107,14 +108,14 @@ def time_filterpy(cal, labels, frames, repeat: int) -> float:
     best = np.inf
     for _ in range(repeat):
         ukf = UnscentedKalmanFilter(STATE_DIM, 42, dt, hx=hx, fx=fx,
-                                    points=MerweScaledSigmaPoints(STATE_DIM, cfg.alpha, cfg.beta, cfg.kappa,
+                                    points=MerweScaledSigmaPoints(STATE_DIM, sp.alpha, sp.beta, sp.kappa,
                                                                   subtract=resid),
                                     x_mean_fn=mean_fn, residual_x=resid)
         ukf.x = hf.x.copy()
         ukf.P = hf.initial_covariance()
         q = np.zeros(STATE_DIM)
-        q[3:6] = (cfg.accel_mm_s2 * dt) ** 2
-        q[6:9] = (cfg.omega_rad_s * dt) ** 2
+        q[3:6] = (cfg.noise.accel_mm_s2 * dt) ** 2
+        q[6:9] = (cfg.noise.omega_rad_s * dt) ** 2
         q[9:] = (cfg.theta_sigma_rad_s() * dt) ** 2
         ukf.Q = np.diag(q)
         t0 = time.perf_counter()
@@ -160,8 +161,7 @@ def main() -> None:
     f0 = frames[0]
     cal = calibrate_from_pixels(Frame(0, f0.timestamp_us, f0.rgb, f0.depth), clip.truth.pixels[0], clip.intrinsics,
                                 handedness="right", source="bench")
-    cm = cal.color_model
-    dets = [detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
+    dets = [detect_markers(f.rgb, cal.detector)
             for f in frames]
     n = len(frames)
     rows = []
@@ -172,7 +172,7 @@ def main() -> None:
         rows.append(("detector + tracker", fps_det))
         t0 = time.perf_counter()
         for f in frames:
-            detect_markers(f.rgb, color_model=cm, min_area_px=cal.min_area_px, max_area_px=cal.max_area_px)
+            detect_markers(f.rgb, cal.detector)
         rows.append((f"detector alone ({np.mean([len(d) for d in dets]):.0f} blobs/frame)",
                      n / (time.perf_counter() - t0)))
         fps_fp = time_filterpy(cal, labels, frames, max(1, args.repeat // 3))
@@ -226,8 +226,7 @@ def main() -> None:
         with _R(oni) as rd:
             decoded = [f for _, f in zip(range(60), rd)]
         cal2 = load_calibration(calp)
-        nb = np.mean([len(detect_markers(f.rgb, color_model=cal2.color_model, min_area_px=cal2.min_area_px,
-                                         max_area_px=cal2.max_area_px)) for f in decoded])
+        nb = np.mean([len(detect_markers(f.rgb, cal2.detector)) for f in decoded])
         rows.append((f"  blobs/frame on the decoded .oni (JPEG): {nb:.0f}", float("nan")))
 
     print(f"Synthetic clip: {args.motion}, {n} frames 640x480, 4 clutter blobs; in-process rows "

@@ -6,15 +6,13 @@ folder first (:func:`atomic_path`) and is moved into place with :func:`publish` 
 
 from __future__ import annotations
 
-__all__ = ["default_file_mode", "publish"]
+__all__ = ["default_file_mode", "publish", "atomic_path"]
 
 import contextlib
 import os
 import tempfile
 from pathlib import Path
 from typing import Iterator
-
-__all__ = ["atomic_path", "default_file_mode", "publish"]
 
 
 def default_file_mode() -> int:

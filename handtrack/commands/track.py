@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["AUTO_CALIBRATION_DEPTH_FRAMES", "INTRINSICS_RTOL", "check_calibration_matches", "command"]
+__all__ = ["command"]
 
 import itertools
 import sys

@@ -33,8 +33,9 @@ every flushed frame; ``rom/*`` is refreshed at every flush and at close.
 
 from __future__ import annotations
 
-__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "FRAME_SPECS", "PIP_INDICES", "ROM_PATHS", "ROOT_ATTRS", "TrackData",
-           "TrackWriteError", "TrackWriter", "read_track", "status_names"]
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "ROM_PATHS", "ROOT_ATTRS",
+           "TrackData", "TrackWriteError", "TrackWriter", "read_track", "status_names", "open_track_writer",
+           "write_smoothed_track"]
 
 import datetime as _dt
 import json
@@ -52,9 +53,6 @@ from handtrack.errors import HandtrackError, OutputExistsError, TrackFileError
 from handtrack.model.conventions import JOINT_NAMES, N_JOINTS
 from handtrack.model.kinematics import dip_from_pip
 from handtrack.tracking.estimate import (DERIVED_FIELDS, QUALITY_FIELDS, STATUS_NAMES, TRACK_FIELDS, OutputField)
-
-__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "ROM_PATHS", "ROOT_ATTRS", "TrackData", "TrackWriteError", "TrackWriter",
-           "open_track_writer", "read_track", "status_names", "write_smoothed_track"]
 
 FORMAT_NAME = "handtrack-track"
 FORMAT_VERSION = 1

@@ -21,9 +21,9 @@ state convention ``g(t) = {R, T}`` that is ``T = a + c − R c``
 from __future__ import annotations
 
 __all__ = ["ADDUCT", "CAL", "FIST", "GRASP", "GRASP_OPEN", "HALF_OPEN", "HOLD_S", "JOINT_LAG_S", "Keyframes",
-           "MAX_RANDOM_SPEED_DEG_S", "MOTIONS", "MotionSample", "MotionSpec", "OPEN", "OPPOSE", "RANDOM_PERIOD_S",
-           "SPREAD", "TAP_READY", "default_seconds", "min_jerk", "motion_spec", "random_motion", "sample_motion",
-           "wrist_translation_mm"]
+           "MAX_RANDOM_SPEED_DEG_S", "MOTIONS", "MotionSample", "MotionSpec", "OPEN", "OPPOSE",
+           "RANDOM_PERIOD_S", "SPREAD", "TAP_READY", "default_seconds", "min_jerk", "motion_spec",
+           "random_motion", "sample_motion", "wrist_translation_mm"]
 
 from dataclasses import dataclass
 from functools import lru_cache
@@ -167,6 +167,15 @@ def _build() -> dict[str, MotionSpec]:
         grasp_s=h + 2.8,
         description="reach forward opening the hand, cylindrical grasp with thumb opposition, release, return")
     assert tuple(specs) == MOTION_NAMES
+    specs.update(_build_extra())
+    return specs
+
+
+def _build_extra() -> dict[str, MotionSpec]:
+    """The motions beyond MOTION_NAMES: opposition and tapping."""
+    z3 = [0.0, 0.0, 0.0]
+    h = HOLD_S
+    specs = {}
     # opposition: thumb tip to each fingertip in turn (index, middle, ring, little), the finger flexing
     # to meet it; 0.7 s to each contact, 0.3 s held, back to a half-open hand between contacts
     t, th = [0.0, h], [CAL, CAL]

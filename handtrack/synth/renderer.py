@@ -25,9 +25,10 @@ projector's shadow bands.
 from __future__ import annotations
 
 __all__ = ["AMBIENT", "CORRELATION_PX", "Capsules", "DIFFUSE", "Discs", "LIGHT_DIR_CAM", "MARKER_LABEL0",
-           "NoiseBank", "RenderResult", "Renderer", "SHADOW_BLUR_PX", "SHADOW_DEPTH", "SLAB_LABEL0", "SensorModel",
-           "Slab", "TABLE_LABEL", "depth_sigma_mm", "disparity_step_mm", "pixel_rays", "ray_capsule", "ray_slab",
-           "ray_spheres", "ray_squashed_capsule", "sensor_colour", "sensor_depth", "shade"]
+           "NoiseBank", "RenderResult", "Renderer", "SHADOW_BLUR_PX", "SHADOW_DEPTH", "SLAB_LABEL0",
+           "SensorModel", "Slab", "TABLE_LABEL", "depth_sigma_mm", "disparity_step_mm", "pixel_rays",
+           "ray_capsule", "ray_slab", "ray_spheres", "ray_squashed_capsule", "sensor_colour", "sensor_depth",
+           "shade"]
 
 from dataclasses import dataclass
 
@@ -35,6 +36,7 @@ import cv2
 import numpy as np
 
 from drivers.base import Intrinsics
+from handtrack.model.camera import project, rays
 
 LIGHT_DIR_CAM = np.array([-0.30, -0.45, -1.0]) / np.linalg.norm([-0.30, -0.45, -1.0])  # towards the light
 AMBIENT = 0.42
@@ -117,11 +119,8 @@ class RenderResult:
 
 def pixel_rays(intrinsics: Intrinsics) -> np.ndarray:
     """Unit rays ``(H, W, 3)`` through the pixel centres."""
-    u = np.arange(intrinsics.width, dtype=float)
-    v = np.arange(intrinsics.height, dtype=float)
-    x = (u[None, :] - intrinsics.cx) / intrinsics.fx
-    y = (v[:, None] - intrinsics.cy) / intrinsics.fy
-    d = np.stack(np.broadcast_arrays(x, y, np.ones_like(x * y)), axis=-1)
+    v, u = np.mgrid[0:intrinsics.height, 0:intrinsics.width].astype(float)
+    d = rays(np.stack([u, v], axis=-1), intrinsics)
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
@@ -271,8 +270,7 @@ class Renderer:
                 return None
             return slice(0, self.H), slice(0, self.W)
         K = self.intrinsics
-        u = K.fx * points_mm[:, 0] / Z + K.cx
-        v = K.fy * points_mm[:, 1] / Z + K.cy
+        u, v = project(points_mm, K).T
         pad_u = K.fx * pad_mm / Z.min() + 2.0
         pad_v = K.fy * pad_mm / Z.min() + 2.0
         u0, u1 = int(max(0, np.floor(u.min() - pad_u))), int(min(self.W, np.ceil(u.max() + pad_u) + 1))
@@ -341,8 +339,8 @@ class Renderer:
         s = (P @ n - self.table_point @ n) / (n @ l)
         Q = P[s > 1.0] - s[s > 1.0, None] * l[None, :]
         K = self.intrinsics
-        u = np.rint(K.fx * Q[:, 0] / Q[:, 2] + K.cx).astype(np.int64)
-        v = np.rint(K.fy * Q[:, 1] / Q[:, 2] + K.cy).astype(np.int64)
+        with np.errstate(invalid="ignore"):
+            u, v = np.rint(project(Q, K)).astype(np.int64).T
         ok = (u >= 0) & (u < self.W) & (v >= 0) & (v < self.H)
         if not np.any(ok):
             return
@@ -371,8 +369,7 @@ class Renderer:
             return front_px, drawn_px
         K = self.intrinsics
         Z = np.maximum(C[:, 2], 50.0)
-        uc = K.fx * C[:, 0] / Z + K.cx
-        vc = K.fy * C[:, 1] / Z + K.cy
+        uc, vc = project(np.column_stack([C[:, :2], Z]), K).T
         half = int(np.ceil(max(K.fx, K.fy) * r.max() / Z.min())) + 1
         offs = np.arange(-half, half + 1)
         uu = np.rint(uc)[:, None, None].astype(np.int64) + offs[None, None, :]       # (n, 1, w)
@@ -401,8 +398,15 @@ class Renderer:
         with np.errstate(invalid="ignore"):
             zmean = np.where(unocc_s, zz_s, 0.0).sum(axis=(-2, -1)) / np.maximum(unocc_s.sum(axis=(-2, -1)), 1)
         idx = np.flatnonzero(alpha.reshape(-1) > 0)
-        if idx.size == 0:
-            return front_px, drawn_px
+        if idx.size:
+            drawn_px[:] = self._blend_discs(discs, idx, alpha, zmean, vi, ui, z, colour, label)
+        return front_px, drawn_px
+
+    def _blend_discs(self, discs: Discs, idx: np.ndarray, alpha: np.ndarray, zmean: np.ndarray,
+                     vi: np.ndarray, ui: np.ndarray, z, colour, label) -> np.ndarray:
+        """Blend the window pixels ``idx`` (flat, α > 0) of the discs into the images, the nearer disc
+        owning a pixel two windows share; → the pixels (n,) each disc owns with α ≥ 1/2."""
+        n = len(discs.centre_mm)
         flat_pix = (vi.reshape(-1) * self.W + ui.reshape(-1))[idx]
         zvals = zmean.reshape(-1)[idx]
         # two discs may overlap in a window: the nearer one owns the pixel
@@ -413,14 +417,13 @@ class Renderer:
         a = alpha.reshape(-1)[idx][own]
         mk = np.repeat(np.arange(n), alpha[0].size)[idx][own]
         centre_ray = self.rays.reshape(-1, 3)[pix]
-        col = shade(discs.albedo[mk], Nrm[mk], centre_ray, 0.02, self.light)
+        col = shade(discs.albedo[mk], discs.normal[mk], centre_ray, 0.02, self.light)
         cflat = colour.reshape(-1, 3)
         cflat[pix] = a[:, None] * col + (1.0 - a[:, None]) * cflat[pix]
         solid = a >= 0.5
         z.reshape(-1)[pix[solid]] = zv[solid]
         label.reshape(-1)[pix[solid]] = MARKER_LABEL0 + mk[solid]
-        drawn_px[:] = np.bincount(mk[solid], minlength=n)[:n]
-        return front_px, drawn_px
+        return np.bincount(mk[solid], minlength=n)[:n]
 
 
 # -- sensor models ----------------------------------------------------------------------------------

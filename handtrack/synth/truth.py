@@ -28,7 +28,8 @@ clicks would give them.
 from __future__ import annotations
 
 __all__ = ["TRUTH_EXTRA", "calibration_dict", "calibration_json", "marker_geometry", "scene_json",
-           "true_detector_settings", "truth_calibration_path", "truth_paths", "write_points_csv", "write_truth"]
+           "true_detector_settings", "truth_calibration_path", "truth_paths", "write_points_csv",
+           "write_truth"]
 
 import csv
 import dataclasses
@@ -89,9 +90,9 @@ def calibration_dict(clip, recording: str) -> dict:
 def true_detector_settings(width_px: int) -> dict:
     """The ``detector`` block of the true calibration: the built-in blue prior and the default blob-area
     limits for the image width (what :func:`handtrack.calib.calibration.load_calibration` requires)."""
-    from handtrack.detect.detector import ColorModel, default_area_limits_px
+    from handtrack.detect.detector import DetectorConfig, default_area_limits_px
     lo, hi = default_area_limits_px(int(width_px))
-    return {"color_model": ColorModel().to_dict(), "min_area_px": float(lo), "max_area_px": float(hi)}
+    return DetectorConfig(min_area_px=float(lo), max_area_px=float(hi)).to_dict()
 
 
 def calibration_json(clip, recording: str) -> str:
@@ -111,7 +112,7 @@ def marker_geometry(clip):
 
 def scene_json(clip) -> str:
     """The scene configuration (and the derived camera) as JSON text."""
-    cfg = dataclasses.asdict(clip.config)
+    cfg = clip.config.flat_dict()
     cfg["camera_used"] = dataclasses.asdict(clip.camera)
     cfg["wrist_centre_w0_mm"] = clip.hand.wrist_centre_w0_mm.tolist()
     cfg["table_z_w0_mm"] = clip.hand.table_z_mm

@@ -71,13 +71,11 @@ def check_frame(frame: Frame, where: str) -> None:
 
 
 def calibration_detector(calibration: Any) -> Detect:
-    """Marker detection with the calibration's colour model and blob area limits, in the search box."""
-    color_model = calibration.color_model
-    min_area_px, max_area_px = calibration.min_area_px, calibration.max_area_px
+    """Marker detection with the calibration's detector settings (colour model, blob limits), in the search box."""
+    config = calibration.detector
 
     def detect(frame: Frame, roi: tuple[float, float, float, float] | None) -> Detections:
-        return detect_markers(frame.rgb, color_model=color_model, min_area_px=min_area_px,
-                              max_area_px=max_area_px, roi=roi)
+        return detect_markers(frame.rgb, config, roi=roi)
 
     return detect
 

@@ -36,8 +36,7 @@ def test_the_run_gives_the_estimates_of_the_tracker_stepped_by_hand(clip_and_cal
     by_hand = []
     for f in frames:
         roi = tracker.search_roi()
-        det = detect_markers(f.rgb, color_model=cal.color_model, min_area_px=cal.min_area_px,
-                             max_area_px=cal.max_area_px, roi=roi)
+        det = detect_markers(f.rgb, cal.detector, roi=roi)
         by_hand.append(tracker.step(det.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us,
                                     frame_index=f.index, roi=roi))
     piped = list(track_frames(frames, cal))
