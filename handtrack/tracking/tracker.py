@@ -161,15 +161,15 @@ class Tracker:
         self._search_palm(Y, depth_mm)
         frame = None
         try:
-            pm, theta_prior = self._predict(dt)
-            frame = self._gate(Y, self._associate(Y, depth_mm, pm, theta_prior))
-            corr = self._update(Y, frame)
+            pm, theta_prior = self._predict(dt)                                       # predict
+            frame = self._gate(Y, self._associate(Y, depth_mm, pm, theta_prior))      # associate, gate
+            corr = self._update(Y, frame)                                             # update
         except FilterNumericalError:
             self.filter.restore(self._last_good)
             corr = no_correction(STATUS_NUMERICAL, len(Y))
-        self._learn(Y, frame, corr, dt, roi)
+        self._learn(Y, frame, corr, dt, roi)                                          # learn
         verdict = self.monitor.observe(corr.status, corr.n_associated, corr.nis, corr.dof,
-                                       lambda: self._chain_scores(frame, corr))
+                                       lambda: self._chain_scores(frame, corr))       # verdict
         status = self._apply(verdict)
         if status in (STATUS_OK, STATUS_REACQUIRING) and corr.n_associated >= self.config.min_associated:
             self._last_good = self.filter.snapshot()
