@@ -31,8 +31,7 @@ __all__ = ["CONSISTENCY_MM", "CONSISTENCY_PX", "CONSISTENCY_ROT", "Calibration",
            "PRINCIPAL_POINT_WARN", "WIDE_DEPTH_WINDOW_PX", "calibrate_from_pixels", "calibration_from_dict",
            "check_consistency", "check_pixels", "learn_detector_config", "infer_handedness",
            "infer_handedness_from_pixels", "load_calibration", "parse_points_csv", "points_csv_text",
-           "read_points_csv", "sanity_warnings", "save_calibration", "write_points_csv", "DepthSampling",
-           "learn_detector_config"]
+           "read_points_csv", "sanity_warnings", "save_calibration", "write_points_csv", "DepthSampling"]
 
 import csv
 import io
@@ -583,7 +582,7 @@ def _read_source(data: Mapping[str, Any]) -> tuple[str, int, str]:
 
 
 def _read_markers(markers: Any) -> tuple[np.ndarray, np.ndarray]:
-    """(``markers.pixels`` (21, 2), ``markers.points_mm`` (21, 3)) with the names in §1 order and z > 0."""
+    """(``markers.pixels`` (21, 2), ``markers.points_mm`` (21, 3)) with the names in MARKER_NAMES order and z > 0."""
     names = _get(markers, "names", "markers")
     if names != list(MARKER_NAMES):
         raise CalibrationError("markers.names: expected the 21 marker names of docs/conventions.md#markers in order")

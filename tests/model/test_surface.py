@@ -268,8 +268,8 @@ def calibration_frame(request):
     from handtrack.synth.scene import SceneConfig
 
     seed, thickness = request.param
-    clip = SyntheticClip(SceneConfig(motion="flex_ext", seconds=0.5, seed=seed, finger_thickness=thickness,
-                                     color_noise=False))
+    clip = SyntheticClip(SceneConfig.from_options(motion="flex_ext", seconds=0.5, seed=seed,
+                                                  finger_thickness=thickness, color_noise=False))
     return clip, clip.frame(0)
 
 
@@ -283,7 +283,7 @@ def test_radii_measured_on_a_rendered_calibration_frame(calibration_frame):
     assert abs(err[long].mean()) < 0.5
     assert np.median(np.abs(err[long])) < 0.6
     # the fall-back alone is off by more on the thick hand
-    if clip.config.finger_thickness != 1.0:
+    if clip.config.variety.finger_thickness != 1.0:
         fb_err = (fallback_sizes(clip.hand.geometry).phalanx_radius_mm - truth)[1:]
         assert np.abs(err).mean() < 0.5 * np.abs(fb_err).mean()
 

@@ -128,7 +128,7 @@ def test_default_clip_depth_is_the_renderers_sensor_and_the_option_adds_the_mode
     from handtrack.synth.scene import SceneConfig
 
     base = SceneConfig(motion="flex_ext", seconds=0.2, seed=2)
-    assert base.sensor_depth == "ideal"
+    assert base.imaging.sensor_depth == "ideal"
     clip = SyntheticClip(base)
     k = 3
     frame = clip.frame(k)
@@ -137,12 +137,12 @@ def test_default_clip_depth_is_the_renderers_sensor_and_the_option_adds_the_mode
     rng = np.random.default_rng([base.seed, 7, k])
     clip.sensor.rgb(res.colour, rng)
     np.testing.assert_array_equal(frame.depth, clip.sensor.depth(res.z_mm, rng))
-    sl = SyntheticClip(dataclasses.replace(base, sensor_depth="structured_light")).frame(k)
+    sl = SyntheticClip(base.replace(sensor_depth="structured_light")).frame(k)
     np.testing.assert_array_equal(sl.rgb, frame.rgb)
     np.testing.assert_array_equal(sl.depth, structured_light_depth(frame.depth, np.random.default_rng([2, 13, k])))
     assert np.mean(sl.depth != frame.depth) > 0.2
     with pytest.raises(ValueError, match="sensor_depth"):
-        SceneConfig(sensor_depth="tof")
+        SceneConfig.from_options(sensor_depth="tof")
 
 
 @pytest.mark.slow
