@@ -428,7 +428,7 @@ class HandFilter:
 
     def set_joint_noise(self, sigma_rad_s: np.ndarray) -> None:
         """Set σ (17,) rad/s of the joint random walks η_θ from the next predict on (the
-        correlation of ``HandFilterConfig.theta_noise_correlation`` is kept)."""
+        correlation of ``ProcessNoise.theta_noise_correlation`` is kept)."""
         sd = np.asarray(sigma_rad_s, dtype=float).reshape(N_JOINTS)
         self._Q_theta = self._theta_corr * np.outer(sd, sd)
         Qa, Q_rate = self._noise

@@ -21,7 +21,7 @@ __all__ = ["TrackerConfig"]
 @dataclass(frozen=True)
 class TrackerConfig:
     """Options of the tracking loop: the filter's (``filter``), the association's, one sub-config
-    per part (see the module docstring) and the loop's own: nominal ``fps``, gaps longer than
+    per part (docs/tracker.md#configuration) and the loop's own: nominal ``fps``, gaps longer than
     ``max_dt_s`` predicted as that long, ``min_associated`` markers for a correction, corrections
     with NIS/dof above ``reject_nis_ratio`` undone, the wrist velocity decays by
     ``predicted_velocity_decay`` per frame without markers, ``keep_history`` for the smoother."""

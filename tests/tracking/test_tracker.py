@@ -512,7 +512,7 @@ def test_palm_check_drops_a_wrist_blob_off_the_rigid_palm_by_vote():
 
 def test_search_roi_boxes_the_tracked_hand_and_falls_back_to_the_whole_image():
     """After confident frames the box holds every marker's next position with room to spare and is
-    smaller than the image; it is None at the start, every roi_full_every frames and while
+    smaller than the image; it is None at the start, every ``search.full_every`` frames and while
     re-acquiring. Tracking with the box gives the same answer as searching the whole image."""
     clip = make_fk_clip(20, amount=0.5, wrist_amp=0.3)
     cfg = TrackerConfig(search=SearchRegionConfig(full_every=8))
