@@ -583,7 +583,8 @@ def _read_source(data: Mapping[str, Any]) -> tuple[str, int, str]:
 
 
 def _read_markers(markers: Any) -> tuple[np.ndarray, np.ndarray]:
-    """(``markers.pixels`` (21, 2), ``markers.points_mm`` (21, 3)) with the names in §1 order and z > 0."""
+    """(``markers.pixels`` (21, 2), ``markers.points_mm`` (21, 3)), names in the order of
+    docs/conventions.md#markers, z > 0."""
     names = _get(markers, "names", "markers")
     if names != list(MARKER_NAMES):
         raise CalibrationError("markers.names: expected the 21 marker names of docs/conventions.md#markers in order")

@@ -1,8 +1,8 @@
 """The hand's skin as a union of capsules: signed distance, ray depth and free space (docs/surface-model.md).
 
 A capsule ``k`` is the set of points within ``r_k`` of the segment ``[a_k, b_k]``. The model's points are
-the markers on the dorsal skin (conventions §3), so each phalanx capsule runs ``r + lift`` palm-side of
-the line through its two markers, offset along the marker discs' dorsal normals (a joint: the bisector of
+the markers on the dorsal skin (docs/conventions.md#hand-model), so each phalanx capsule runs ``r + lift``
+palm-side of the line through its two markers, offset along the marker discs' dorsal normals (a joint: the bisector of
 its two segments; a chain base: 2:1 between its segment and the palm normal; a tip: its segment); the
 distal capsule reaches ``fingertip_overhang_mm`` beyond the TIP marker. The palm is a fan of four capsules
 WRIST → MCP of radius ``palm_half_thickness_mm``, a knuckle bar MCP → MCP and a thenar capsule THUMB_TM →
