@@ -18,6 +18,7 @@ searching its frames' blobs where ``handtrack track`` would (the box around the 
                resets only): the tracker before they were added
     fullimg    the default searching the whole image every frame instead of the box around the
                tracked hand (``Tracker.search_roi``; ``handtrack track`` searches the box)
+    surface    the default with the depth surface term (TrackerConfig.surface, docs/tracker.md#depth-surface-term)
     ik         per-frame least-squares IK on the blobs with the TRUE association
                (3D from the depth image): the floor the measurements allow
 
@@ -32,6 +33,7 @@ frames tracked (status ok), the longest stretch without status ok (s).
 
     .venv/bin/python benchmarks/bench_tracker_accuracy.py [--seconds 4] [--full] [--motions flex_ext,wrist]
                                                           [--held-out 4] [--held-out-seed 100]
+                                                          [--sensor-depth structured_light] [--trackers joint,surface]
 
 Blocks: clean, hard (and leave/small/large/fast with --full) for the four motions, and
 "held_out": scenes drawn by ``handtrack.synth.variety.randomize_scene`` (other hands, cameras,
@@ -69,6 +71,7 @@ from handtrack.tracking.divergence import DivergenceConfig  # noqa: E402
 from handtrack.tracking.joint_noise import JointNoiseConfig  # noqa: E402
 from handtrack.tracking.pipeline import TrackingRun  # noqa: E402
 from handtrack.tracking.search_region import SearchRegionConfig  # noqa: E402
+from handtrack.tracking.surface_term import SurfaceTermConfig  # noqa: E402
 from handtrack.tracking.tracker import TrackerConfig  # noqa: E402
 
 # Marker at the distal end of the link each joint moves (docs/conventions.md#hand-model).
@@ -87,8 +90,8 @@ class Clip:
     true_labels: list       # per frame (M,) 0 clutter / j+1 by nearest true pixel of a visible marker
 
 
-def render(motion: str, variant: str, seconds: float, seed: int) -> Clip:
-    kw = dict(motion=motion, seconds=seconds, seed=seed)
+def render(motion: str, variant: str, seconds: float, seed: int, sensor_depth: str = "ideal") -> Clip:
+    kw = dict(motion=motion, seconds=seconds, seed=seed, sensor_depth=sensor_depth)
     if variant == "hard":
         kw.update(n_clutter=8, dropout=0.15, occluder=True, speed=1.5)
     elif variant == "leave":
@@ -99,7 +102,7 @@ def render(motion: str, variant: str, seconds: float, seed: int) -> Clip:
         kw.update(hand_scale=1.25)
     elif variant == "fast":
         kw.update(speed=2.0)
-    return render_scene(f"{motion}/{variant}", SceneConfig(**kw))
+    return render_scene(f"{motion}/{variant}", SceneConfig.from_options(**kw))
 
 
 def render_scene(name: str, scene: SceneConfig) -> Clip:
@@ -235,6 +238,9 @@ def main() -> None:
     ap.add_argument("--held-out", type=int, default=4,
                     help="also N randomized 'held-out style' scenes (handtrack.synth.variety; 0 = none)")
     ap.add_argument("--held-out-seed", type=int, default=100)
+    ap.add_argument("--sensor-depth", default="ideal", choices=("ideal", "structured_light"),
+                    help="depth of the rendered motion scenes (structured_light: as a real Xtion/Kinect)")
+    ap.add_argument("--trackers", default="", help="comma-separated subset of the trackers (default: all)")
     args = ap.parse_args()
     variants = args.variants.split(",") + (["leave", "small", "large", "fast"] if args.full else [])
     scenes: list[tuple[str, str, object]] = []     # (block, name, motion/variant or SceneConfig)
@@ -259,15 +265,18 @@ def main() -> None:
         "nomap": lambda c: run_tracker(c, TrackerConfig(clutter=ClutterConfig(static_map=False),
                                                           divergence=DivergenceConfig(finger_reset=False))),
         "fullimg": lambda c: run_tracker(c, TrackerConfig(search=SearchRegionConfig(enabled=False))),
+        "surface": lambda c: run_tracker(c, TrackerConfig(surface=SurfaceTermConfig(enabled=True))),
         "ik": run_ik,
     }
+    if args.trackers:
+        trackers = {k: v for k, v in trackers.items() if k in args.trackers.split(",")}
     cols = ("mean", "worst", "unobs", "hold", "hold_est", "wrist_mm", "euler", "rom", "prec", "rec", "tracked",
             "lost_s")
     rows = []
     for block, name, what in scenes:
         t0 = time.perf_counter()
         try:
-            clip = (render(*what, args.seconds, args.seed) if isinstance(what, tuple)
+            clip = (render(*what, args.seconds, args.seed, args.sensor_depth) if isinstance(what, tuple)
                     else render_scene(name, what))
         except CalibrationError as exc:   # e.g. a depth hole at a marker of frame 0: not a tracker result
             print(f"# {name}: skipped, calibration failed: {exc}", file=sys.stderr)
@@ -287,7 +296,8 @@ def main() -> None:
     print("carry = the default with the occlusion carry-over (a hidden joint keeps its last velocity, decaying);")
     print("fixedq = the default with a fixed joint process noise (the adaptive joint noise off);")
     print("nomap = the default without the static clutter map and the per-finger reset;")
-    print("fullimg = the default searching the whole image every frame (not the box around the tracked hand).")
+    print("fullimg = the default searching the whole image every frame (not the box around the tracked hand);")
+    print("surface = the default with the depth surface term on the joints no marker measures.")
 
     def line(label: str, tracker: str, vals: dict) -> str:
         return f"{label:<18} {tracker:<7} " + " ".join(
@@ -303,7 +313,7 @@ def main() -> None:
         for tracker in trackers:
             ms = [m for b, _, t, m in rows if t == tracker and b == block]
             print(line(f"MEAN {block}", tracker, {c: np.nanmean([m[c] for m in ms]) for c in cols}))
-    worst_loss = max(m["lost_s"] for _, _, t, m in rows if t == "joint")
+    worst_loss = max((m["lost_s"] for _, _, t, m in rows if t == "joint"), default=float("nan"))
     print(f"longest stretch without status ok, default tracker, any clip: {worst_loss:.2f} s (target: recovered within 1 s)")
 
 

@@ -13,6 +13,7 @@ from handtrack.tracking.joint_noise import JointNoiseConfig
 from handtrack.tracking.links import LinkConfig
 from handtrack.tracking.recovery import RecoveryConfig
 from handtrack.tracking.search_region import SearchRegionConfig
+from handtrack.tracking.surface_term import SurfaceTermConfig
 from handtrack.tracking.validation import require_at_least, require_fraction, require_positive
 
 __all__ = ["TrackerConfig"]
@@ -41,6 +42,7 @@ class TrackerConfig:
     joint_noise: JointNoiseConfig = field(default_factory=JointNoiseConfig)
     carry: CarryConfig = field(default_factory=CarryConfig)
     search: SearchRegionConfig = field(default_factory=SearchRegionConfig)
+    surface: SurfaceTermConfig = field(default_factory=SurfaceTermConfig)
 
     def __post_init__(self) -> None:
         require_positive(self, "fps", "max_dt_s", "reject_nis_ratio")

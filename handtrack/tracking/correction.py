@@ -21,7 +21,9 @@ __all__ = ["Correction", "correct", "no_correction"]
 class Correction:
     """What a correction used: ``status`` (ok / predicted), ``labels`` (M,) marker + 1 per blob (0:
     clutter or unused), ``observed_px`` (21, 2) the blob of each used marker (NaN: none),
-    ``n_associated`` markers used, ``n_depth`` depth readings used, ``nis`` and its ``dof``."""
+    ``n_associated`` markers used, ``n_depth`` depth readings used, ``nis`` and its ``dof``;
+    ``depth_joints`` (17,) bool the joints the depth surface term measured (None: the term did not run,
+    :mod:`handtrack.tracking.surface_term`)."""
 
     status: int
     labels: np.ndarray
@@ -30,6 +32,7 @@ class Correction:
     n_depth: int
     nis: float
     dof: int
+    depth_joints: np.ndarray | None = None
 
 
 def no_correction(status: int, n_blobs: int, *, nis: float = 0.0, dof: int = 0) -> Correction:

@@ -52,6 +52,7 @@ from handtrack.filter.hand_filter import MARKER_DEPENDS, HandFilter, PredictedMe
 from handtrack.filter.ukf import FilterNumericalError
 from handtrack.model.camera import sample_depth
 from handtrack.model.conventions import SLICE_THETA, SLICE_V
+from handtrack.model.surface import SurfaceSizes, fallback_sizes
 from handtrack.tracking.association import Association, associate
 from handtrack.tracking.carry import OcclusionCarry
 from handtrack.tracking.clock import FrameClock
@@ -67,6 +68,8 @@ from handtrack.tracking.links import LinkCheck
 from handtrack.tracking.outputs import frame_estimate, outputs_from_states
 from handtrack.tracking.recovery import reset_fingers, reset_for_reacquisition, search_palm
 from handtrack.tracking.search_region import SearchRegion
+from handtrack.tracking.surface_term import (JOINT_PRIMITIVES, refine_with_surface, select_surface_data,
+                                              state_capsules)
 
 __all__ = ["Tracker", "TrackerConfig"]
 
@@ -102,8 +105,10 @@ class Tracker:
     """
 
     def __init__(self, geometry, g_w0c, intrinsics, *, initial_angles_rad: np.ndarray,
-                 config: TrackerConfig = TrackerConfig()) -> None:
+                 config: TrackerConfig = TrackerConfig(), surface_sizes: SurfaceSizes | None = None) -> None:
         self.config = config
+        self.surface_sizes = fallback_sizes(geometry) if surface_sizes is None else surface_sizes
+        self._surface_rng = np.random.default_rng(0)
         self.intrinsics = intrinsics
         self.filter = HandFilter(geometry, g_w0c, intrinsics, initial_angles_rad=initial_angles_rad,
                                  config=config.filter)
@@ -126,7 +131,7 @@ class Tracker:
         """From a :class:`handtrack.calib.calibration.Calibration` (geometry, g_w0c, intrinsics, initial angles)."""
         return cls(calibration.geometry, calibration.g_w0c, calibration.intrinsics,
                    initial_angles_rad=np.deg2rad(np.asarray(calibration.initial_angles_deg, dtype=float)),
-                   config=config)
+                   config=config, surface_sizes=getattr(calibration, "surface_sizes", None))
 
     @property
     def reacquiring(self) -> bool:
@@ -164,6 +169,8 @@ class Tracker:
             pm, theta_prior = self._predict(dt)                                       # predict
             frame = self._gate(Y, self._associate(Y, depth_mm, pm, theta_prior))      # associate, gate
             corr = self._update(Y, frame)                                             # update
+            if self.config.surface.enabled and depth_mm is not None and corr.status == STATUS_OK:
+                corr = self._refine_surface(depth_mm, corr)                           # depth surface
         except FilterNumericalError:
             self.filter.restore(self._last_good)
             corr = no_correction(STATUS_NUMERICAL, len(Y))
@@ -236,6 +243,22 @@ class Tracker:
         return correct(self.filter, g.pm, Y, g.blob_depth, g.labels, g.idx, g.meas_idx,
                        min_associated=cfg.min_associated, reject_nis_ratio=cfg.reject_nis_ratio,
                        velocity_decay=cfg.predicted_velocity_decay, reassociate=g.reassociate)
+
+    def _refine_surface(self, depth_mm: np.ndarray, corr: Correction) -> Correction:
+        """The depth surface term on the joints no associated marker measures
+        (:func:`~handtrack.tracking.surface_term.refine_with_surface`); records ``depth_joints``."""
+        f, cfg = self.filter, self.config.surface
+        seen = (_SEEN_BY_F @ np.all(np.isfinite(corr.observed_px), axis=1)) > 0
+        free = ~seen
+        if not free.any():
+            return replace(corr, depth_joints=np.zeros_like(free))
+        caps = state_capsules(f.geometry, self.surface_sizes, f.g_w0c, f.x)
+        data = select_surface_data(depth_mm, self.intrinsics, caps, JOINT_PRIMITIVES[free].any(axis=0), cfg,
+                                   self._surface_rng)
+        out = refine_with_surface(f.geometry, self.surface_sizes, f.g_w0c, self.intrinsics, f.x.copy(), f.P.copy(),
+                                  free, data, cfg, constrain=f.constrain)
+        f.set_state(out.x, out.P)
+        return replace(corr, depth_joints=out.depth_joints)
 
     def _learn(self, Y: np.ndarray, g: _Frame | None, corr: Correction, dt: float, roi) -> None:
         """After the correction: history for the smoother, joint noise, carry-over, clutter model."""

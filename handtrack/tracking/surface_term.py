@@ -1,0 +1,256 @@
+"""Depth as a dense measurement: a robust MAP refinement of the hidden finger joints after the marker
+correction (docs/tracker.md#depth-surface-term).
+
+With the UKF posterior ``(x⁺, P⁺)`` as prior, Gauss–Newton iterations minimise
+
+    C(x) = ½ (x − x⁺)ᵀ P⁺⁻¹ (x − x⁺) + Σ_i ρ(d(p_i; x) / σ_d) + Σ_j ρ(e_j(x) / σ_f)
+
+(``d`` the signed distance of a depth point to the capsule skin, ``e`` the free-space chord of a pixel
+ray, :mod:`handtrack.model.surface`; ρ Huber). The residuals' Jacobian ``J`` is taken by finite
+differences over the free joints F only (the joints no associated marker measures), ``H = J E_Fᵀ``;
+with IRLS weights ``W`` the step and the posterior covariance need no inverse of P⁺:
+
+    Δ = −(I + P⁺ Hᵀ W H)⁻¹ [(x − x⁺) + P⁺ Hᵀ W r(x)],     P = (I + P⁺ Hᵀ W H)⁻¹ P⁺ = (P⁺⁻¹ + Hᵀ W H)⁻¹
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.base import Intrinsics
+from handtrack.model.camera import backproject, project
+from handtrack.model.conventions import N_JOINTS, SLICE_EULER, SLICE_T, SLICE_THETA
+from handtrack.model.geometry import HandGeometry, RigidTransform
+from handtrack.model.surface import (PRIMITIVE_CHAIN, PRIMITIVE_SEGMENT, HandCapsules, SurfaceSizes,
+                                     capsules_in_camera, free_space_mm, surface_distance_mm)
+from handtrack.tracking.validation import require_at_least, require_fraction, require_positive
+
+__all__ = ["SurfaceTermConfig", "SurfaceData", "SurfaceRefinement", "JOINT_PRIMITIVES", "huber_cost", "state_capsules",
+           "select_surface_data", "surface_cost", "refine_with_surface"]
+
+# Joint index layout (docs/conventions.md#hand-model): thumb 0-4 (TM fe/aa, MCP fe/aa, IP), each long
+# finger: MCP fe, MCP aa, PIP (DIP = 2/3 PIP). The capsules each joint moves (chain, first segment).
+_JOINT_CHAIN = np.array([0] * 5 + [c for c in (1, 2, 3, 4) for _ in range(3)])
+_JOINT_FIRST_SEGMENT = np.array([0, 0, 1, 1, 2] + [0, 0, 1] * 4)
+JOINT_PRIMITIVES = ((PRIMITIVE_CHAIN[None, :] == _JOINT_CHAIN[:, None])
+                    & (PRIMITIVE_SEGMENT[None, :] >= _JOINT_FIRST_SEGMENT[:, None]))   # (17, 23)
+
+
+@dataclass(frozen=True)
+class SurfaceTermConfig:
+    """The depth surface term (off by default). ``n_points`` depth points and ``n_rays`` free-space
+    rays at most, sampled on a grid in the box around the predicted hand; a point is kept within
+    ``gate_mm`` of the skin of a free joint's capsule and ``table_margin_mm`` above the table plane;
+    ``sigma_depth_mm`` / ``sigma_free_mm`` the residuals' scales, ``huber_k`` the Huber threshold
+    (in σ); ``free_margin_mm`` the free-space noise margin τ; ``iterations`` Gauss–Newton steps with a
+    finite-difference step ``fd_step_rad``; a joint counts as measured by depth (``depth_joints``)
+    when its std fell by more than ``gain_fraction``."""
+
+    enabled: bool = False
+    n_points: int = 250
+    n_rays: int = 250
+    gate_mm: float = 15.0
+    table_margin_mm: float = 6.0
+    sigma_depth_mm: float = 4.0
+    sigma_free_mm: float = 6.0
+    huber_k: float = 1.5
+    free_margin_mm: float = 10.0
+    iterations: int = 3
+    fd_step_rad: float = 0.01
+    gain_fraction: float = 0.2
+
+    def __post_init__(self) -> None:
+        require_at_least(self, "n_points", 0)
+        require_at_least(self, "n_rays", 0)
+        require_at_least(self, "iterations", 1)
+        require_positive(self, "gate_mm", "sigma_depth_mm", "sigma_free_mm", "huber_k", "free_margin_mm",
+                         "fd_step_rad")
+        require_fraction(self, "gain_fraction")
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceData:
+    """What one frame's depth offers: ``points_mm (P, 3)`` back-projected hand pixels, ``rays_uv (R, 2)``
+    pixels with sensor depth ``rays_depth_mm (R,)`` for the free-space term."""
+
+    points_mm: np.ndarray
+    rays_uv: np.ndarray
+    rays_depth_mm: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceRefinement:
+    """Result: state ``x (26,)``, covariance ``P (26, 26)``, ``depth_joints (17,)`` joints whose std the
+    depth reduced by more than the gain fraction, ``cost_before``/``cost_after`` (C at x⁺ and x),
+    ``n_points``/``n_rays`` used."""
+
+    x: np.ndarray
+    P: np.ndarray
+    depth_joints: np.ndarray
+    cost_before: float
+    cost_after: float
+    n_points: int
+    n_rays: int
+
+
+def huber_cost(u: np.ndarray, k: float) -> np.ndarray:
+    """ρ(u) = ½ u² for |u| ≤ k, k |u| − ½ k² beyond."""
+    a = np.abs(u)
+    return np.where(a <= k, 0.5 * u * u, k * a - 0.5 * k * k)
+
+
+def state_capsules(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransform, X: np.ndarray) -> HandCapsules:
+    """The capsules in the camera frame of K filter states ``X (K, 26)`` (or one (26,))."""
+    X = np.atleast_2d(X)
+    return capsules_in_camera(geometry, sizes, g_w0c, X[:, SLICE_THETA], X[:, SLICE_T], X[:, SLICE_EULER])
+
+
+def _table_plane(points_mm: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Plane ``n·x = c`` (n towards the camera) of the farthest surface among ``points_mm``: least squares
+    ``Z = α + β X + γ Y`` on the far 40 %, then on the points no more than 8 mm in front of the fit."""
+    if len(points_mm) < 100:
+        return None
+    keep = points_mm[:, 2] >= np.percentile(points_mm[:, 2], 60)
+    for _ in range(3):
+        A = np.column_stack([np.ones(np.count_nonzero(keep)), points_mm[keep, :2]])
+        coef = np.linalg.lstsq(A, points_mm[keep, 2], rcond=None)[0]
+        keep = points_mm[:, 2] >= coef[0] + points_mm[:, :2] @ coef[1:] - 8.0
+    n = np.array([coef[1], coef[2], -1.0])
+    scale = np.linalg.norm(n)
+    return n / scale, float(-coef[0] / scale)
+
+
+def select_surface_data(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules,
+                        free_primitives: np.ndarray, config: SurfaceTermConfig,
+                        rng: np.random.Generator) -> SurfaceData:
+    """Depth points and free-space rays near the capsules ``free_primitives (23,) bool`` of one state.
+
+    Grid pixels with a reading in the image box of those capsules (ends projected, widened by their
+    radius); the farthest surface in the box is the table (:func:`_table_plane`), points less than
+    ``table_margin_mm`` above it are dropped. Points: the rest within ``gate_mm`` of a free capsule's
+    skin (objects and the other hand farther away are not fingers). Rays: pixels whose ray passes within
+    ``gate_mm`` of a free capsule (the table where the model could put a finger). Both subsampled."""
+    H, W = depth_mm.shape
+    a, b = capsules.a_mm[0][free_primitives], capsules.b_mm[0][free_primitives]
+    r = capsules.radius_mm[free_primitives]
+    ends = np.concatenate([a, b])
+    uv = project(ends, intrinsics)
+    pad = (np.concatenate([r, r]) + config.gate_mm) * intrinsics.fx / np.maximum(ends[:, 2], 1.0)
+    u0, v0 = np.maximum(np.floor((uv - pad[:, None]).min(0)).astype(int), 0)
+    u1, v1 = np.minimum(np.ceil((uv + pad[:, None]).max(0)).astype(int) + 1, [W, H])
+    empty = SurfaceData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
+    if u1 <= u0 or v1 <= v0:
+        return empty
+    stride = max(1, int(np.sqrt((u1 - u0) * (v1 - v0) / (4.0 * max(config.n_points + config.n_rays, 1)))))
+    vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
+    z = depth_mm[vv, uu].astype(float).ravel()
+    ok = z > 0
+    pix = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)[ok]
+    z = z[ok]
+    if len(z) == 0:
+        return empty
+    pts = backproject(pix, z, intrinsics)
+    sub = HandCapsules(a[None], b[None], r)
+    d = surface_distance_mm(pts, sub).distance_mm[0]
+    plane = _table_plane(pts)
+    above = np.ones(len(z), bool) if plane is None else pts @ plane[0] - plane[1] > config.table_margin_mm
+    on_hand = np.flatnonzero(above & (np.abs(d) < config.gate_mm))
+    # a ray passes within gate of a capsule when the skin distance of the capsule's depth point is small:
+    # take the ray's point at the capsule's nearest approach, approximated by the sensed depth or nearer
+    near_ray = np.flatnonzero((d < config.gate_mm) | _ray_near(pix, intrinsics, sub, config.gate_mm))
+    on_hand = _subsample(on_hand, config.n_points, rng)
+    near_ray = _subsample(near_ray, config.n_rays, rng)
+    return SurfaceData(pts[on_hand], pix[near_ray], z[near_ray])
+
+
+def _ray_near(pix: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules, gate_mm: float) -> np.ndarray:
+    """(P,) bool: the ray of each pixel passes within ``gate_mm`` of a capsule's skin (its axis at the
+    capsule's depth: the point of the ray at the depth of each capsule's ends)."""
+    rays = backproject(pix, np.ones(len(pix)), intrinsics)
+    a, b, r = capsules.a_mm[0], capsules.b_mm[0], capsules.radius_mm
+    near = np.zeros(len(pix), bool)
+    for p in (a, b, 0.5 * (a + b)):
+        pts = rays[:, None, :] * p[None, :, 2:3]                        # (P, n, 3) ray at each end's depth
+        sd = np.linalg.norm(pts - p[None], axis=2) - r[None]
+        near |= np.any(sd < gate_mm, axis=1)
+    return near
+
+
+def _subsample(idx: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    return idx if len(idx) <= n else np.sort(rng.choice(idx, n, replace=False))
+
+
+def _residuals(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransform, intrinsics: Intrinsics,
+               data: SurfaceData, X: np.ndarray, config: SurfaceTermConfig) -> np.ndarray:
+    """Whitened residuals (K, P + R) of K states: ``d(p_i; x)/σ_d`` then ``e_j(x)/σ_f``."""
+    caps = state_capsules(geometry, sizes, g_w0c, X)
+    parts = []
+    if len(data.points_mm):
+        parts.append(surface_distance_mm(data.points_mm, caps).distance_mm / config.sigma_depth_mm)
+    if len(data.rays_uv):
+        e = free_space_mm(data.rays_uv, data.rays_depth_mm, intrinsics, caps, margin_mm=config.free_margin_mm)
+        parts.append(e.residual_mm / config.sigma_free_mm)
+    return np.concatenate(parts, axis=1) if parts else np.zeros((len(np.atleast_2d(X)), 0))
+
+
+def surface_cost(x: np.ndarray, x_prior: np.ndarray, P_prior: np.ndarray, residuals: np.ndarray,
+                 huber_k: float) -> float:
+    """C(x) = ½ (x − x⁺)ᵀ P⁺⁻¹ (x − x⁺) + Σ ρ(r) (``residuals`` whitened, at x)."""
+    dx = x - x_prior
+    return float(0.5 * dx @ np.linalg.lstsq(P_prior, dx, rcond=None)[0] + huber_cost(residuals, huber_k).sum())
+
+
+def _step(x: np.ndarray, x_prior: np.ndarray, P_prior: np.ndarray, r: np.ndarray, J: np.ndarray,
+          free: np.ndarray, huber_k: float) -> tuple[np.ndarray, np.ndarray]:
+    """The IRLS Gauss–Newton step Δ and the information matrix ``A = I + P⁺ Hᵀ W H`` (H = J E_Fᵀ)."""
+    w = np.minimum(1.0, huber_k / np.maximum(np.abs(r), 1e-12))        # Huber IRLS weights
+    JtW = J.T * w
+    A = np.eye(len(x))
+    A[:, free] += P_prior[:, free] @ (JtW @ J)
+    g = (x - x_prior)
+    g = g + P_prior[:, free] @ (JtW @ r)
+    return -np.linalg.solve(A, g), A
+
+
+def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransform,
+                        intrinsics: Intrinsics, x_prior: np.ndarray, P_prior: np.ndarray, free_joints: np.ndarray,
+                        data: SurfaceData, config: SurfaceTermConfig, constrain=None) -> SurfaceRefinement:
+    """Minimise C(x) over the state by Gauss–Newton with the depth Jacobian over ``free_joints (17,) bool``.
+
+    Each iteration: residuals at x and at x + h e_j (j ∈ F) in one batched evaluation (K = |F| + 1),
+    the step of :func:`_step`, halved (up to 3 times) until C decreases, else stop. ``constrain`` maps
+    (K, 26) states into the joint limits. The covariance: ``(I + P⁺ Hᵀ W H)⁻¹ P⁺`` at the final x."""
+    free = np.flatnonzero(free_joints) + SLICE_THETA.start
+    clamp = constrain if constrain is not None else (lambda X: X)
+    res = lambda X: _residuals(geometry, sizes, g_w0c, intrinsics, data, X, config)  # noqa: E731
+    x = np.array(x_prior, dtype=float)
+    h = config.fd_step_rad
+    r0 = res(x)[0]
+    cost0 = cost = surface_cost(x, x_prior, P_prior, r0, config.huber_k)
+    P = P_prior
+    if len(free) == 0 or r0.size == 0:
+        return SurfaceRefinement(x, P, np.zeros(N_JOINTS, bool), cost0, cost0, len(data.points_mm), len(data.rays_uv))
+    A = np.eye(len(x))
+    for _ in range(config.iterations):
+        X = np.repeat(x[None], len(free) + 1, axis=0)
+        X[np.arange(1, len(free) + 1), free] += h
+        R = res(X)
+        r, J = R[0], ((R[1:] - R[0]) / h).T                                # (m,), (m, |F|)
+        delta, A = _step(x, x_prior, P_prior, r, J, free, config.huber_k)
+        for _ in range(4):
+            x_new = clamp(x[None] + delta[None])[0]
+            cost_new = surface_cost(x_new, x_prior, P_prior, res(x_new)[0], config.huber_k)
+            if cost_new < cost:
+                break
+            delta = 0.5 * delta
+        else:
+            break
+        x, cost = x_new, cost_new
+    P = np.linalg.solve(A, P_prior)
+    P = 0.5 * (P + P.T)
+    std_before = np.sqrt(np.diag(P_prior)[SLICE_THETA])
+    std_after = np.sqrt(np.maximum(np.diag(P)[SLICE_THETA], 0.0))
+    gained = (std_after < (1.0 - config.gain_fraction) * std_before) & free_joints
+    return SurfaceRefinement(x, P, gained, cost0, cost, len(data.points_mm), len(data.rays_uv))
