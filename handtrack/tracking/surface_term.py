@@ -49,15 +49,16 @@ class SurfaceTermConfig:
     when its std fell by more than ``gain_fraction``."""
 
     enabled: bool = False
-    n_points: int = 250
-    n_rays: int = 250
+    n_points: int = 150
+    n_rays: int = 150
     gate_mm: float = 15.0
     table_margin_mm: float = 6.0
-    sigma_depth_mm: float = 4.0
-    sigma_free_mm: float = 6.0
+    sigma_depth_mm: float = 8.0
+    sigma_free_mm: float = 12.0
     huber_k: float = 1.5
     free_margin_mm: float = 10.0
-    iterations: int = 3
+    free_scale_mm: float = 8.0
+    iterations: int = 2
     fd_step_rad: float = 0.01
     gain_fraction: float = 0.2
 
@@ -66,7 +67,7 @@ class SurfaceTermConfig:
         require_at_least(self, "n_rays", 0)
         require_at_least(self, "iterations", 1)
         require_positive(self, "gate_mm", "sigma_depth_mm", "sigma_free_mm", "huber_k", "free_margin_mm",
-                         "fd_step_rad")
+                         "free_scale_mm", "fd_step_rad")
         require_fraction(self, "gain_fraction")
 
 
@@ -108,11 +109,12 @@ def state_capsules(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTran
 
 
 def _table_plane(points_mm: np.ndarray) -> tuple[np.ndarray, float] | None:
-    """Plane ``n·x = c`` (n towards the camera) of the farthest surface among ``points_mm``: least squares
-    ``Z = α + β X + γ Y`` on the far 40 %, then on the points no more than 8 mm in front of the fit."""
-    if len(points_mm) < 100:
+    """Plane ``n·x = c`` (n towards the camera) of the farthest surface among ``points_mm`` (the pixels
+    away from the hand): least squares ``Z = α + β X + γ Y`` on the far half, then on the points no more
+    than 8 mm in front of the fit. None with fewer than 50 points."""
+    if len(points_mm) < 50:
         return None
-    keep = points_mm[:, 2] >= np.percentile(points_mm[:, 2], 60)
+    keep = points_mm[:, 2] >= np.percentile(points_mm[:, 2], 50)
     for _ in range(3):
         A = np.column_stack([np.ones(np.count_nonzero(keep)), points_mm[keep, :2]])
         coef = np.linalg.lstsq(A, points_mm[keep, 2], rcond=None)[0]
@@ -128,41 +130,49 @@ def select_surface_data(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: 
     """Depth points and free-space rays near the capsules ``free_primitives (23,) bool`` of one state.
 
     Grid pixels with a reading in the image box of those capsules (ends projected, widened by their
-    radius); the farthest surface in the box is the table (:func:`_table_plane`), points less than
-    ``table_margin_mm`` above it are dropped. Points: the rest within ``gate_mm`` of a free capsule's
-    skin (objects and the other hand farther away are not fingers). Rays: pixels whose ray passes within
-    ``gate_mm`` of a free capsule (the table where the model could put a finger). Both subsampled."""
+    radius and the gate). The table: the plane fitted to the pixels whose ray passes farther than
+    ``gate_mm`` from every capsule (:func:`_table_plane`); points less than ``table_margin_mm`` above it
+    are dropped. Points: the rest within ``gate_mm`` of a free capsule's skin (objects and the other
+    hand farther away are not fingers). Rays: pixels whose ray passes within ``gate_mm`` of a free
+    capsule (the table where the model could put a finger). Both subsampled."""
+    empty = SurfaceData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
+    pix, z = _grid_readings(depth_mm, intrinsics, capsules, free_primitives, config)
+    if len(z) == 0:
+        return empty
+    pts = backproject(pix, z, intrinsics)
+    sub = HandCapsules(capsules.a_mm[:, free_primitives], capsules.b_mm[:, free_primitives],
+                       capsules.radius_mm[free_primitives])
+    d = surface_distance_mm(pts, sub).distance_mm[0]
+    background = ~_ray_near(pix, intrinsics, capsules, config.gate_mm)
+    plane = _table_plane(pts[background])
+    above = np.ones(len(z), bool) if plane is None else pts @ plane[0] - plane[1] > config.table_margin_mm
+    on_hand = _subsample(np.flatnonzero(above & (np.abs(d) < config.gate_mm)), config.n_points, rng)
+    near_ray = _subsample(np.flatnonzero((d < config.gate_mm) | _ray_near(pix, intrinsics, sub, config.gate_mm)),
+                          config.n_rays, rng)
+    return SurfaceData(pts[on_hand], pix[near_ray], z[near_ray])
+
+
+def _grid_readings(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules,
+                   free_primitives: np.ndarray, config: SurfaceTermConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (n, 2) and depths (n,) with a reading on a grid over the image box of the free capsules,
+    its stride giving about 4 × (n_points + n_rays) pixels."""
     H, W = depth_mm.shape
     a, b = capsules.a_mm[0][free_primitives], capsules.b_mm[0][free_primitives]
     r = capsules.radius_mm[free_primitives]
     ends = np.concatenate([a, b])
     uv = project(ends, intrinsics)
     pad = (np.concatenate([r, r]) + config.gate_mm) * intrinsics.fx / np.maximum(ends[:, 2], 1.0)
+    if not np.all(np.isfinite(uv)):
+        return np.zeros((0, 2)), np.zeros(0)
     u0, v0 = np.maximum(np.floor((uv - pad[:, None]).min(0)).astype(int), 0)
     u1, v1 = np.minimum(np.ceil((uv + pad[:, None]).max(0)).astype(int) + 1, [W, H])
-    empty = SurfaceData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
     if u1 <= u0 or v1 <= v0:
-        return empty
+        return np.zeros((0, 2)), np.zeros(0)
     stride = max(1, int(np.sqrt((u1 - u0) * (v1 - v0) / (4.0 * max(config.n_points + config.n_rays, 1)))))
     vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
     z = depth_mm[vv, uu].astype(float).ravel()
     ok = z > 0
-    pix = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)[ok]
-    z = z[ok]
-    if len(z) == 0:
-        return empty
-    pts = backproject(pix, z, intrinsics)
-    sub = HandCapsules(a[None], b[None], r)
-    d = surface_distance_mm(pts, sub).distance_mm[0]
-    plane = _table_plane(pts)
-    above = np.ones(len(z), bool) if plane is None else pts @ plane[0] - plane[1] > config.table_margin_mm
-    on_hand = np.flatnonzero(above & (np.abs(d) < config.gate_mm))
-    # a ray passes within gate of a capsule when the skin distance of the capsule's depth point is small:
-    # take the ray's point at the capsule's nearest approach, approximated by the sensed depth or nearer
-    near_ray = np.flatnonzero((d < config.gate_mm) | _ray_near(pix, intrinsics, sub, config.gate_mm))
-    on_hand = _subsample(on_hand, config.n_points, rng)
-    near_ray = _subsample(near_ray, config.n_rays, rng)
-    return SurfaceData(pts[on_hand], pix[near_ray], z[near_ray])
+    return np.column_stack([uu.ravel(), vv.ravel()]).astype(float)[ok], z[ok]
 
 
 def _ray_near(pix: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules, gate_mm: float) -> np.ndarray:
@@ -190,8 +200,11 @@ def _residuals(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransfor
     if len(data.points_mm):
         parts.append(surface_distance_mm(data.points_mm, caps).distance_mm / config.sigma_depth_mm)
     if len(data.rays_uv):
-        e = free_space_mm(data.rays_uv, data.rays_depth_mm, intrinsics, caps, margin_mm=config.free_margin_mm)
-        parts.append(e.residual_mm / config.sigma_free_mm)
+        e = free_space_mm(data.rays_uv, data.rays_depth_mm, intrinsics, caps,
+                          margin_mm=config.free_margin_mm).residual_mm
+        # e²/(2 e₀): the chord e = 2√(r² − ρ²) of a ray at distance ρ from an axis has an unbounded slope
+        # at the silhouette, e² = 4 (r² − ρ²) a smooth one: a Gauss–Newton model that holds
+        parts.append(e * e / (2.0 * config.free_scale_mm * config.sigma_free_mm))
     return np.concatenate(parts, axis=1) if parts else np.zeros((len(np.atleast_2d(X)), 0))
 
 
