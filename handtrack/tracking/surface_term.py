@@ -21,7 +21,7 @@ import numpy as np
 
 from drivers.base import Intrinsics
 from handtrack.model.camera import backproject, project
-from handtrack.model.conventions import N_JOINTS, SLICE_EULER, SLICE_T, SLICE_THETA
+from handtrack.model.conventions import JOINT_NAMES, N_JOINTS, SLICE_EULER, SLICE_T, SLICE_THETA
 from handtrack.model.geometry import HandGeometry, RigidTransform
 from handtrack.model.surface import (PRIMITIVE_CHAIN, PRIMITIVE_SEGMENT, HandCapsules, SurfaceSizes,
                                      capsules_in_camera, free_space_mm, surface_distance_mm)
@@ -45,7 +45,8 @@ class SurfaceTermConfig:
     ``gate_mm`` of the skin of a free joint's capsule and ``table_margin_mm`` above the table plane;
     ``sigma_depth_mm`` / ``sigma_free_mm`` the residuals' scales, ``huber_k`` the Huber threshold
     (in σ); ``free_margin_mm`` the free-space noise margin τ; ``iterations`` Gauss–Newton steps with a
-    finite-difference step ``fd_step_rad``; a joint counts as measured by depth (``depth_joints``)
+    finite-difference step ``fd_step_rad``, from x⁺ and from x⁺ with the free flexion joints
+    ``start_shift_sigma`` prior σ more flexed (0: x⁺ only); a joint counts as measured by depth (``depth_joints``)
     when its std fell by more than ``gain_fraction``."""
 
     enabled: bool = False
@@ -58,9 +59,10 @@ class SurfaceTermConfig:
     huber_k: float = 1.5
     free_margin_mm: float = 10.0
     free_scale_mm: float = 8.0
-    iterations: int = 2
+    iterations: int = 3
     fd_step_rad: float = 0.01
     gain_fraction: float = 0.2
+    start_shift_sigma: float = 1.0
 
     def __post_init__(self) -> None:
         require_at_least(self, "n_points", 0)
@@ -69,6 +71,7 @@ class SurfaceTermConfig:
         require_positive(self, "gate_mm", "sigma_depth_mm", "sigma_free_mm", "huber_k", "free_margin_mm",
                          "free_scale_mm", "fd_step_rad")
         require_fraction(self, "gain_fraction")
+        require_at_least(self, "start_shift_sigma", 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,11 +145,13 @@ def select_surface_data(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: 
     pts = backproject(pix, z, intrinsics)
     sub = HandCapsules(capsules.a_mm[:, free_primitives], capsules.b_mm[:, free_primitives],
                        capsules.radius_mm[free_primitives])
-    d = surface_distance_mm(pts, sub).distance_mm[0]
+    near = surface_distance_mm(pts, sub)
+    d = near.distance_mm[0]
     background = ~_ray_near(pix, intrinsics, capsules, config.gate_mm)
     plane = _table_plane(pts[background])
     above = np.ones(len(z), bool) if plane is None else pts @ plane[0] - plane[1] > config.table_margin_mm
-    on_hand = _subsample(np.flatnonzero(above & (np.abs(d) < config.gate_mm)), config.n_points, rng)
+    on_hand = np.flatnonzero(above & (np.abs(d) < config.gate_mm))
+    on_hand = _stratified(on_hand, near.primitive[0][on_hand], config.n_points, rng)
     near_ray = _subsample(np.flatnonzero((d < config.gate_mm) | _ray_near(pix, intrinsics, sub, config.gate_mm)),
                           config.n_rays, rng)
     return SurfaceData(pts[on_hand], pix[near_ray], z[near_ray])
@@ -188,6 +193,21 @@ def _ray_near(pix: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules, g
     return near
 
 
+def _stratified(idx: np.ndarray, group: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """At most ``n`` of ``idx``, as evenly as the groups allow (each capsule its share: a foreshortened
+    middle phalanx has few pixels but decides the PIP)."""
+    if len(idx) <= n:
+        return idx
+    keys, counts = np.unique(group, return_counts=True)
+    share = np.zeros(len(keys), int)
+    left = n
+    for i, k in enumerate(np.argsort(counts)):          # smallest groups first, the rest share what is left
+        share[k] = min(counts[k], left // (len(keys) - i))
+        left -= share[k]
+    picks = [_subsample(idx[group == key], int(m), rng) for key, m in zip(keys, share)]
+    return np.sort(np.concatenate(picks))
+
+
 def _subsample(idx: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     return idx if len(idx) <= n else np.sort(rng.choice(idx, n, replace=False))
 
@@ -227,24 +247,14 @@ def _step(x: np.ndarray, x_prior: np.ndarray, P_prior: np.ndarray, r: np.ndarray
     return -np.linalg.solve(A, g), A
 
 
-def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransform,
-                        intrinsics: Intrinsics, x_prior: np.ndarray, P_prior: np.ndarray, free_joints: np.ndarray,
-                        data: SurfaceData, config: SurfaceTermConfig, constrain=None) -> SurfaceRefinement:
-    """Minimise C(x) over the state by Gauss–Newton with the depth Jacobian over ``free_joints (17,) bool``.
-
-    Each iteration: residuals at x and at x + h e_j (j ∈ F) in one batched evaluation (K = |F| + 1),
-    the step of :func:`_step`, halved (up to 3 times) until C decreases, else stop. ``constrain`` maps
-    (K, 26) states into the joint limits. The covariance: ``(I + P⁺ Hᵀ W H)⁻¹ P⁺`` at the final x."""
-    free = np.flatnonzero(free_joints) + SLICE_THETA.start
-    clamp = constrain if constrain is not None else (lambda X: X)
-    res = lambda X: _residuals(geometry, sizes, g_w0c, intrinsics, data, X, config)  # noqa: E731
-    x = np.array(x_prior, dtype=float)
+def _gauss_newton(res, x0: np.ndarray, x_prior: np.ndarray, P_prior: np.ndarray, free: np.ndarray,
+                  config: SurfaceTermConfig, clamp) -> tuple[np.ndarray, float, np.ndarray]:
+    """Gauss–Newton from ``x0``: residuals at x and at x + h e_j (j ∈ F) in one batched evaluation
+    (K = |F| + 1), the step of :func:`_step` halved (up to 3 times) until C decreases, else stop.
+    Returns x, C(x) and the last information matrix A."""
     h = config.fd_step_rad
-    r0 = res(x)[0]
-    cost0 = cost = surface_cost(x, x_prior, P_prior, r0, config.huber_k)
-    P = P_prior
-    if len(free) == 0 or r0.size == 0:
-        return SurfaceRefinement(x, P, np.zeros(N_JOINTS, bool), cost0, cost0, len(data.points_mm), len(data.rays_uv))
+    x = clamp(np.asarray(x0, dtype=float)[None])[0]
+    cost = surface_cost(x, x_prior, P_prior, res(x)[0], config.huber_k)
     A = np.eye(len(x))
     for _ in range(config.iterations):
         X = np.repeat(x[None], len(free) + 1, axis=0)
@@ -261,9 +271,44 @@ def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: Rigi
         else:
             break
         x, cost = x_new, cost_new
+    return x, cost, A
+
+
+_FLEX = np.array(["flex" in name for name in JOINT_NAMES])
+
+
+def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransform,
+                        intrinsics: Intrinsics, x_prior: np.ndarray, P_prior: np.ndarray, free_joints: np.ndarray,
+                        data: SurfaceData, config: SurfaceTermConfig, constrain=None) -> SurfaceRefinement:
+    """Minimise C(x) over the state by Gauss–Newton with the depth Jacobian over ``free_joints (17,) bool``.
+
+    Two starts (:func:`_gauss_newton`): x⁺, and x⁺ with the free flexion joints ``start_shift_sigma``
+    prior σ more flexed (the free space is one-sided: it cannot pull a finger held too straight
+    out of a valley where a straighter PIP trades against a more flexed MCP); the lower C wins.
+    ``constrain`` maps (K, 26) states into the joint limits. The covariance: ``(I + P⁺ Hᵀ W H)⁻¹ P⁺``
+    at the last linearisation of the winner."""
+    free = np.flatnonzero(free_joints) + SLICE_THETA.start
+    clamp = constrain if constrain is not None else (lambda X: X)
+    res = lambda X: _residuals(geometry, sizes, g_w0c, intrinsics, data, X, config)  # noqa: E731
+    x_prior = np.array(x_prior, dtype=float)
+    r0 = res(x_prior)[0]
+    cost0 = surface_cost(x_prior, x_prior, P_prior, r0, config.huber_k)
+    n_p, n_r = len(data.points_mm), len(data.rays_uv)
+    if len(free) == 0 or r0.size == 0:
+        return SurfaceRefinement(x_prior, P_prior, np.zeros(N_JOINTS, bool), cost0, cost0, n_p, n_r)
+    starts = [x_prior]
+    flex = np.flatnonzero(free_joints & _FLEX) + SLICE_THETA.start
+    if config.start_shift_sigma > 0 and len(flex):
+        shifted = x_prior.copy()
+        shifted[flex] += config.start_shift_sigma * np.sqrt(np.diag(P_prior)[flex])
+        starts.append(shifted)
+    x, cost, A = min((_gauss_newton(res, x0, x_prior, P_prior, free, config, clamp) for x0 in starts),
+                     key=lambda out: out[1])
+    if cost >= cost0:
+        x, cost, A = x_prior, cost0, A
     P = np.linalg.solve(A, P_prior)
     P = 0.5 * (P + P.T)
     std_before = np.sqrt(np.diag(P_prior)[SLICE_THETA])
     std_after = np.sqrt(np.maximum(np.diag(P)[SLICE_THETA], 0.0))
     gained = (std_after < (1.0 - config.gain_fraction) * std_before) & free_joints
-    return SurfaceRefinement(x, P, gained, cost0, cost, len(data.points_mm), len(data.rays_uv))
+    return SurfaceRefinement(x, P, gained, cost0, cost, n_p, n_r)
