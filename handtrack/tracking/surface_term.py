@@ -139,6 +139,8 @@ def select_surface_data(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: 
     hand farther away are not fingers). Rays: pixels whose ray passes within ``gate_mm`` of a free
     capsule (the table where the model could put a finger). Both subsampled."""
     empty = SurfaceData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
+    if not np.any(free_primitives):
+        return empty
     pix, z = _grid_readings(depth_mm, intrinsics, capsules, free_primitives, config)
     if len(z) == 0:
         return empty

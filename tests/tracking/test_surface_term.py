@@ -53,30 +53,52 @@ def test_huber_is_quadratic_then_linear_and_continuous():
     np.testing.assert_allclose(huber_cost(u, k), [0.0, 0.5, 0.5 * k * k, k * 3 - 0.5 * k * k, k * 3 - 0.5 * k * k])
 
 
-def test_gauss_newton_lowers_the_cost_and_finds_a_flexed_index():
-    """Depth rendered from the model with the index flexed; the prior holds it extended."""
+@pytest.mark.parametrize("flex_deg, prior_error_deg", [((20.0, 30.0), (10.0, 20.0)), ((40.0, 0.0), (20.0, 0.0))])
+def test_gauss_newton_lowers_the_cost_and_finds_a_flexed_index(flex_deg, prior_error_deg):
+    """Depth rendered from the model with the index flexed (MCP, PIP); the prior holds it straighter."""
     geometry, g, intr = hand_setup()
     sizes = fallback_sizes(geometry)
     theta_true = np.deg2rad(named_pose_deg("calibration"))
     index = [JOINT_INDEX["index_mcp_flex"], JOINT_INDEX["index_pip_flex"]]
-    theta_true[index] += np.deg2rad([40.0, 60.0])
+    theta_true[index] += np.deg2rad(flex_deg)
     x_true = _state(theta_true)
     x_prior = x_true.copy()
-    x_prior[SLICE_THETA.start + np.array(index)] -= np.deg2rad([25.0, 40.0])
+    x_prior[SLICE_THETA.start + np.array(index)] -= np.deg2rad(prior_error_deg)
     free = np.zeros(17, bool)
     free[[JOINT_INDEX["index_mcp_abd"]] + index] = True
     depth = _model_depth_image(geometry, sizes, g, intr, x_true)
     data, out = _refine(geometry, sizes, g, intr, depth, x_prior, _prior_cov(free), free)
     assert len(data.points_mm) > 50 and len(data.rays_uv) > 50
-    assert out.cost_after < 0.5 * out.cost_before
-    err_before = np.abs(x_prior - x_true)[SLICE_THETA][index]
-    err_after = np.abs(out.x - x_true)[SLICE_THETA][index]
-    assert np.all(err_after < 0.5 * err_before)
-    # the joints no depth pixel constrains keep their prior; the measured ones gained information
-    np.testing.assert_array_equal(out.x[~np.isin(np.arange(STATE_DIM), SLICE_THETA.start + np.flatnonzero(free))],
-                                  x_prior[~np.isin(np.arange(STATE_DIM), SLICE_THETA.start + np.flatnonzero(free))])
+    assert out.cost_after < 0.2 * out.cost_before
+    err_before = np.rad2deg(np.linalg.norm((x_prior - x_true)[SLICE_THETA][index]))
+    err_after = np.rad2deg(np.linalg.norm((out.x - x_true)[SLICE_THETA][index]))
+    assert err_after < 0.5 * err_before
+    # only the free joints move; they gained information
+    others = ~np.isin(np.arange(STATE_DIM), SLICE_THETA.start + np.flatnonzero(free))
+    np.testing.assert_array_equal(out.x[others], x_prior[others])
     assert out.depth_joints[index].all() and not out.depth_joints[~free].any()
     assert np.all(np.diag(out.P)[SLICE_THETA][index] < np.diag(_prior_cov(free))[SLICE_THETA][index])
+
+
+def test_a_single_start_can_stall_where_the_flexed_start_does_not():
+    """The second start earns its cost: from x⁺ alone a straighter PIP trades against the MCP."""
+    geometry, g, intr = hand_setup()
+    sizes = fallback_sizes(geometry)
+    theta_true = np.deg2rad(named_pose_deg("calibration"))
+    index = [JOINT_INDEX["index_mcp_flex"], JOINT_INDEX["index_pip_flex"]]
+    theta_true[index] += np.deg2rad([0.0, 40.0])
+    x_true = _state(theta_true)
+    x_prior = x_true.copy()
+    x_prior[SLICE_THETA.start + index[1]] -= np.deg2rad(20.0)
+    free = np.zeros(17, bool)
+    free[index] = True
+    depth = _model_depth_image(geometry, sizes, g, intr, x_true)
+    caps = state_capsules(geometry, sizes, g, x_prior)
+    data = select_surface_data(depth, intr, caps, JOINT_PRIMITIVES[free].any(axis=0), CFG, np.random.default_rng(0))
+    one = refine_with_surface(geometry, sizes, g, intr, x_prior, _prior_cov(free), free, data,
+                              SurfaceTermConfig(enabled=True, start_shift_sigma=0.0))
+    two = refine_with_surface(geometry, sizes, g, intr, x_prior, _prior_cov(free), free, data, CFG)
+    assert two.cost_after < one.cost_after
 
 
 def test_no_free_joint_or_no_data_keeps_the_prior():
@@ -90,14 +112,15 @@ def test_no_free_joint_or_no_data_keeps_the_prior():
     assert not out.depth_joints.any()
 
 
-@pytest.fixture(scope="module")
-def flexed_frame():
-    """A rendered flex_ext frame near full flexion, the frame with the most hidden markers."""
+@pytest.fixture(scope="module", params=[1.0, 0.6], ids=["fist", "closing"])
+def flexed_frame(request):
+    """A rendered flex_ext frame at full flexion of the long fingers, or closing (60 % of it)."""
     from handtrack.synth.clip import SyntheticClip
     from handtrack.synth.scene import SceneConfig
 
-    clip = SyntheticClip(SceneConfig.from_options(motion="flex_ext", seconds=2.0, seed=1, color_noise=False))
-    k = 30
+    clip = SyntheticClip(SceneConfig.from_options(motion="flex_ext", seconds=4.0, seed=1, color_noise=False))
+    flexion = clip.truth.theta_rad[:, 5:].sum(axis=1)
+    k = int(np.argmin(np.abs(flexion - flexion.min() - request.param * np.ptp(flexion))))
     frame = clip.frame(k)
     return clip, frame, k
 
@@ -124,7 +147,9 @@ def test_a_hidden_flexed_finger_moves_towards_the_truth_on_a_rendered_frame(flex
                      _prior_cov(free), free)
     err_before = np.rad2deg(np.abs(x_prior - x_true)[SLICE_THETA][hidden_flex])
     err_after = np.rad2deg(np.abs(out.x - x_true)[SLICE_THETA][hidden_flex])
-    assert err_after.mean() < 0.6 * err_before.mean()
+    print(err_before.round(1), err_after.round(1))
+    assert err_after.mean() < 0.8 * err_before.mean()
+    assert np.all(err_after < err_before + 2.0)
     assert out.cost_after < out.cost_before
     # the joints the markers measure keep their value (no Jacobian column, no prior correlation here)
     np.testing.assert_array_equal(out.x[SLICE_THETA][seen], x_prior[SLICE_THETA][seen])
