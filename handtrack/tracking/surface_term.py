@@ -24,16 +24,17 @@ from handtrack.model.camera import backproject, project
 from handtrack.model.conventions import JOINT_NAMES, N_JOINTS, SLICE_EULER, SLICE_T, SLICE_THETA
 from handtrack.model.geometry import HandGeometry, RigidTransform
 from handtrack.model.surface import (PRIMITIVE_CHAIN, PRIMITIVE_SEGMENT, HandCapsules, SurfaceSizes,
-                                     capsules_in_camera, free_space_mm, surface_distance_mm)
+                                     capsules_in_camera, free_space_mm, model_depth_mm, surface_distance_mm)
 from handtrack.tracking.validation import require_at_least, require_fraction, require_positive
 
-__all__ = ["SurfaceTermConfig", "SurfaceData", "SurfaceRefinement", "JOINT_PRIMITIVES", "huber_cost", "state_capsules",
+__all__ = ["SurfaceTermConfig", "SurfaceData", "SurfaceRefinement", "FLEXION_JOINTS", "JOINT_PRIMITIVES", "huber_cost", "state_capsules",
            "select_surface_data", "surface_cost", "refine_with_surface"]
 
 # Joint index layout (docs/conventions.md#hand-model): thumb 0-4 (TM fe/aa, MCP fe/aa, IP), each long
 # finger: MCP fe, MCP aa, PIP (DIP = 2/3 PIP). The capsules each joint moves (chain, first segment).
 _JOINT_CHAIN = np.array([0] * 5 + [c for c in (1, 2, 3, 4) for _ in range(3)])
 _JOINT_FIRST_SEGMENT = np.array([0, 0, 1, 1, 2] + [0, 0, 1] * 4)
+FLEXION_JOINTS = np.array(["flex" in name for name in JOINT_NAMES])                   # (17,)
 JOINT_PRIMITIVES = ((PRIMITIVE_CHAIN[None, :] == _JOINT_CHAIN[:, None])
                     & (PRIMITIVE_SEGMENT[None, :] >= _JOINT_FIRST_SEGMENT[:, None]))   # (17, 23)
 
@@ -42,7 +43,9 @@ JOINT_PRIMITIVES = ((PRIMITIVE_CHAIN[None, :] == _JOINT_CHAIN[:, None])
 class SurfaceTermConfig:
     """The depth surface term (off by default). ``n_points`` depth points and ``n_rays`` free-space
     rays at most, sampled on a grid in the box around the predicted hand; a point is kept within
-    ``gate_mm`` of the skin of a free joint's capsule and ``table_margin_mm`` above the table plane;
+    ``gate_mm`` of the skin of a free joint's capsule, ``table_margin_mm`` above the table plane and not
+    ``occluder_margin_mm`` in front of the predicted skin; ``flexion_only``: refine the flexion joints
+    only (abduction keeps the prior: the dorsal depth says little about it and pulled it to its limits);
     ``sigma_depth_mm`` / ``sigma_free_mm`` the residuals' scales, ``huber_k`` the Huber threshold
     (in σ); ``free_margin_mm`` the free-space noise margin τ; ``iterations`` Gauss–Newton steps with a
     finite-difference step ``fd_step_rad``, from x⁺ and from x⁺ with the free flexion joints
@@ -54,6 +57,8 @@ class SurfaceTermConfig:
     n_rays: int = 150
     gate_mm: float = 15.0
     table_margin_mm: float = 6.0
+    occluder_margin_mm: float = 15.0
+    flexion_only: bool = True
     sigma_depth_mm: float = 8.0
     sigma_free_mm: float = 12.0
     huber_k: float = 1.5
@@ -68,7 +73,7 @@ class SurfaceTermConfig:
         require_at_least(self, "n_points", 0)
         require_at_least(self, "n_rays", 0)
         require_at_least(self, "iterations", 1)
-        require_positive(self, "gate_mm", "sigma_depth_mm", "sigma_free_mm", "huber_k", "free_margin_mm",
+        require_positive(self, "gate_mm", "occluder_margin_mm", "sigma_depth_mm", "sigma_free_mm", "huber_k", "free_margin_mm",
                          "free_scale_mm", "fd_step_rad")
         require_fraction(self, "gain_fraction")
         require_at_least(self, "start_shift_sigma", 0.0)
@@ -135,8 +140,9 @@ def select_surface_data(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: 
     Grid pixels with a reading in the image box of those capsules (ends projected, widened by their
     radius and the gate). The table: the plane fitted to the pixels whose ray passes farther than
     ``gate_mm`` from every capsule (:func:`_table_plane`); points less than ``table_margin_mm`` above it
-    are dropped. Points: the rest within ``gate_mm`` of a free capsule's skin (objects and the other
-    hand farther away are not fingers). Rays: pixels whose ray passes within ``gate_mm`` of a free
+    are dropped, and so are points more than ``occluder_margin_mm`` in front of the predicted skin on
+    their pixel (an occluder). Points: the rest within ``gate_mm`` of a free capsule's skin (objects
+    and the other hand farther away are not fingers). Rays: pixels whose ray passes within ``gate_mm`` of a free
     capsule (the table where the model could put a finger). Both subsampled."""
     empty = SurfaceData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
     if not np.any(free_primitives):
@@ -152,7 +158,9 @@ def select_surface_data(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: 
     background = ~_ray_near(pix, intrinsics, capsules, config.gate_mm)
     plane = _table_plane(pts[background])
     above = np.ones(len(z), bool) if plane is None else pts @ plane[0] - plane[1] > config.table_margin_mm
-    on_hand = np.flatnonzero(above & (np.abs(d) < config.gate_mm))
+    z_model, _ = model_depth_mm(pix, intrinsics, capsules)
+    occluder = z < z_model[0] - config.occluder_margin_mm          # clearly in front of the predicted skin
+    on_hand = np.flatnonzero(above & ~occluder & (np.abs(d) < config.gate_mm))
     on_hand = _stratified(on_hand, near.primitive[0][on_hand], config.n_points, rng)
     near_ray = _subsample(np.flatnonzero((d < config.gate_mm) | _ray_near(pix, intrinsics, sub, config.gate_mm)),
                           config.n_rays, rng)
@@ -276,7 +284,6 @@ def _gauss_newton(res, x0: np.ndarray, x_prior: np.ndarray, P_prior: np.ndarray,
     return x, cost, A
 
 
-_FLEX = np.array(["flex" in name for name in JOINT_NAMES])
 
 
 def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransform,
@@ -299,7 +306,7 @@ def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: Rigi
     if len(free) == 0 or r0.size == 0:
         return SurfaceRefinement(x_prior, P_prior, np.zeros(N_JOINTS, bool), cost0, cost0, n_p, n_r)
     starts = [x_prior]
-    flex = np.flatnonzero(free_joints & _FLEX) + SLICE_THETA.start
+    flex = np.flatnonzero(free_joints & FLEXION_JOINTS) + SLICE_THETA.start
     if config.start_shift_sigma > 0 and len(flex):
         shifted = x_prior.copy()
         shifted[flex] += config.start_shift_sigma * np.sqrt(np.diag(P_prior)[flex])

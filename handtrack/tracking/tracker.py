@@ -68,7 +68,7 @@ from handtrack.tracking.links import LinkCheck
 from handtrack.tracking.outputs import frame_estimate, outputs_from_states
 from handtrack.tracking.recovery import reset_fingers, reset_for_reacquisition, search_palm
 from handtrack.tracking.search_region import SearchRegion
-from handtrack.tracking.surface_term import (JOINT_PRIMITIVES, refine_with_surface, select_surface_data,
+from handtrack.tracking.surface_term import (FLEXION_JOINTS, JOINT_PRIMITIVES, refine_with_surface, select_surface_data,
                                               state_capsules)
 
 __all__ = ["Tracker", "TrackerConfig"]
@@ -249,7 +249,7 @@ class Tracker:
         (:func:`~handtrack.tracking.surface_term.refine_with_surface`); records ``depth_joints``."""
         f, cfg = self.filter, self.config.surface
         seen = (_SEEN_BY_F @ np.all(np.isfinite(corr.observed_px), axis=1)) > 0
-        free = ~seen
+        free = ~seen & (FLEXION_JOINTS if cfg.flexion_only else True)
         if not free.any():
             return replace(corr, depth_joints=np.zeros_like(free))
         caps = state_capsules(f.geometry, self.surface_sizes, f.g_w0c, f.x)
