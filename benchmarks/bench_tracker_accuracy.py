@@ -313,7 +313,8 @@ def main() -> None:
         for tracker in trackers:
             ms = [m for b, _, t, m in rows if t == tracker and b == block]
             print(line(f"MEAN {block}", tracker, {c: np.nanmean([m[c] for m in ms]) for c in cols}))
-    worst_loss = max((m["lost_s"] for _, _, t, m in rows if t == "joint"), default=float("nan"))
+    worst_loss = max((m["lost_s"] for _, _, t, m in rows if t == "joint"),
+                     default=float("nan"))
     print(f"longest stretch without status ok, default tracker, any clip: {worst_loss:.2f} s (target: recovered within 1 s)")
 
 

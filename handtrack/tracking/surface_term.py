@@ -27,8 +27,8 @@ from handtrack.model.surface import (PRIMITIVE_CHAIN, PRIMITIVE_SEGMENT, HandCap
                                      capsules_in_camera, free_space_mm, model_depth_mm, surface_distance_mm)
 from handtrack.tracking.validation import require_at_least, require_fraction, require_positive
 
-__all__ = ["SurfaceTermConfig", "SurfaceData", "SurfaceRefinement", "FLEXION_JOINTS", "JOINT_PRIMITIVES", "huber_cost", "state_capsules",
-           "select_surface_data", "surface_cost", "refine_with_surface"]
+__all__ = ["SurfaceTermConfig", "SurfaceData", "SurfaceRefinement", "FLEXION_JOINTS", "JOINT_PRIMITIVES",
+           "huber_cost", "state_capsules", "select_surface_data", "surface_cost", "refine_with_surface"]
 
 # Joint index layout (docs/conventions.md#hand-model): thumb 0-4 (TM fe/aa, MCP fe/aa, IP), each long
 # finger: MCP fe, MCP aa, PIP (DIP = 2/3 PIP). The capsules each joint moves (chain, first segment).
@@ -73,8 +73,8 @@ class SurfaceTermConfig:
         require_at_least(self, "n_points", 0)
         require_at_least(self, "n_rays", 0)
         require_at_least(self, "iterations", 1)
-        require_positive(self, "gate_mm", "occluder_margin_mm", "sigma_depth_mm", "sigma_free_mm", "huber_k", "free_margin_mm",
-                         "free_scale_mm", "fd_step_rad")
+        require_positive(self, "gate_mm", "occluder_margin_mm", "sigma_depth_mm", "sigma_free_mm", "huber_k",
+                         "free_margin_mm", "free_scale_mm", "fd_step_rad")
         require_fraction(self, "gain_fraction")
         require_at_least(self, "start_shift_sigma", 0.0)
 
