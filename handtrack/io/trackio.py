@@ -18,6 +18,9 @@ are ``names`` attributes)::
     quality/n_clutter     (N,)       1     int32
     rom/min, rom/max, rom/range (17,) deg  nan-aware over the frames written
     <extra>               (N, ...)         declared by the writer (e.g. quality/status)
+    joints/evidence       (N, 17)    1     uint8 (an extra of the tracker): 0 markers, 1 depth, 2 prior
+    rom/measured_min, rom/measured_max, rom/measured_range (17,) deg
+                                           over the frames with evidence < 2 (only with joints/evidence)
 
 Root attributes: ``format`` = "handtrack-track", ``format_version`` = 1,
 ``handtrack_version``, ``source``, ``calibration`` (JSON text), ``fps``,
@@ -33,7 +36,7 @@ every flushed frame; ``rom/*`` is refreshed at every flush and at close.
 
 from __future__ import annotations
 
-__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "ROM_PATHS", "ROOT_ATTRS",
+__all__ = ["EVIDENCE_PATH", "FORMAT_NAME", "FORMAT_VERSION", "MEASURED_ROM_PATHS", "ROM_PATHS", "ROOT_ATTRS",
            "TrackData", "TrackWriteError", "TrackWriter", "read_track", "status_names", "open_track_writer",
            "write_smoothed_track"]
 
@@ -52,13 +55,16 @@ from handtrack import __version__
 from handtrack.errors import HandtrackError, OutputExistsError, TrackFileError
 from handtrack.model.conventions import JOINT_NAMES, N_JOINTS
 from handtrack.model.kinematics import dip_from_pip
-from handtrack.tracking.estimate import (DERIVED_FIELDS, QUALITY_FIELDS, STATUS_NAMES, TRACK_FIELDS, OutputField)
+from handtrack.tracking.estimate import (DERIVED_FIELDS, EVIDENCE_PRIOR, QUALITY_FIELDS, STATUS_NAMES, TRACK_FIELDS,
+                                         OutputField)
 
 FORMAT_NAME = "handtrack-track"
 FORMAT_VERSION = 1
 ROOT_ATTRS: tuple[str, ...] = ("format", "format_version", "handtrack_version", "source",
                                "calibration", "fps", "handedness")
 ROM_PATHS: tuple[str, ...] = ("rom/min", "rom/max", "rom/range")
+MEASURED_ROM_PATHS: tuple[str, ...] = ("rom/measured_min", "rom/measured_max", "rom/measured_range")
+EVIDENCE_PATH = "joints/evidence"
 _TRACK_NAMES = frozenset(f.name for f in TRACK_FIELDS)
 _GIVEN_NAMES = tuple(f.name for f in TRACK_FIELDS if f.name not in DERIVED_FIELDS)  # what a caller supplies
 _QUALITY_BY_PATH = {f.path: f for f in QUALITY_FIELDS}
@@ -76,7 +82,9 @@ class TrackWriteError(HandtrackError):
     how many frames the file still holds."""
 
 
-def _fill_value(dtype: np.dtype) -> Any:
+def _fill_value(dtype: np.dtype, fill: Any = None) -> Any:
+    if fill is not None:
+        return fill
     if dtype.kind == "f":
         return np.nan
     if dtype.kind == "b":
@@ -89,19 +97,20 @@ def _fill_value(dtype: np.dtype) -> Any:
 def _extra_fields(extra: ExtraSpec | None) -> list[OutputField]:
     """The declared extra datasets as fields: a mapping path -> (shape, dtype, units) or fields.
 
-    A path of :data:`QUALITY_FIELDS` keeps that field's name, so :meth:`TrackWriter.append`
-    takes its value from the estimate's attribute (``quality/status`` <- ``status``).
+    A path of :data:`QUALITY_FIELDS` keeps that field's name, names, codes and fill, so
+    :meth:`TrackWriter.append` takes its value from the estimate's attribute (``quality/status`` <- ``status``).
     """
     if extra is None:
         return []
     if isinstance(extra, Mapping):
         out = []
         for path, (shape, dtype, units) in extra.items():
-            name = _QUALITY_BY_PATH[path].name if path in _QUALITY_BY_PATH else path
-            out.append(OutputField(name, path, tuple(int(n) for n in shape), str(np.dtype(dtype)), str(units)))
+            q = _QUALITY_BY_PATH.get(path)
+            out.append(OutputField(path if q is None else q.name, path, tuple(int(n) for n in shape),
+                                   str(np.dtype(dtype)), str(units), *(() if q is None else (q.names, q.codes, q.fill))))
         return out
     return [OutputField(f.name, f.path, tuple(int(n) for n in f.shape), str(np.dtype(f.dtype)), str(f.units),
-                        f.names) for f in extra]
+                        f.names, f.codes, f.fill) for f in extra]
 
 
 class TrackWriter:
@@ -112,8 +121,9 @@ class TrackWriter:
     per-frame datasets, either as fields (``extra=QUALITY_FIELDS``) or as a mapping
     ``{"quality/status": ((), "int8", "1")}`` from HDF5 path to (per-frame shape, dtype, units).
     An extra's value comes from the frame (its field name) or from ``extra_values`` keyed by path;
-    missing -> NaN/-1/False. An existing ``path`` is refused (:class:`OutputExistsError`) unless
-    ``overwrite``.
+    missing -> the field's ``fill``, else NaN/-1/0/False. With ``joints/evidence`` declared the file also
+    gets ``rom/measured_*`` (the ROM over the frames where a joint's evidence < 2). An existing ``path``
+    is refused (:class:`OutputExistsError`) unless ``overwrite``.
     """
 
     def __init__(self, path: str | os.PathLike, *, source: str, calibration_json: str, fps: float,
@@ -128,7 +138,7 @@ class TrackWriter:
         if self.path.exists() and not overwrite:
             raise OutputExistsError(f"{self.path} already exists (use --force to overwrite)")
         self.flush_every = int(flush_every)
-        reserved = {f.path for f in TRACK_FIELDS} | set(ROM_PATHS)
+        reserved = {f.path for f in TRACK_FIELDS} | set(ROM_PATHS) | set(MEASURED_ROM_PATHS)
         self._extra_specs = _extra_fields(extra)
         for spec in self._extra_specs:
             if spec.path in reserved or spec.name in _TRACK_NAMES:
@@ -141,6 +151,9 @@ class TrackWriter:
         self._failed = False
         self._rom_min = np.full(N_JOINTS, np.inf)
         self._rom_max = np.full(N_JOINTS, -np.inf)
+        self._has_evidence = any(spec.path == EVIDENCE_PATH for spec in self._extra_specs)
+        self._measured_min = np.full(N_JOINTS, np.inf)
+        self._measured_max = np.full(N_JOINTS, -np.inf)
         try:
             self._file = h5py.File(self.path, "w", libver="latest")
         except OSError as exc:
@@ -173,12 +186,14 @@ class TrackWriter:
         for spec in self._specs:
             dtype = np.dtype(spec.dtype)
             ds = f.create_dataset(spec.path, shape=(0, *spec.shape), maxshape=(None, *spec.shape),
-                                  dtype=dtype, chunks=(chunk, *spec.shape), fillvalue=_fill_value(dtype))
+                                  dtype=dtype, chunks=(chunk, *spec.shape), fillvalue=_fill_value(dtype, spec.fill))
             ds.attrs["units"] = spec.units
             if spec.names is not None:
                 ds.attrs["names"] = list(spec.names)
+            if spec.codes is not None:
+                ds.attrs["codes"] = list(spec.codes)
             datasets[spec.path] = ds
-        for rom_path in ROM_PATHS:
+        for rom_path in ROM_PATHS + (MEASURED_ROM_PATHS if self._has_evidence else ()):
             ds = f.create_dataset(rom_path, data=np.full(N_JOINTS, np.nan))
             ds.attrs["units"] = "deg"
             ds.attrs["names"] = list(JOINT_NAMES)
@@ -234,7 +249,7 @@ class TrackWriter:
                 batch[spec.path] = extra_values[spec.path]
             else:
                 dtype = np.dtype(spec.dtype)
-                batch[spec.path] = np.full((n, *spec.shape), _fill_value(dtype), dtype=dtype)
+                batch[spec.path] = np.full((n, *spec.shape), _fill_value(dtype, spec.fill), dtype=dtype)
         for spec in self._specs:
             value = batch[_key(spec)]
             if value.shape != (n, *spec.shape):
@@ -244,6 +259,10 @@ class TrackWriter:
         with np.errstate(invalid="ignore"):
             self._rom_min = np.fmin(self._rom_min, np.nanmin(angles, axis=0, initial=np.inf))
             self._rom_max = np.fmax(self._rom_max, np.nanmax(angles, axis=0, initial=-np.inf))
+            if self._has_evidence:
+                measured = np.where(batch[EVIDENCE_PATH] < EVIDENCE_PRIOR, angles, np.nan)
+                self._measured_min = np.fmin(self._measured_min, np.nanmin(measured, axis=0, initial=np.inf))
+                self._measured_max = np.fmax(self._measured_max, np.nanmax(measured, axis=0, initial=-np.inf))
         if self._n_buffered() >= self.flush_every:
             self.flush()
 
@@ -286,17 +305,21 @@ class TrackWriter:
                 ds[start:stop] = joined[spec.path]
             self._buffer.clear()
             self._n_written = stop
-        lo, hi = self.rom_deg()
-        self._file["rom/min"][...] = lo
-        self._file["rom/max"][...] = hi
-        self._file["rom/range"][...] = hi - lo
+        for paths, (lo, hi) in ((ROM_PATHS, self.rom_deg()), (MEASURED_ROM_PATHS, self.measured_rom_deg())):
+            if paths[0] in self._file:
+                self._file[paths[0]][...] = lo
+                self._file[paths[1]][...] = hi
+                self._file[paths[2]][...] = hi - lo
         self._file.flush()
 
     def rom_deg(self) -> tuple[np.ndarray, np.ndarray]:
         """(min, max) per joint over all appended frames, NaN ignored; NaN where no finite value."""
-        lo = np.where(np.isfinite(self._rom_min), self._rom_min, np.nan)
-        hi = np.where(np.isfinite(self._rom_max), self._rom_max, np.nan)
-        return lo, hi
+        return _finite_or_nan(self._rom_min), _finite_or_nan(self._rom_max)
+
+    def measured_rom_deg(self) -> tuple[np.ndarray, np.ndarray]:
+        """(min, max) per joint over the appended frames where its evidence < 2; NaN where never
+        measured (always NaN without ``joints/evidence``)."""
+        return _finite_or_nan(self._measured_min), _finite_or_nan(self._measured_max)
 
     def close(self) -> None:
         """Flush the remaining frames, write ``rom/*`` and close the file."""
@@ -319,6 +342,10 @@ class TrackWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _finite_or_nan(a: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(a), a, np.nan)
 
 
 def open_track_writer(path: str | os.PathLike, calibration: Any, *, source: str, fps: float,
@@ -345,7 +372,13 @@ def write_smoothed_track(path: str | os.PathLike, fields: Mapping[str, np.ndarra
 # -- reading -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class TrackData:
-    """A tracking file in memory: per-frame arrays (leading N), ROM, root attributes, extras."""
+    """A tracking file in memory: per-frame arrays (leading N), ROM, root attributes, extras.
+
+    ``evidence`` (N, 17) uint8 ``joints/evidence`` (0 markers, 1 depth, 2 prior), None when the file
+    has none (written by handtrack before evidence was recorded, or a truth file): nothing is then
+    known about what measured a joint, and ``rom_measured_*_deg`` are NaN (unknown, not "never
+    measured"; :attr:`has_evidence` tells the two apart).
+    """
 
     path: str
     frame_index: np.ndarray          # (N,) int64
@@ -372,6 +405,15 @@ class TrackData:
     attrs: dict[str, Any] = field(default_factory=dict)   # all root attributes
     extra: dict[str, np.ndarray] = field(default_factory=dict)  # other per-frame datasets by path
     complete: bool = True            # False: rom/* not consistent with the frames (cut-short file)
+    evidence: np.ndarray | None = None                   # (N,17) uint8, None: not recorded
+    rom_measured_min_deg: np.ndarray = field(default_factory=lambda: np.full(N_JOINTS, np.nan))
+    rom_measured_max_deg: np.ndarray = field(default_factory=lambda: np.full(N_JOINTS, np.nan))
+    rom_measured_range_deg: np.ndarray = field(default_factory=lambda: np.full(N_JOINTS, np.nan))
+
+    @property
+    def has_evidence(self) -> bool:
+        """The file records what measured each joint (``joints/evidence``)."""
+        return self.evidence is not None
 
     @property
     def n_frames(self) -> int:
@@ -464,7 +506,11 @@ def _check_datasets(f: h5py.File, path: Path) -> None:
         if f[rom_path].shape != (N_JOINTS,):
             raise TrackFileError(f"{path}: dataset '{rom_path}' has shape {f[rom_path].shape}, "
                                  f"expected (17,)")
-    for p in ("joints/angles", "joints/angles_std", *ROM_PATHS):
+    optional = [p for p in (EVIDENCE_PATH, *MEASURED_ROM_PATHS) if p in f]
+    if EVIDENCE_PATH in f and f[EVIDENCE_PATH].shape[1:] != (N_JOINTS,):
+        raise TrackFileError(f"{path}: dataset '{EVIDENCE_PATH}' has shape {f[EVIDENCE_PATH].shape}, "
+                             f"expected (N, 17)")
+    for p in ("joints/angles", "joints/angles_std", *ROM_PATHS, *optional):
         names = _attr_str(f[p].attrs.get("names", None))
         if names is None or list(names) != list(JOINT_NAMES):
             raise TrackFileError(f"{path}: dataset '{p}' lacks the 17 joint 'names' of the hand model")
@@ -495,11 +541,13 @@ def read_track(path: str | os.PathLike) -> TrackData:
 
         def visit(name: str, obj: Any) -> None:
             if isinstance(obj, h5py.Dataset) and name not in {s.path for s in TRACK_FIELDS} \
-                    and name not in ROM_PATHS:
+                    and name not in ROM_PATHS + MEASURED_ROM_PATHS:
                 extra[name] = obj[:n] if obj.ndim and obj.shape[0] >= n else obj[()]
 
         f.visititems(visit)
-        rom = {p: f[p][()] for p in ROM_PATHS}
+        rom = {p: f[p][()] for p in ROM_PATHS + MEASURED_ROM_PATHS if p in f}
+    evidence = extra.pop(EVIDENCE_PATH, None)
+    measured = {p: rom.get(p, np.full(N_JOINTS, np.nan)) for p in MEASURED_ROM_PATHS}
     angles = values["angles_deg"]
     with np.errstate(invalid="ignore"), _ignore_all_nan():
         lo = np.nanmin(angles, axis=0) if n else np.full(17, np.nan)
@@ -513,7 +561,10 @@ def read_track(path: str | os.PathLike) -> TrackData:
                      format_version=int(attrs["format_version"]), source=str(attrs["source"]),
                      calibration=str(attrs["calibration"]), fps=float(attrs["fps"]),
                      handedness=str(attrs["handedness"]), attrs=attrs, extra=extra,
-                     complete=complete)
+                     complete=complete, evidence=evidence,
+                     rom_measured_min_deg=measured["rom/measured_min"],
+                     rom_measured_max_deg=measured["rom/measured_max"],
+                     rom_measured_range_deg=measured["rom/measured_range"])
 
 
 class _ignore_all_nan:

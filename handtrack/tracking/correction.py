@@ -21,7 +21,8 @@ __all__ = ["Correction", "correct", "no_correction"]
 class Correction:
     """What a correction used: ``status`` (ok / predicted), ``labels`` (M,) marker + 1 per blob (0:
     clutter or unused), ``observed_px`` (21, 2) the blob of each used marker (NaN: none),
-    ``n_associated`` markers used, ``n_depth`` depth readings used, ``nis`` and its ``dof``."""
+    ``n_associated`` markers used, ``n_depth`` depth readings used, ``nis`` and its ``dof``;
+    ``depth_joints`` (17,) bool the joints a depth-surface term measured (None: no surface term)."""
 
     status: int
     labels: np.ndarray
@@ -30,6 +31,7 @@ class Correction:
     n_depth: int
     nis: float
     dof: int
+    depth_joints: np.ndarray | None = None
 
 
 def no_correction(status: int, n_blobs: int, *, nis: float = 0.0, dof: int = 0) -> Correction:

@@ -10,7 +10,14 @@ code  name          meaning
 2     reacquiring   the track was lost; wide gate, uncertain pose
 3     reset         divergence detected at this frame, the filter was reset
 4     numerical     the filter failed numerically; last good state restored
+5     inferred      corrected, but more than :data:`INFERRED_PRIOR_SHARE` of the 17 joints were
+                    measured by nothing this frame (evidence 2): the hand is mostly held by the prior
 ====  ============  ===========================================================
+
+``inferred`` is a *reported* status only (:func:`reported_status`): the tracker's own logic
+(learning, search box, recovery) sees the frame as ``ok``. Evidence per joint
+(:data:`EVIDENCE_NAMES`): 0 a marker the joint moves was used in this frame's correction, 1 only
+the depth surface measured it, 2 nothing did (the prior) — see docs/tracker.md#evidence-and-status.
 """
 
 from __future__ import annotations
@@ -22,16 +29,35 @@ import numpy as np
 
 from handtrack.model.conventions import DIP_NAMES, EULER_NAMES, JOINT_NAMES, MARKER_NAMES, N_JOINTS, N_MARKERS
 
-__all__ = ["DERIVED_FIELDS", "FrameEstimate", "OutputField", "QUALITY_EXTRA", "QUALITY_FIELDS", "STATUS_NAMES",
-           "STATUS_NUMERICAL", "STATUS_OK", "STATUS_PREDICTED", "STATUS_REACQUIRING", "STATUS_RESET", "TRACK_FIELDS",
-           "writer_values"]
+__all__ = ["DERIVED_FIELDS", "EVIDENCE_DEPTH", "EVIDENCE_MARKERS", "EVIDENCE_NAMES", "EVIDENCE_PRIOR",
+           "FrameEstimate", "INFERRED_PRIOR_SHARE", "OutputField", "QUALITY_EXTRA", "QUALITY_FIELDS", "STATUS_INFERRED",
+           "STATUS_NAMES", "STATUS_NUMERICAL", "STATUS_OK", "STATUS_PREDICTED", "STATUS_REACQUIRING", "STATUS_RESET",
+           "TRACK_FIELDS", "reported_status", "writer_values"]
 
 STATUS_OK = 0
 STATUS_PREDICTED = 1
 STATUS_REACQUIRING = 2
 STATUS_RESET = 3
 STATUS_NUMERICAL = 4
-STATUS_NAMES: tuple[str, ...] = ("ok", "predicted", "reacquiring", "reset", "numerical")
+STATUS_INFERRED = 5
+STATUS_NAMES: tuple[str, ...] = ("ok", "predicted", "reacquiring", "reset", "numerical", "inferred")
+
+EVIDENCE_MARKERS = 0
+EVIDENCE_DEPTH = 1
+EVIDENCE_PRIOR = 2
+EVIDENCE_NAMES: tuple[str, ...] = ("markers", "depth", "prior")
+# A corrected frame is reported ``inferred`` when more than this share of the 17 joints has evidence 2
+# (half: e.g. three long fingers hidden, or a fist whose phalanx markers are all out of sight).
+INFERRED_PRIOR_SHARE = 0.5
+
+
+def reported_status(status: int, evidence: np.ndarray) -> int:
+    """The status a frame is reported with: ``ok`` becomes ``inferred`` when the share of joints
+    with ``evidence`` (17,) == 2 exceeds :data:`INFERRED_PRIOR_SHARE`; any other status is kept."""
+    if status != STATUS_OK:
+        return status
+    share = np.count_nonzero(np.asarray(evidence) == EVIDENCE_PRIOR) / N_JOINTS
+    return STATUS_INFERRED if share > INFERRED_PRIOR_SHARE else STATUS_OK
 
 
 @dataclass(frozen=True)
@@ -42,7 +68,9 @@ class FrameEstimate:
     ``dip_deg`` (4,); ``wrist_position_mm``/``wrist_velocity_mm_s`` (3,) camera frame;
     ``wrist_euler_deg`` (3,); ``markers_position_mm`` (21, 3) by FK;
     ``markers_observed_px`` (21, 2) associated measurement (NaN where none);
-    ``labels`` (M,) association labels of the frame's blobs (0 clutter, j+1 marker j).
+    ``labels`` (M,) association labels of the frame's blobs (0 clutter, j+1 marker j);
+    ``evidence`` (17,) uint8 what measured each joint (:data:`EVIDENCE_NAMES`); ``status`` the
+    reported status (:func:`reported_status`).
     """
 
     frame_index: int
@@ -64,13 +92,16 @@ class FrameEstimate:
     n_depth: int
     nis: float
     nis_dof: int
+    evidence: np.ndarray
 
 
 @dataclass(frozen=True)
 class OutputField:
     """One per-frame output: the attribute of :class:`FrameEstimate` (and of ``TrackData``, and the
     keyword of ``TrackWriter.append_batch``), its HDF5 dataset, per-frame shape, dtype, units and
-    the ``names`` attribute of its last axis (None: no names)."""
+    the ``names`` attribute of its last axis (None: no names); ``codes`` the names of its integer
+    values (a ``codes`` attribute; None: none); ``fill`` the value of a frame that lacks it (None:
+    NaN, −1 or 0 by dtype)."""
 
     name: str
     path: str
@@ -78,6 +109,8 @@ class OutputField:
     dtype: str
     units: str
     names: tuple[str, ...] | None = None
+    codes: tuple[str, ...] | None = None
+    fill: int | float | None = None
 
 
 _XYZ = ("x", "y", "z")
@@ -102,12 +135,15 @@ TRACK_FIELDS: tuple[OutputField, ...] = (
 # Derived by the writer from ``angles_deg`` (``2/3 pip``), so a file's DIP always matches its angles.
 DERIVED_FIELDS: frozenset[str] = frozenset({"dip_deg"})
 
-# The tracker's per-frame quality, written before the track fields (``TrackWriter(extra=...)``).
+# The tracker's per-frame quality and evidence, written before the track fields (``TrackWriter(extra=...)``);
+# files of older versions and truth files lack them. A frame written without evidence counts as prior (2).
 QUALITY_FIELDS: tuple[OutputField, ...] = (
-    OutputField("status", "quality/status", (), "int8", "1"),
+    OutputField("status", "quality/status", (), "int8", "1", codes=STATUS_NAMES),
     OutputField("nis", "quality/nis", (), "float32", "1"),
     OutputField("nis_dof", "quality/nis_dof", (), "int32", "1"),
     OutputField("n_depth", "quality/n_depth", (), "int32", "1"),
+    OutputField("evidence", "joints/evidence", (N_JOINTS,), "uint8", "1", JOINT_NAMES, codes=EVIDENCE_NAMES,
+                fill=EVIDENCE_PRIOR),
 )
 
 # The quality fields as ``TrackWriter(extra=...)`` mapping: HDF5 path -> (shape, dtype, units).
