@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import click
+import numpy as np
 
 from handtrack.errors import InputFileError, OutputExistsError
 from handtrack.model.conventions import JOINT_NAMES, N_MARKERS
@@ -337,6 +338,10 @@ def _summary(output: Path, run, progress: _Progress, live: bool, smoothed: bool)
         else:
             click.echo("Kept up with the sensor (no frame skipped)")
     data = read_track(output)
-    click.echo("Range of motion (deg):   min     max   range")
+    if data.evidence is not None:
+        measured = 100.0 * float(np.mean(data.evidence < 2))
+        click.echo(f"Joints measured (markers or depth): {measured:.1f}% of joint-frames; the rest held by the prior")
+    click.echo("Range of motion (deg):   min     max   range  measured range")
     for i, name in enumerate(JOINT_NAMES):
-        click.echo(f"  {name:<16} {data.rom_min_deg[i]:7.1f} {data.rom_max_deg[i]:7.1f} {data.rom_range_deg[i]:7.1f}")
+        click.echo(f"  {name:<16} {data.rom_min_deg[i]:7.1f} {data.rom_max_deg[i]:7.1f} {data.rom_range_deg[i]:7.1f}"
+                   f" {data.rom_measured_range_deg[i]:7.1f}")

@@ -6,11 +6,16 @@
   names and signs (``wrist_radial_deviation_deg``, ``wrist_flexion_deg``,
   ``wrist_supination_deg``; from ``wrist/euler`` aa, fe, ps), quality counts. The
   header names every column with its unit as a suffix (``_deg``, ``_mm``,
-  ``_mm_s``, ``_s``, ``_us``; counts have none); NaN is an empty field.
+  ``_mm_s``, ``_s``, ``_us``; counts have none); NaN is an empty field. Then one
+  ``<clinical joint name>_evidence`` column per joint: what measured it at that frame
+  (``joints/evidence``: 0 markers, 1 depth surface only, 2 nothing, the prior); empty
+  for a file that records no evidence.
 - C3D (via the ``c3d`` package): the 21 markers of ``markers/position`` (model
   markers by forward kinematics) as point trajectories in mm, labelled with the
-  MARKER_NAMES, at the recording's fps, float storage; frames where a
-  marker is NaN are marked invalid (residual -1).
+  MARKER_NAMES, at the recording's fps, float storage; a marker that was not
+  measured at a frame (no associated blob, ``markers/observed`` NaN) or is NaN has
+  residual -1 (C3D's "invalid": the coordinates written are the model's, a tool
+  that honours residuals skips them).
 - TRC (OpenSim marker file, tab separated, ``PathFileType 4 (X/Y/Z)``): the same
   trajectories in mm; NaN is an empty field.
 
@@ -71,18 +76,21 @@ def csv_columns() -> list[str]:
             + [f"wrist_{a}_mm" for a in "xyz"]
             + [f"wrist_v{a}_mm_s" for a in "xyz"]
             + [f"{n}_deg" for n in WRIST_CLINICAL_NAMES]
-            + ["n_associated", "n_clutter"])
+            + ["n_associated", "n_clutter"]
+            + [f"{n}_evidence" for n in CLINICAL_NAMES])
 
 
 def csv_table(track: TrackData) -> np.ndarray:
     """(N, len(csv_columns())) float table of the CSV export (clinical signs, joints and wrist)."""
     s = clinical_signs(track.handedness)
+    evidence = (np.full(track.angles_deg.shape, np.nan) if track.evidence is None
+                else track.evidence.astype(float))
     return np.column_stack([
         track.frame_index, track.timestamp_us, track.time_s(),
         track.angles_deg * s, track.angles_std_deg, track.dip_deg,
         track.wrist_position_mm, track.wrist_velocity_mm_s,
         track.wrist_euler_deg * wrist_signs(track.handedness),
-        track.n_associated, track.n_clutter]).astype(float)
+        track.n_associated, track.n_clutter, evidence]).astype(float)
 
 
 def _cell(x: float, integer: bool) -> str:
@@ -95,7 +103,8 @@ def to_csv(track: TrackData, path: str | os.PathLike) -> None:
     """Write the CSV export to ``path`` (plain write; see :func:`export` for the atomic one)."""
     cols = csv_columns()
     table = csv_table(track)
-    integer = [c in ("frame_index", "timestamp_us", "n_associated", "n_clutter") for c in cols]
+    integer = [c in ("frame_index", "timestamp_us", "n_associated", "n_clutter") or c.endswith("_evidence")
+               for c in cols]
     with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
@@ -115,15 +124,17 @@ def read_csv(path: str | os.PathLike) -> tuple[list[str], np.ndarray]:
 
 # -- C3D ---------------------------------------------------------------------------------------
 def to_c3d(track: TrackData, path: str | os.PathLike) -> None:
-    """Write the 21 model markers (mm, camera frame) as labelled C3D point trajectories."""
+    """Write the 21 model markers (mm, camera frame) as labelled C3D point trajectories; residual
+    −1 where a marker was not measured (no associated blob) or is NaN, 0 where it was."""
     import c3d
 
     if track.n_frames == 0:
         raise ExportError(f"{track.path}: no tracked frames to export")
     xyz = track.markers_position_mm.astype(np.float32)  # (N,21,3)
-    valid = np.all(np.isfinite(xyz), axis=2)
+    finite = np.all(np.isfinite(xyz), axis=2)
+    valid = finite & np.all(np.isfinite(track.markers_observed_px), axis=2)
     points = np.zeros((*xyz.shape[:2], 5), np.float32)
-    points[..., :3] = np.where(valid[..., None], xyz, 0.0)
+    points[..., :3] = np.where(finite[..., None], xyz, 0.0)
     points[..., 3] = np.where(valid, 0.0, -1.0)   # residual: -1 = invalid
     points[..., 4] = np.where(valid, 0.0, -1.0)   # camera mask
     writer = c3d.Writer(point_rate=float(track.fps), analog_rate=0.0, point_scale=-1.0,

@@ -11,6 +11,12 @@ supination/pronation relative to W0, clinical signs), range of motion of the
 17 joints and the 3 wrist angles next to normal adult ranges (below normal
 flagged). With several sessions a progress section comes first: the sessions
 in date order and the ROM change per joint.
+
+Evidence (``joints/evidence``, :mod:`handtrack.report.evidence`): a range whose minimum or maximum
+was reached while the joint was not measured carries an "inferred" badge with the bound
+("may be off by up to X°", 2 × the posterior std there) and the measured-only range beside it; a
+session mostly held by the prior says so at the top of the report and of its section; a file
+without evidence says that nothing is known about it.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from handtrack.model.conventions import MARKER_NAMES
 from handtrack.errors import OutputExistsError
 from handtrack.io.export import atomic_output
 from handtrack.report import figures
+from handtrack.report.evidence import LOW_EVIDENCE_SHARE, RomEvidence, rom_evidence
 from handtrack.io.trackio import TrackData, read_track, status_names
 
 HALF_MARKERS = 11  # "well tracked" frame: at least half of the 21 markers associated
@@ -58,6 +65,7 @@ class SessionFacts:
     found_share: dict[str, float]  # per marker: share of frames with an associated measurement
     status_counts: dict[str, int]  # frames per quality/status (empty if the file has none)
     settings: dict[str, str]       # other root attributes the tracker stored (smoothed, ...)
+    measured_share: float = float("nan")  # joint-frames with evidence < 2 (NaN: not recorded)
 
 
 def session_date(track: TrackData) -> str:
@@ -92,7 +100,8 @@ def session_facts(track: TrackData) -> SessionFacts:
         found_share=dict(zip(MARKER_NAMES, np.mean(np.isfinite(track.markers_observed_px[..., 0]), axis=0)
                              .tolist() if n else [float("nan")] * len(MARKER_NAMES))),
         status_counts=_status_counts(track),
-        settings={k: str(v) for k, v in track.attrs.items() if k not in KNOWN_ATTRS})
+        settings={k: str(v) for k, v in track.attrs.items() if k not in KNOWN_ATTRS},
+        measured_share=rom_evidence(track).session_share)
 
 
 def _fmt(x: float, digits: int = 1) -> str:
@@ -117,6 +126,8 @@ th{background:#eef3f9} td.name,th.name{text-align:left}
 tr.below td{background:#fbe3e2} .flag{color:#b52b27;font-weight:bold;white-space:nowrap}
 img{max-width:100%;height:auto;display:block;margin:.5em 0}
 .note{color:#555;font-size:.9em}
+.inferred{color:#8a5a00;background:#fff3d6;border:1px solid #e0b860;border-radius:3px;padding:0 4px;
+white-space:nowrap} .warn{background:#fff3d6;border-left:4px solid #e0b860;padding:.4em .8em}
 """
 
 
@@ -128,6 +139,8 @@ def _facts_table(f: SessionFacts) -> str:
             (f"Frames with ≥ {HALF_MARKERS} markers found", f"{_fmt(100 * f.frac_well_tracked, 0)} %"),
             ("Clutter detections per frame (mean)", _fmt(f.mean_clutter)),
             ("Joint-angle uncertainty (median std)", f"{_fmt(f.median_angle_std_deg)} deg"),
+            ("Joints measured (share of joint-frames, markers or depth)",
+             f"{_fmt(100 * f.measured_share, 0)} %" if np.isfinite(f.measured_share) else "not recorded"),
             ("handtrack version", html.escape(f.handtrack_version))]
     if f.n_frames:
         worst = sorted(f.found_share.items(), key=lambda kv: kv[1])[:3]
@@ -172,18 +185,46 @@ def rom_rows(track: TrackData) -> RomRows:
         is_wrist=np.r_[np.zeros(len(CLINICAL_JOINTS), bool), np.ones(len(WRIST_ANGLES), bool)])
 
 
+def _evidence_cells(ev: RomEvidence, i: int) -> tuple[str, str, str]:
+    """(measured-range cell, status badge, data attributes) of ROM row ``i`` (wrist rows: none)."""
+    if i >= len(CLINICAL_JOINTS) or not ev.known:
+        return "–", "", ""
+    badge, attrs = "", f" data-measured-range='{float(ev.measured_range_deg[i])!r}' data-inferred='0'"
+    if ev.inferred[i]:
+        ends = " and ".join(e for e, flag in (("min", ev.min_inferred[i]), ("max", ev.max_inferred[i])) if flag)
+        badge = (f"<span class='inferred' title='the {ends} was reached while no marker measured the joint'>"
+                 f"inferred {ends}</span> may be off by up to {_fmt(ev.off_by_deg[i], 0)}°")
+        attrs = attrs.replace("data-inferred='0'", f"data-inferred='1' data-off-by='{float(ev.off_by_deg[i])!r}'")
+    return _fmt(ev.measured_range_deg[i]), badge, attrs
+
+
+def _evidence_note(ev: RomEvidence) -> str:
+    """The ROM section's sentence about evidence ('' when every extreme was measured)."""
+    if not ev.known:
+        return ("<p class='note'>This file records no per-joint evidence (written before handtrack "
+                "recorded it): the ranges cannot say which extremes were measured.</p>")
+    n = int(ev.inferred.sum())
+    if not n:
+        return ""
+    return (f"<p class='note'>{n} of {len(CLINICAL_JOINTS)} joint ranges have an extreme reached while the "
+            "joint was not measured (<span class='inferred'>inferred</span>: held by the model, not by a "
+            "marker); the measured range is over the frames where it was measured.</p>")
+
+
 def _rom_table(track: TrackData) -> str:
     r = rom_rows(track)
+    ev = rom_evidence(track)
     joints, lo_m, hi_m, rng_m = r.joints, r.model_min, r.model_max, r.model_range
     lo_c, hi_c, flags, is_wrist = r.clinical_min, r.clinical_max, r.below, r.is_wrist
     head = ("<tr><th class='name'>Joint</th><th class='name'>model angle</th><th>min (deg)</th>"
-            "<th>max (deg)</th><th>range (deg)</th><th>normal arc (deg)</th><th>% of normal</th>"
-            "<th class='name'>status</th></tr>")
+            "<th>max (deg)</th><th>range (deg)</th><th>measured range (deg)</th><th>normal arc (deg)</th>"
+            "<th>% of normal</th><th class='name'>status</th></tr>")
     rows = []
     for i, j in enumerate(joints):
         rng = rng_m[i]
+        measured, badge, ev_attrs = _evidence_cells(ev, i)
         if is_wrist[i] and i == len(CLINICAL_JOINTS):
-            rows.append("<tr class='group'><th class='name' colspan='8'>Wrist orientation relative to "
+            rows.append("<tr class='group'><th class='name' colspan='9'>Wrist orientation relative to "
                         "the calibration frame (clinical signs; from wrist/euler)</th></tr>")
         if j.normal_deg is None:
             normal, pct = "no norm", "–"
@@ -192,17 +233,30 @@ def _rom_table(track: TrackData) -> str:
             pct = _fmt(100 * rng / j.normal_arc_deg, 0)
         status = "<span class='flag'>below normal</span>" if flags[i] else (
             "not measured" if not np.isfinite(rng) else "")
+        status = " ".join(s for s in (status, badge) if s)
         rows.append(
             f"<tr class='{'below' if flags[i] else ''}' data-joint='{j.model_name}' "
             f"data-rom-min='{float(lo_m[i])!r}' data-rom-max='{float(hi_m[i])!r}' "
-            f"data-rom-range='{float(rng)!r}'><td class='name'>{html.escape(j.label)}</td>"
+            f"data-rom-range='{float(rng)!r}'{ev_attrs}><td class='name'>{html.escape(j.label)}</td>"
             f"<td class='name'>{j.model_name}</td><td>{_fmt(lo_c[i])}</td><td>{_fmt(hi_c[i])}</td>"
-            f"<td>{_fmt(rng)}</td><td>{normal}</td><td>{pct}</td><td class='name'>{status}</td></tr>")
+            f"<td>{_fmt(rng)}</td><td>{measured}</td><td>{normal}</td><td>{pct}</td>"
+            f"<td class='name'>{status}</td></tr>")
     n_below = int(flags.sum())
     summary = (f"<p>{n_below} of {len(joints)} joints and wrist angles move less than the normal "
                "adult range."
                "</p>" if n_below else "<p>No joint is below the normal adult range.</p>")
-    return f"{summary}<table class='rom'>{head}{''.join(rows)}</table>"
+    return f"{summary}{_evidence_note(ev)}<table class='rom'>{head}{''.join(rows)}</table>"
+
+
+def _little_evidence_warning(track: TrackData, label: str) -> str:
+    """A warning paragraph when the session's joints were mostly held by the prior ('' otherwise)."""
+    ev = rom_evidence(track)
+    if not ev.little_evidence:
+        return ""
+    return (f"<p class='warn little-evidence'>{html.escape(label)}: little evidence — the finger joints "
+            f"were measured in only {_fmt(100 * ev.session_share, 0)} % of joint-frames (below "
+            f"{100 * LOW_EVIDENCE_SHARE:.0f} %); the rest is held by the hand model. Treat its ranges "
+            "as inferred.</p>")
 
 
 def _progress_tables(tracks: Sequence[TrackData], labels: Sequence[str]) -> str:
@@ -247,21 +301,31 @@ def render_report(tracks: Sequence[TrackData]) -> tuple[str, dict[str, bytes]]:
              "wrist: flexion, radial deviation and supination positive, relative to the calibration "
              "posture); normal ranges: AAOS 1965 (thumb radial abduction: Eaton), see the "
              "documentation.</p>"]
+    parts += [_little_evidence_warning(t, f"Session {k}") for k, t in enumerate(tracks, start=1)]
     if len(tracks) > 1:
         pngs["progress_rom.png"] = figures.png_bytes(figures.progress_figure(tracks, labels))
         parts.append("<section id='progress'><h2>Progress across sessions</h2>"
                      + _progress_tables(tracks, labels)
                      + _img(pngs["progress_rom.png"], "ROM per joint across sessions") + "</section>")
-    for k, t in enumerate(tracks, start=1):
-        facts = session_facts(t)
-        figs = {"joint_angles": figures.joint_angles_figure(t), "wrist": figures.wrist_figure(t),
-                "wrist_orientation": figures.wrist_orientation_figure(t), "rom": figures.rom_figure(t)}
-        for name, fig in figs.items():
-            pngs[f"session{k}_{name}.png"] = figures.png_bytes(fig)
-        title = f"Session {k}: {html.escape(facts.date[:16].replace('T', ' ') or 'date unknown')} — " \
-                f"{html.escape(Path(facts.source).name or facts.source)}"
-        parts.append(
-            f"<section class='session' id='session-{k}'><h2>{title}</h2>"
+    parts += [_session_section(k, t, pngs) for k, t in enumerate(tracks, start=1)]
+    doc = ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+           "<meta name='viewport' content='width=device-width, initial-scale=1'>"
+           f"<title>handtrack report</title><style>{CSS}</style></head><body>"
+           + "".join(parts) + "</body></html>")
+    return doc, pngs
+
+
+def _session_section(k: int, t: TrackData, pngs: dict[str, bytes]) -> str:
+    """The HTML section of session ``k``; its figures are added to ``pngs``."""
+    facts = session_facts(t)
+    figs = {"joint_angles": figures.joint_angles_figure(t), "wrist": figures.wrist_figure(t),
+            "wrist_orientation": figures.wrist_orientation_figure(t), "rom": figures.rom_figure(t)}
+    for name, fig in figs.items():
+        pngs[f"session{k}_{name}.png"] = figures.png_bytes(fig)
+    title = f"Session {k}: {html.escape(facts.date[:16].replace('T', ' ') or 'date unknown')} — " \
+            f"{html.escape(Path(facts.source).name or facts.source)}"
+    return (f"<section class='session' id='session-{k}'><h2>{title}</h2>"
+            + _little_evidence_warning(t, f"Session {k}") +
             f"<h3>Session facts</h3>{_facts_table(facts)}"
             "<h3>Joint angles over time</h3>"
             + _img(pngs[f"session{k}_joint_angles.png"], "joint angles over time") +
@@ -274,11 +338,6 @@ def render_report(tracks: Sequence[TrackData]) -> tuple[str, dict[str, bytes]]:
                    "wrist flexion/extension, radial/ulnar deviation, supination/pronation") +
             f"<h3>Range of motion</h3>{_rom_table(t)}"
             + _img(pngs[f"session{k}_rom.png"], "range of motion per joint") + "</section>")
-    doc = ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
-           "<meta name='viewport' content='width=device-width, initial-scale=1'>"
-           f"<title>handtrack report</title><style>{CSS}</style></head><body>"
-           + "".join(parts) + "</body></html>")
-    return doc, pngs
 
 
 def build_report(paths: Sequence[str | os.PathLike], out_html: str | os.PathLike, *,

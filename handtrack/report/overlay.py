@@ -5,13 +5,16 @@ Drawn on the colour frame ``time/frame_index[k]`` of the recording:
 - the estimated skeleton: ``markers/position`` (FK, camera frame, mm) projected
   with the calibration's pinhole intrinsics, ``u = fx X/Z + cx``,
   ``v = fy Y/Z + cy`` (:mod:`handtrack.model.camera`), bones along each chain from WRIST, the
-  MCP knuckle line, dots at the 21 markers (green);
+  MCP knuckle line, dots at the 21 markers (green); with ``joints/evidence`` in the file, a
+  segment whose placing joints were not all measured at that frame (a joint moving its distal
+  marker has evidence 2, :func:`inferred_segments`) is drawn dashed grey instead;
 - the associated measurements ``markers/observed`` (px), with a thin line to the
   marker they were given to (yellow);
 - clutter: the points of an optional ``quality/clutter_px`` (N, K, 2) dataset,
   NaN-padded (red crosses); a file without it shows only the clutter count;
 - a status line: frame, time, markers found (of 21), clutter count, and the
-  tracker's frame status (``quality/status``) when the file has it.
+  tracker's frame status (``quality/status``) when the file has it ("inferred" for a frame mostly
+  held by the prior).
 
 Video: OpenCV ``VideoWriter`` with the ``mp4v`` codec at the recording's fps,
 written to a temporary name and renamed when complete.
@@ -19,8 +22,9 @@ written to a temporary name and renamed when complete.
 
 from __future__ import annotations
 
-__all__ = ["BONES", "CLUTTER_DATASET", "COLOR_CLUTTER", "COLOR_OBSERVED", "COLOR_SKELETON", "draw_frame",
-           "intrinsics_from_track", "project", "render_overlay", "marker_pixels"]
+__all__ = ["BONES", "CLUTTER_DATASET", "COLOR_CLUTTER", "COLOR_INFERRED", "COLOR_OBSERVED", "COLOR_SKELETON",
+           "SEGMENTS", "draw_frame", "inferred_segments", "intrinsics_from_track", "project", "render_overlay",
+           "marker_pixels"]
 
 import os
 from pathlib import Path
@@ -30,6 +34,7 @@ import cv2
 import numpy as np
 
 from drivers.base import Intrinsics
+from handtrack.filter.hand_filter import MARKER_DEPENDS
 from handtrack.model.camera import project
 from handtrack.model.conventions import CHAIN_MARKERS, MARKER_NAMES
 from handtrack.errors import InputFileError, TrackFileError
@@ -42,6 +47,16 @@ BONES: tuple[tuple[int, ...], ...] = tuple((0, *CHAIN_MARKERS[c]) for c in CHAIN
 COLOR_SKELETON = (60, 220, 60)    # BGR
 COLOR_OBSERVED = (0, 220, 255)
 COLOR_CLUTTER = (40, 40, 255)
+COLOR_INFERRED = (170, 170, 170)
+# the bones as (proximal, distal) marker pairs; a segment is placed by the joints that move its distal marker
+SEGMENTS: tuple[tuple[int, int], ...] = tuple((a, b) for bone in BONES for a, b in zip(bone[:-1], bone[1:]))
+_SEGMENT_JOINTS = np.array([MARKER_DEPENDS[:, b] for _, b in SEGMENTS])   # (S, 17)
+_DASH_PX = 6.0
+
+
+def inferred_segments(evidence: np.ndarray) -> np.ndarray:
+    """(len(SEGMENTS),) bool: a joint that places the segment had ``evidence`` (17,) 2 (not measured)."""
+    return np.any(_SEGMENT_JOINTS & (np.asarray(evidence) == 2)[None, :], axis=1)
 
 
 def intrinsics_from_track(track: TrackData) -> Intrinsics:
@@ -85,9 +100,36 @@ def _polylines(img: np.ndarray, pts: list[np.ndarray], closed: bool, color, thic
         cv2.polylines(img, pts, isClosed=closed, color=color, thickness=thickness, lineType=cv2.LINE_AA)
 
 
+def _dashes(ends: np.ndarray) -> list[np.ndarray]:
+    """(S, 2, 2) segment ends px -> the 2-point pieces of dashed lines (dash and gap ``_DASH_PX``)."""
+    out = []
+    for p, q in ends:
+        n = max(1, int(np.linalg.norm(q - p) // _DASH_PX))
+        t = np.linspace(0.0, 1.0, n + 1)
+        pts = p[None] + t[:, None] * (q - p)[None]
+        out += [np.round(pts[k:k + 2]).astype(np.int32)[:, None, :] for k in range(0, n, 2)]
+    return out
+
+
+def _draw_skeleton(bgr: np.ndarray, model_px: np.ndarray, finite: np.ndarray, inferred: np.ndarray | None) -> None:
+    """Bones: solid green where measured, dashed grey where ``inferred`` (per :data:`SEGMENTS`)."""
+    if inferred is None:
+        bones = [np.round(model_px[list(chain)]).astype(np.int32)[:, None, :]
+                 for chain in BONES if finite[list(chain)].all()]  # 6 polylines
+        _polylines(bgr, bones, False, COLOR_SKELETON, 2)
+        return
+    pairs = np.array(SEGMENTS)
+    ok = finite[pairs].all(axis=1)
+    ends = model_px[pairs]                                       # (S, 2, 2)
+    solid = ok & ~inferred
+    _polylines(bgr, list(np.round(ends[solid]).astype(np.int32)[:, :, None, :]), False, COLOR_SKELETON, 2)
+    _polylines(bgr, _dashes(ends[ok & inferred]), False, COLOR_INFERRED, 2)
+
+
 def draw_frame(bgr: np.ndarray, model_px: np.ndarray, observed_px: np.ndarray,
-               clutter_px: np.ndarray | None, status: str) -> np.ndarray:
-    """Draw one frame's tracking on a BGR image (in place, returned)."""
+               clutter_px: np.ndarray | None, status: str, inferred: np.ndarray | None = None) -> np.ndarray:
+    """Draw one frame's tracking on a BGR image (in place, returned); ``inferred`` (len(SEGMENTS),)
+    bool the segments to draw dashed grey (None: all solid)."""
     finite = np.all(np.isfinite(model_px), axis=1)
     # measurements first, the model on top
     has_obs = np.all(np.isfinite(observed_px), axis=1) & finite
@@ -96,9 +138,7 @@ def draw_frame(bgr: np.ndarray, model_px: np.ndarray, observed_px: np.ndarray,
     _polylines(bgr, _diamonds(observed_px, 5), True, COLOR_OBSERVED, 2)
     if clutter_px is not None and clutter_px.size:
         _polylines(bgr, _crosses(clutter_px.reshape(-1, 2), 4), False, COLOR_CLUTTER, 2)
-    bones = [np.round(model_px[list(chain)]).astype(np.int32)[:, None, :]
-             for chain in BONES if finite[list(chain)].all()]  # 6 polylines
-    _polylines(bgr, bones, False, COLOR_SKELETON, 2)
+    _draw_skeleton(bgr, model_px, finite, inferred)
     dots = _diamonds(model_px, 4)
     if dots:
         cv2.fillPoly(bgr, dots, COLOR_SKELETON, lineType=cv2.LINE_AA)
@@ -181,7 +221,8 @@ def render_overlay(recording: str | os.PathLike, track_path: str | os.PathLike,
                     code = int(status[k])
                     status_text += f"  {names[code] if 0 <= code < len(names) else code}"
                 draw_frame(bgr, model_px[k], track.markers_observed_px[k],
-                           None if clutter is None else clutter[k], status_text)
+                           None if clutter is None else clutter[k], status_text,
+                           None if track.evidence is None else inferred_segments(track.evidence[k]))
                 writer.write(bgr)
                 n_written += 1
         finally:
