@@ -24,7 +24,7 @@ from __future__ import annotations
 
 __all__ = ["BONES", "CLUTTER_DATASET", "COLOR_CLUTTER", "COLOR_INFERRED", "COLOR_OBSERVED", "COLOR_SKELETON",
            "SEGMENTS", "draw_frame", "inferred_segments", "intrinsics_from_track", "project", "render_overlay",
-           "marker_pixels"]
+           "marker_pixels", "status_line"]
 
 import os
 from pathlib import Path
@@ -151,6 +151,17 @@ def draw_frame(bgr: np.ndarray, model_px: np.ndarray, observed_px: np.ndarray,
     return bgr
 
 
+def status_line(track: TrackData, k: int, time_s: float, status: np.ndarray | None) -> str:
+    """The text drawn on video frame ``k``: frame, time, markers found, clutter, and the frame's
+    status name (``status`` (N,) ``quality/status``; "inferred" for a frame held by the prior)."""
+    text = (f"frame {int(track.frame_index[k])}  t={time_s:.2f}s  "
+            f"markers {int(track.n_associated[k])}/{len(MARKER_NAMES)}  clutter {int(track.n_clutter[k])}")
+    if status is not None:
+        names, code = status_names(), int(status[k])
+        text += f"  {names[code] if 0 <= code < len(names) else code}"
+    return text
+
+
 def _open_recording(path: Path) -> Any:
     """The replay source of H1 (``drivers.sources.open_replay``), or the .oni reader directly."""
     if not path.is_file():
@@ -200,7 +211,6 @@ def render_overlay(recording: str | os.PathLike, track_path: str | os.PathLike,
     status = track.extra.get("quality/status")
     if status is not None and status.shape != (track.n_frames,):
         status = None
-    names = status_names()
     n_written = 0
     with atomic_output(out_path, overwrite=overwrite) as tmp:
         source = _open_recording(recording)
@@ -214,14 +224,8 @@ def render_overlay(recording: str | os.PathLike, track_path: str | os.PathLike,
                     if not writer.isOpened():
                         raise InputFileError(f"{out_path}: OpenCV cannot write an mp4v video here")
                 bgr = np.ascontiguousarray(rgb[..., ::-1])
-                status_text = (f"frame {int(track.frame_index[k])}  t={t[k]:.2f}s  "
-                          f"markers {int(track.n_associated[k])}/{len(MARKER_NAMES)}  "
-                          f"clutter {int(track.n_clutter[k])}")
-                if status is not None:
-                    code = int(status[k])
-                    status_text += f"  {names[code] if 0 <= code < len(names) else code}"
                 draw_frame(bgr, model_px[k], track.markers_observed_px[k],
-                           None if clutter is None else clutter[k], status_text,
+                           None if clutter is None else clutter[k], status_line(track, k, t[k], status),
                            None if track.evidence is None else inferred_segments(track.evidence[k]))
                 writer.write(bgr)
                 n_written += 1

@@ -9,7 +9,8 @@ from handtrack.model.clinical import CLINICAL_NAMES, clinical_signs
 from handtrack.model.conventions import MARKER_NAMES
 from handtrack.io.export import csv_columns, export, read_c3d, read_csv, read_trc
 from handtrack.io.trackio import read_track
-from fixtures.tracks import synthetic_frames, write_track
+from handtrack.tracking.estimate import QUALITY_FIELDS
+from fixtures.tracks import evidence_from_observed, synthetic_frames, write_track
 
 
 @pytest.fixture(params=["right", "left"])
@@ -17,8 +18,10 @@ def track_file(tmp_path, request):
     frames = synthetic_frames(64, seed=7)
     frames["markers_position_mm"][10:12, 4] = np.nan  # a marker without a position
     frames["angles_deg"][5, 2] = np.nan
+    frames["evidence"] = evidence_from_observed(frames["markers_observed_px"])
+    frames["evidence"][20, 3] = 1                     # a joint measured by the depth surface only
     path = tmp_path / f"session_{request.param}.h5"
-    write_track(path, frames, handedness=request.param)
+    write_track(path, frames, handedness=request.param, extra=QUALITY_FIELDS)
     return path
 
 
@@ -26,7 +29,7 @@ def test_csv_round_trip(tmp_path, track_file):
     out = export(track_file, "csv", tmp_path / "s.csv")
     header, data = read_csv(out)
     assert header == csv_columns()
-    assert all(h.endswith(("_deg", "_mm", "_mm_s", "_s", "_us")) or h in
+    assert all(h.endswith(("_deg", "_mm", "_mm_s", "_s", "_us", "_evidence")) or h in
                ("frame_index", "n_associated", "n_clutter") for h in header)
     t = read_track(track_file)
     assert data.shape == (t.n_frames, len(header))
@@ -42,6 +45,24 @@ def test_csv_round_trip(tmp_path, track_file):
                                t.wrist_velocity_mm_s, rtol=1e-9, atol=1e-9)
     np.testing.assert_array_equal(data[:, col["n_clutter"]], t.n_clutter)
     np.testing.assert_allclose(data[:, col["time_s"]], t.time_s(), atol=1e-12)
+
+
+def test_csv_has_an_evidence_column_per_joint(tmp_path, track_file):
+    header, data = read_csv(export(track_file, "csv", tmp_path / "s.csv"))
+    t = read_track(track_file)
+    cols = [h for h in header if h.endswith("_evidence")]
+    assert cols == [f"{n}_evidence" for n in CLINICAL_NAMES]
+    np.testing.assert_array_equal(data[:, [header.index(c) for c in cols]], t.evidence)
+    assert data[20, header.index(f"{CLINICAL_NAMES[3]}_evidence")] == 1
+    line = (tmp_path / "s.csv").read_text().split("\n")[1]
+    assert line.endswith(",".join(str(int(v)) for v in t.evidence[0]))     # integers, not 0.0
+
+
+def test_csv_evidence_columns_are_empty_for_a_file_without_evidence(tmp_path):
+    p = tmp_path / "old.h5"
+    write_track(p, synthetic_frames(3))
+    header, data = read_csv(export(p, "csv", tmp_path / "old.csv"))
+    assert np.isnan(data[:, [header.index(f"{n}_evidence") for n in CLINICAL_NAMES]]).all()
 
 
 def test_csv_uses_clinical_signs(tmp_path, track_file):
@@ -75,8 +96,26 @@ def test_c3d_write_read_same_trajectories(tmp_path, track_file):
     assert labels == list(MARKER_NAMES)
     assert rate == pytest.approx(t.fps)
     assert xyz.shape == t.markers_position_mm.shape
-    np.testing.assert_allclose(xyz, t.markers_position_mm, atol=1e-3, rtol=1e-6)  # float32 storage
-    assert np.isnan(xyz[10:12, 4]).all() and np.isfinite(xyz[:10]).all()
+    measured = np.all(np.isfinite(t.markers_observed_px), axis=2)
+    expected = np.where(measured[..., None], t.markers_position_mm, np.nan)   # unmeasured: residual -1
+    np.testing.assert_allclose(xyz, expected, atol=1e-3, rtol=1e-6)  # float32 storage
+    assert np.isnan(xyz[10:12, 4]).all()
+
+
+@pytest.mark.filterwarnings("ignore:No analog data found")
+def test_c3d_residual_is_minus_one_for_markers_not_measured(tmp_path, track_file):
+    import c3d
+
+    out = export(track_file, "c3d", tmp_path / "s.c3d")
+    t = read_track(track_file)
+    with open(out, "rb") as fh:
+        frames = [pts.copy() for _, pts, _ in c3d.Reader(fh).read_frames()]
+    residual = np.array(frames)[..., 3]                          # (N, 21)
+    measured = np.all(np.isfinite(t.markers_observed_px), axis=2) & np.all(
+        np.isfinite(t.markers_position_mm), axis=2)
+    assert 0 < measured.mean() < 1                                # the fixture hides 20 %
+    np.testing.assert_array_equal(residual < 0, ~measured)
+    assert np.all(residual[~measured] == -1)
 
 
 def test_trc_round_trip(tmp_path, track_file):

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import warnings
 from pathlib import Path
 
 import h5py
@@ -300,3 +301,59 @@ def test_write_smoothed_track_replaces_the_file_only_when_complete(tmp_path):
     write_smoothed_track(p, synthetic_frames(5, seed=1), Cal(), source="s.oni", fps=30.0, attrs={"smoothed": 1})
     t = read_track(p)
     assert t.attrs["smoothed"] == 1 and t.n_frames == 5 and sorted(x.name for x in tmp_path.iterdir()) == ["t.h5"]
+
+
+def _evidence_track(path, n=40, seed=3):
+    """A track with ``joints/evidence`` from its observations and one joint never measured."""
+    from handtrack.tracking.estimate import QUALITY_FIELDS
+    from fixtures.tracks import evidence_from_observed
+
+    frames = synthetic_frames(n, seed=seed)
+    evidence = evidence_from_observed(frames["markers_observed_px"])
+    evidence[:, 4] = 2                         # thumb_ip_flex: never measured
+    frames["evidence"] = evidence
+    write_track(path, frames, extra=QUALITY_FIELDS)
+    return frames
+
+
+def test_evidence_and_measured_rom_are_written_and_read(tmp_path):
+    p = tmp_path / "t.h5"
+    frames = _evidence_track(p)
+    t = read_track(p)
+    assert t.has_evidence and t.evidence.dtype == np.uint8
+    np.testing.assert_array_equal(t.evidence, frames["evidence"])
+    assert "joints/evidence" not in t.extra
+    measured = np.where(frames["evidence"] < 2, frames["angles_deg"], np.nan)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        lo, hi = np.nanmin(measured, axis=0), np.nanmax(measured, axis=0)
+    np.testing.assert_array_equal(t.rom_measured_min_deg, lo)
+    np.testing.assert_array_equal(t.rom_measured_max_deg, hi)
+    np.testing.assert_array_equal(t.rom_measured_range_deg, hi - lo)
+    assert np.isnan(t.rom_measured_range_deg[4])          # never measured
+    assert np.all(t.rom_measured_range_deg[np.arange(17) != 4] <= t.rom_range_deg[np.arange(17) != 4])
+    with h5py.File(p, "r") as f:
+        ds = f["joints/evidence"]
+        assert [str(c) for c in ds.attrs["codes"]] == ["markers", "depth", "prior"]
+        assert list(ds.attrs["names"]) == list(JOINT_NAMES)
+        assert f["rom/measured_range"].attrs["units"] == "deg"
+
+
+def test_a_file_without_evidence_still_reads(tmp_path):
+    p = tmp_path / "old.h5"
+    write_track(p, synthetic_frames(5))                    # as handtrack wrote before evidence existed
+    with h5py.File(p, "r") as f:
+        assert "joints/evidence" not in f and "rom/measured_min" not in f
+    t = read_track(p)
+    assert t.evidence is None and not t.has_evidence
+    assert np.all(np.isnan(t.rom_measured_min_deg)) and np.all(np.isnan(t.rom_measured_range_deg))
+
+
+def test_an_evidence_dataset_of_the_wrong_shape_is_refused(tmp_path):
+    p = tmp_path / "t.h5"
+    _evidence_track(p, n=4)
+    with h5py.File(p, "a") as f:
+        del f["joints/evidence"]
+        f.create_dataset("joints/evidence", data=np.zeros((4, 16), np.uint8))
+    with pytest.raises(TrackFileError, match="joints/evidence"):
+        read_track(p)

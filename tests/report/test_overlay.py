@@ -126,3 +126,49 @@ def test_overlay_without_clutter_dataset_and_errors(tmp_path, recording):
     with pytest.raises(TrackFileError, match="intrinsics"):
         render_overlay(recording, nocal, tmp_path / "c.mp4")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mp4", "beyond.h5", "nocal.h5", "t.h5"]
+
+
+def _straight_hand_px() -> np.ndarray:
+    """(21, 2) px: the WRIST at the bottom, each chain a vertical line of its four markers."""
+    from handtrack.model.conventions import CHAIN_MARKERS
+
+    px = np.zeros((21, 2))
+    px[0] = (150, 190)
+    for c, (name, chain) in enumerate(CHAIN_MARKERS.items()):
+        for r, m in enumerate(chain):
+            px[m] = (50 + 50 * c, 150 - 35 * r)
+    return px
+
+
+def test_unmeasured_segments_are_dashed_grey():
+    from handtrack.model.conventions import JOINT_INDEX, MARKER_INDEX
+    from handtrack.report.overlay import COLOR_INFERRED, COLOR_SKELETON, SEGMENTS, draw_frame, inferred_segments
+
+    evidence = np.zeros(17, np.uint8)
+    evidence[JOINT_INDEX["index_pip_flex"]] = 2
+    inferred = inferred_segments(evidence)
+    names = {(MARKER_INDEX[a], MARKER_INDEX[b]) for a, b in (("INDEX_PIP", "INDEX_DIP"), ("INDEX_DIP", "INDEX_TIP"))}
+    assert {SEGMENTS[i] for i in np.flatnonzero(inferred)} == names
+    assert not inferred_segments(np.zeros(17, np.uint8)).any()
+    px = _straight_hand_px()
+    img = draw_frame(np.zeros((240, 320, 3), np.uint8), px, np.full((21, 2), np.nan), None, "x", inferred)
+    u = int(px[MARKER_INDEX["INDEX_PIP"], 0])
+    column = img[int(px[MARKER_INDEX["INDEX_DIP"], 1]) + 6:int(px[MARKER_INDEX["INDEX_PIP"], 1]) - 6, u]
+    grey = np.all(np.abs(column.astype(int) - COLOR_INFERRED) < 40, axis=1)
+    dark = column.sum(axis=1) < 60
+    assert grey.any() and dark.any() and not np.any(column[:, 1] > 200)     # dashes: grey with gaps
+    measured = img[int(px[MARKER_INDEX["INDEX_PIP"], 1]) + 6:int(px[MARKER_INDEX["INDEX_MCP"], 1]) - 6, u]
+    assert np.all(np.abs(measured.astype(int) - COLOR_SKELETON) < 60)       # solid green below the PIP
+
+
+def test_the_status_line_says_inferred(tmp_path):
+    from handtrack.report.overlay import status_line
+    from handtrack.io.trackio import read_track
+    from handtrack.tracking.estimate import STATUS_INFERRED
+
+    track = tmp_path / "t.h5"
+    make_track(track, np.arange(0, 3), clutter=False)
+    t = read_track(track)
+    line = status_line(t, 1, 0.5, np.array([0, STATUS_INFERRED, 1]))
+    assert line.endswith("  inferred") and "ok" not in line
+    assert status_line(t, 0, 0.0, np.array([0, 5, 1])).endswith("  ok")

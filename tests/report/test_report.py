@@ -313,3 +313,63 @@ def test_report_of_a_run_cut_before_any_frame(tmp_path):
     html, pngs = render_report(load_sessions([p]))
     assert "0 at 30.0 fps" in html and len(pngs) == 4
     assert html.count("not measured") == 20
+
+
+# -- evidence ----------------------------------------------------------------------------------
+def _session_with_evidence(path: Path, hidden: slice, *, n: int = 120) -> tuple[Path, dict]:
+    """index_mcp_flex peaks at frame 60 (a sinusoid); ``hidden`` frames have every joint's evidence 2
+    (the rest 0) and a larger std."""
+    from handtrack.tracking.estimate import QUALITY_FIELDS
+
+    frames = synthetic_frames(n, seed=5)
+    t = np.arange(n)
+    i = JOINT_INDEX["index_mcp_flex"]
+    frames["angles_deg"][:, i] = 45 - 40 * np.cos(2 * np.pi * t / n)        # max 85 at frame 60
+    evidence = np.zeros((n, 17), np.uint8)
+    evidence[hidden] = 2
+    std = np.full((n, 17), 1.5)
+    std[hidden] = 7.0
+    frames.update(evidence=evidence, angles_std_deg=std)
+    write_track(path, frames, extra=QUALITY_FIELDS)
+    return path, frames
+
+
+def test_report_marks_an_extreme_reached_while_not_measured(tmp_path):
+    p, frames = _session_with_evidence(tmp_path / "fist.h5", slice(50, 70))
+    html, _ = render_report(load_sessions([p]))
+    t = read_track(p)
+    rows = dict(re.findall(r"<tr class='[^']*' data-joint='(\w+)'([^>]*)>", html))
+    attrs = rows["index_mcp_flex"]
+    assert "data-inferred='1'" in attrs
+    assert float(re.search(r"data-off-by='([^']+)'", attrs).group(1)) == 2 * 7.0
+    i = JOINT_INDEX["index_mcp_flex"]
+    measured = float(re.search(r"data-measured-range='([^']+)'", attrs).group(1))
+    assert measured == t.rom_measured_range_deg[i] < t.rom_range_deg[i]
+    row = html[html.index("data-joint='index_mcp_flex'"):]
+    row = row[:row.index("</tr>")]
+    assert "inferred max" in row and "may be off by up to 14°" in row and f"<td>{measured:.1f}</td>" in row
+    # every joint: inferred exactly when its min or max frame lies in the hidden stretch
+    a = frames["angles_deg"]
+    expected = ((50 <= np.argmin(a, axis=0)) & (np.argmin(a, axis=0) < 70)) | (
+        (50 <= np.argmax(a, axis=0)) & (np.argmax(a, axis=0) < 70))
+    shown = np.array(["data-inferred='1'" in rows[name] for name in JOINT_NAMES])
+    np.testing.assert_array_equal(shown, expected)
+    assert 0 < expected.sum() < 17
+    assert "little evidence" not in html                                     # 100 of 120 frames measured
+
+
+def test_a_session_with_little_evidence_says_so_at_the_top(tmp_path):
+    p, _ = _session_with_evidence(tmp_path / "dark.h5", slice(0, 100))
+    html, _ = render_report(load_sessions([p]))
+    first = html.index("little evidence")
+    assert first < html.index("<section class='session'")                    # top of the report
+    assert html.count("class='warn little-evidence'") == 2                    # and of the session
+    assert "17 % of joint-frames" in html
+
+
+def test_an_old_file_without_evidence_still_reports(tmp_path):
+    p = clinical_session(tmp_path / "old.h5", rom_fraction=0.5, date="2026-01-05T10:00:00+00:00")
+    assert read_track(p).evidence is None
+    html, _ = render_report(load_sessions([p]))
+    assert "records no per-joint evidence" in html and "data-inferred" not in html
+    assert "not recorded" in html and "little evidence" not in html
