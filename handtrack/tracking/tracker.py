@@ -30,6 +30,7 @@ code  name          meaning
 2     reacquiring   the track was lost; wide gate, uncertain pose
 3     reset         divergence detected at this frame, the filter was reset
 4     numerical     the filter failed numerically; last good state restored
+5     inferred      reported only (the estimate's status): ok, but most joints held by the prior
 ====  ============  ===========================================================
 
 Recovery needs no new calibration: after a divergence the finger angles go back to the calibration
