@@ -28,7 +28,7 @@ and, for reference, holding the last observable true value through the
 unobservable frames; wrist position RMSE (mm), wrist Euler RMSE (deg) over
 frames where at least three palm markers are visible; ROM
 error over observable frames (deg), association precision / recall, share of
-frames tracked (status ok), the longest stretch without status ok (s).
+frames tracked (status ok or inferred), the longest stretch without either (s).
 
     .venv/bin/python benchmarks/bench_tracker_accuracy.py [--seconds 4] [--full] [--motions flex_ext,wrist]
                                                           [--held-out 4] [--held-out-seed 100]
@@ -62,7 +62,7 @@ from handtrack.model.camera import sample_depth  # noqa: E402
 from handtrack.model.ik import solve_ik  # noqa: E402
 from handtrack.synth.clip import SyntheticClip  # noqa: E402
 from handtrack.synth.scene import MOTION_NAMES, SceneConfig  # noqa: E402
-from handtrack.tracking.estimate import STATUS_OK  # noqa: E402
+from handtrack.tracking.estimate import STATUS_INFERRED, STATUS_OK  # noqa: E402
 from handtrack.tracking.carry import CarryConfig  # noqa: E402
 from handtrack.tracking.clutter import ClutterConfig  # noqa: E402
 from handtrack.tracking.divergence import DivergenceConfig  # noqa: E402
@@ -146,7 +146,7 @@ def run_tracker(clip: Clip, config: TrackerConfig, smooth: bool = False):
     if smooth:
         xs, _ = run.tracker.smoothed_states()
     labels = [e.labels for e in est]
-    ok = np.array([e.status == STATUS_OK for e in est])
+    ok = np.array([e.status in (STATUS_OK, STATUS_INFERRED) for e in est])   # inferred: tracked, fingers by the prior
     return xs, labels, ok, truth
 
 
