@@ -7,7 +7,8 @@ Drawn on the colour frame ``time/frame_index[k]`` of the recording:
   ``v = fy Y/Z + cy`` (:mod:`handtrack.model.camera`), bones along each chain from WRIST, the
   MCP knuckle line, dots at the 21 markers (green); with ``joints/evidence`` in the file, a
   segment whose placing joints were not all measured at that frame (a joint moving its distal
-  marker has evidence 2, :func:`inferred_segments`) is drawn dashed grey instead;
+  marker has evidence 2, :func:`inferred_segments`) is drawn dashed magenta instead, and so is the dot
+  of its distal marker;
 - the associated measurements ``markers/observed`` (px), with a thin line to the
   marker they were given to (yellow);
 - clutter: the points of an optional ``quality/clutter_px`` (N, K, 2) dataset,
@@ -47,7 +48,7 @@ BONES: tuple[tuple[int, ...], ...] = tuple((0, *CHAIN_MARKERS[c]) for c in CHAIN
 COLOR_SKELETON = (60, 220, 60)    # BGR
 COLOR_OBSERVED = (0, 220, 255)
 COLOR_CLUTTER = (40, 40, 255)
-COLOR_INFERRED = (170, 170, 170)
+COLOR_INFERRED = (220, 60, 220)   # magenta: apart from the skeleton, measurements, clutter and grey tables
 # the bones as (proximal, distal) marker pairs; a segment is placed by the joints that move its distal marker
 SEGMENTS: tuple[tuple[int, int], ...] = tuple((a, b) for bone in BONES for a, b in zip(bone[:-1], bone[1:]))
 _SEGMENT_JOINTS = np.array([MARKER_DEPENDS[:, b] for _, b in SEGMENTS])   # (S, 17)
@@ -112,7 +113,7 @@ def _dashes(ends: np.ndarray) -> list[np.ndarray]:
 
 
 def _draw_skeleton(bgr: np.ndarray, model_px: np.ndarray, finite: np.ndarray, inferred: np.ndarray | None) -> None:
-    """Bones: solid green where measured, dashed grey where ``inferred`` (per :data:`SEGMENTS`)."""
+    """Bones: solid green where measured, dashed magenta where ``inferred`` (per :data:`SEGMENTS`)."""
     if inferred is None:
         bones = [np.round(model_px[list(chain)]).astype(np.int32)[:, None, :]
                  for chain in BONES if finite[list(chain)].all()]  # 6 polylines
@@ -129,7 +130,7 @@ def _draw_skeleton(bgr: np.ndarray, model_px: np.ndarray, finite: np.ndarray, in
 def draw_frame(bgr: np.ndarray, model_px: np.ndarray, observed_px: np.ndarray,
                clutter_px: np.ndarray | None, status: str, inferred: np.ndarray | None = None) -> np.ndarray:
     """Draw one frame's tracking on a BGR image (in place, returned); ``inferred`` (len(SEGMENTS),)
-    bool the segments to draw dashed grey (None: all solid)."""
+    bool the segments to draw dashed magenta, with the dots of their distal markers (None: all solid)."""
     finite = np.all(np.isfinite(model_px), axis=1)
     # measurements first, the model on top
     has_obs = np.all(np.isfinite(observed_px), axis=1) & finite
@@ -139,9 +140,13 @@ def draw_frame(bgr: np.ndarray, model_px: np.ndarray, observed_px: np.ndarray,
     if clutter_px is not None and clutter_px.size:
         _polylines(bgr, _crosses(clutter_px.reshape(-1, 2), 4), False, COLOR_CLUTTER, 2)
     _draw_skeleton(bgr, model_px, finite, inferred)
-    dots = _diamonds(model_px, 4)
-    if dots:
-        cv2.fillPoly(bgr, dots, COLOR_SKELETON, lineType=cv2.LINE_AA)
+    held = np.zeros(len(model_px), dtype=bool)
+    if inferred is not None:
+        held[[b for (_, b), flag in zip(SEGMENTS, inferred) if flag]] = True
+    for mask, color in ((~held, COLOR_SKELETON), (held, COLOR_INFERRED)):
+        dots = _diamonds(np.where(mask[:, None], model_px, np.nan), 4)
+        if dots:
+            cv2.fillPoly(bgr, dots, color, lineType=cv2.LINE_AA)
     h, w = bgr.shape[:2]
     scale = max(0.35, h / 1200)
     (tw, th), base = cv2.getTextSize(status, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)

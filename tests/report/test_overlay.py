@@ -140,7 +140,7 @@ def _straight_hand_px() -> np.ndarray:
     return px
 
 
-def test_unmeasured_segments_are_dashed_grey():
+def test_unmeasured_segments_are_dashed_and_coloured_apart():
     from handtrack.model.conventions import JOINT_INDEX, MARKER_INDEX
     from handtrack.report.overlay import COLOR_INFERRED, COLOR_SKELETON, SEGMENTS, draw_frame, inferred_segments
 
@@ -154,9 +154,11 @@ def test_unmeasured_segments_are_dashed_grey():
     img = draw_frame(np.zeros((240, 320, 3), np.uint8), px, np.full((21, 2), np.nan), None, "x", inferred)
     u = int(px[MARKER_INDEX["INDEX_PIP"], 0])
     column = img[int(px[MARKER_INDEX["INDEX_DIP"], 1]) + 6:int(px[MARKER_INDEX["INDEX_PIP"], 1]) - 6, u]
-    grey = np.all(np.abs(column.astype(int) - COLOR_INFERRED) < 40, axis=1)
+    dash = np.all(np.abs(column.astype(int) - COLOR_INFERRED) < 40, axis=1)
     dark = column.sum(axis=1) < 60
-    assert grey.any() and dark.any() and not np.any(column[:, 1] > 200)     # dashes: grey with gaps
+    assert dash.any() and dark.any() and not np.any(column[:, 1] > 200)     # dashes with gaps, not green
+    tip = np.round(px[MARKER_INDEX["INDEX_TIP"]]).astype(int)
+    assert np.all(np.abs(img[tip[1], tip[0]].astype(int) - COLOR_INFERRED) < 40)   # its marker dot too
     measured = img[int(px[MARKER_INDEX["INDEX_PIP"], 1]) + 6:int(px[MARKER_INDEX["INDEX_MCP"], 1]) - 6, u]
     assert np.all(np.abs(measured.astype(int) - COLOR_SKELETON) < 60)       # solid green below the PIP
 
