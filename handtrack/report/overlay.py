@@ -5,13 +5,17 @@ Drawn on the colour frame ``time/frame_index[k]`` of the recording:
 - the estimated skeleton: ``markers/position`` (FK, camera frame, mm) projected
   with the calibration's pinhole intrinsics, ``u = fx X/Z + cx``,
   ``v = fy Y/Z + cy`` (:mod:`handtrack.model.camera`), bones along each chain from WRIST, the
-  MCP knuckle line, dots at the 21 markers (green);
+  MCP knuckle line, dots at the 21 markers (green); with ``joints/evidence`` in the file, a
+  segment whose placing joints were not all measured at that frame (a joint moving its distal
+  marker has evidence 2, :func:`inferred_segments`) is drawn dashed magenta instead, and so is the dot
+  of its distal marker;
 - the associated measurements ``markers/observed`` (px), with a thin line to the
   marker they were given to (yellow);
 - clutter: the points of an optional ``quality/clutter_px`` (N, K, 2) dataset,
   NaN-padded (red crosses); a file without it shows only the clutter count;
 - a status line: frame, time, markers found (of 21), clutter count, and the
-  tracker's frame status (``quality/status``) when the file has it.
+  tracker's frame status (``quality/status``) when the file has it ("inferred" for a frame mostly
+  held by the prior).
 
 Video: OpenCV ``VideoWriter`` with the ``mp4v`` codec at the recording's fps,
 written to a temporary name and renamed when complete.
@@ -19,8 +23,9 @@ written to a temporary name and renamed when complete.
 
 from __future__ import annotations
 
-__all__ = ["BONES", "CLUTTER_DATASET", "COLOR_CLUTTER", "COLOR_OBSERVED", "COLOR_SKELETON", "draw_frame",
-           "intrinsics_from_track", "project", "render_overlay", "marker_pixels"]
+__all__ = ["BONES", "CLUTTER_DATASET", "COLOR_CLUTTER", "COLOR_INFERRED", "COLOR_OBSERVED", "COLOR_SKELETON",
+           "SEGMENTS", "draw_frame", "inferred_segments", "intrinsics_from_track", "project", "render_overlay",
+           "marker_pixels", "status_line"]
 
 import os
 from pathlib import Path
@@ -30,6 +35,7 @@ import cv2
 import numpy as np
 
 from drivers.base import Intrinsics
+from handtrack.filter.hand_filter import MARKER_DEPENDS
 from handtrack.model.camera import project
 from handtrack.model.conventions import CHAIN_MARKERS, MARKER_NAMES
 from handtrack.errors import InputFileError, TrackFileError
@@ -42,6 +48,16 @@ BONES: tuple[tuple[int, ...], ...] = tuple((0, *CHAIN_MARKERS[c]) for c in CHAIN
 COLOR_SKELETON = (60, 220, 60)    # BGR
 COLOR_OBSERVED = (0, 220, 255)
 COLOR_CLUTTER = (40, 40, 255)
+COLOR_INFERRED = (220, 60, 220)   # magenta: apart from the skeleton, measurements, clutter and grey tables
+# the bones as (proximal, distal) marker pairs; a segment is placed by the joints that move its distal marker
+SEGMENTS: tuple[tuple[int, int], ...] = tuple((a, b) for bone in BONES for a, b in zip(bone[:-1], bone[1:]))
+_SEGMENT_JOINTS = np.array([MARKER_DEPENDS[:, b] for _, b in SEGMENTS])   # (S, 17)
+_DASH_PX = 6.0
+
+
+def inferred_segments(evidence: np.ndarray) -> np.ndarray:
+    """(len(SEGMENTS),) bool: a joint that places the segment had ``evidence`` (17,) 2 (not measured)."""
+    return np.any(_SEGMENT_JOINTS & (np.asarray(evidence) == 2)[None, :], axis=1)
 
 
 def intrinsics_from_track(track: TrackData) -> Intrinsics:
@@ -85,9 +101,36 @@ def _polylines(img: np.ndarray, pts: list[np.ndarray], closed: bool, color, thic
         cv2.polylines(img, pts, isClosed=closed, color=color, thickness=thickness, lineType=cv2.LINE_AA)
 
 
+def _dashes(ends: np.ndarray) -> list[np.ndarray]:
+    """(S, 2, 2) segment ends px -> the 2-point pieces of dashed lines (dash and gap ``_DASH_PX``)."""
+    out = []
+    for p, q in ends:
+        n = max(1, int(np.linalg.norm(q - p) // _DASH_PX))
+        t = np.linspace(0.0, 1.0, n + 1)
+        pts = p[None] + t[:, None] * (q - p)[None]
+        out += [np.round(pts[k:k + 2]).astype(np.int32)[:, None, :] for k in range(0, n, 2)]
+    return out
+
+
+def _draw_skeleton(bgr: np.ndarray, model_px: np.ndarray, finite: np.ndarray, inferred: np.ndarray | None) -> None:
+    """Bones: solid green where measured, dashed magenta where ``inferred`` (per :data:`SEGMENTS`)."""
+    if inferred is None:
+        bones = [np.round(model_px[list(chain)]).astype(np.int32)[:, None, :]
+                 for chain in BONES if finite[list(chain)].all()]  # 6 polylines
+        _polylines(bgr, bones, False, COLOR_SKELETON, 2)
+        return
+    pairs = np.array(SEGMENTS)
+    ok = finite[pairs].all(axis=1)
+    ends = model_px[pairs]                                       # (S, 2, 2)
+    solid = ok & ~inferred
+    _polylines(bgr, list(np.round(ends[solid]).astype(np.int32)[:, :, None, :]), False, COLOR_SKELETON, 2)
+    _polylines(bgr, _dashes(ends[ok & inferred]), False, COLOR_INFERRED, 2)
+
+
 def draw_frame(bgr: np.ndarray, model_px: np.ndarray, observed_px: np.ndarray,
-               clutter_px: np.ndarray | None, status: str) -> np.ndarray:
-    """Draw one frame's tracking on a BGR image (in place, returned)."""
+               clutter_px: np.ndarray | None, status: str, inferred: np.ndarray | None = None) -> np.ndarray:
+    """Draw one frame's tracking on a BGR image (in place, returned); ``inferred`` (len(SEGMENTS),)
+    bool the segments to draw dashed magenta, with the dots of their distal markers (None: all solid)."""
     finite = np.all(np.isfinite(model_px), axis=1)
     # measurements first, the model on top
     has_obs = np.all(np.isfinite(observed_px), axis=1) & finite
@@ -96,12 +139,14 @@ def draw_frame(bgr: np.ndarray, model_px: np.ndarray, observed_px: np.ndarray,
     _polylines(bgr, _diamonds(observed_px, 5), True, COLOR_OBSERVED, 2)
     if clutter_px is not None and clutter_px.size:
         _polylines(bgr, _crosses(clutter_px.reshape(-1, 2), 4), False, COLOR_CLUTTER, 2)
-    bones = [np.round(model_px[list(chain)]).astype(np.int32)[:, None, :]
-             for chain in BONES if finite[list(chain)].all()]  # 6 polylines
-    _polylines(bgr, bones, False, COLOR_SKELETON, 2)
-    dots = _diamonds(model_px, 4)
-    if dots:
-        cv2.fillPoly(bgr, dots, COLOR_SKELETON, lineType=cv2.LINE_AA)
+    _draw_skeleton(bgr, model_px, finite, inferred)
+    held = np.zeros(len(model_px), dtype=bool)
+    if inferred is not None:
+        held[[b for (_, b), flag in zip(SEGMENTS, inferred) if flag]] = True
+    for mask, color in ((~held, COLOR_SKELETON), (held, COLOR_INFERRED)):
+        dots = _diamonds(np.where(mask[:, None], model_px, np.nan), 4)
+        if dots:
+            cv2.fillPoly(bgr, dots, color, lineType=cv2.LINE_AA)
     h, w = bgr.shape[:2]
     scale = max(0.35, h / 1200)
     (tw, th), base = cv2.getTextSize(status, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
@@ -109,6 +154,17 @@ def draw_frame(bgr: np.ndarray, model_px: np.ndarray, observed_px: np.ndarray,
     cv2.putText(bgr, status, (5, th + 4), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1,
                 cv2.LINE_AA)
     return bgr
+
+
+def status_line(track: TrackData, k: int, time_s: float, status: np.ndarray | None) -> str:
+    """The text drawn on video frame ``k``: frame, time, markers found, clutter, and the frame's
+    status name (``status`` (N,) ``quality/status``; "inferred" for a frame held by the prior)."""
+    text = (f"frame {int(track.frame_index[k])}  t={time_s:.2f}s  "
+            f"markers {int(track.n_associated[k])}/{len(MARKER_NAMES)}  clutter {int(track.n_clutter[k])}")
+    if status is not None:
+        names, code = status_names(), int(status[k])
+        text += f"  {names[code] if 0 <= code < len(names) else code}"
+    return text
 
 
 def _open_recording(path: Path) -> Any:
@@ -160,7 +216,6 @@ def render_overlay(recording: str | os.PathLike, track_path: str | os.PathLike,
     status = track.extra.get("quality/status")
     if status is not None and status.shape != (track.n_frames,):
         status = None
-    names = status_names()
     n_written = 0
     with atomic_output(out_path, overwrite=overwrite) as tmp:
         source = _open_recording(recording)
@@ -174,14 +229,9 @@ def render_overlay(recording: str | os.PathLike, track_path: str | os.PathLike,
                     if not writer.isOpened():
                         raise InputFileError(f"{out_path}: OpenCV cannot write an mp4v video here")
                 bgr = np.ascontiguousarray(rgb[..., ::-1])
-                status_text = (f"frame {int(track.frame_index[k])}  t={t[k]:.2f}s  "
-                          f"markers {int(track.n_associated[k])}/{len(MARKER_NAMES)}  "
-                          f"clutter {int(track.n_clutter[k])}")
-                if status is not None:
-                    code = int(status[k])
-                    status_text += f"  {names[code] if 0 <= code < len(names) else code}"
                 draw_frame(bgr, model_px[k], track.markers_observed_px[k],
-                           None if clutter is None else clutter[k], status_text)
+                           None if clutter is None else clutter[k], status_line(track, k, t[k], status),
+                           None if track.evidence is None else inferred_segments(track.evidence[k]))
                 writer.write(bgr)
                 n_written += 1
         finally:
