@@ -15,7 +15,7 @@ with IRLS weights ``W`` the step and the posterior covariance need no inverse of
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from handtrack.model.surface import (PRIMITIVE_CHAIN, PRIMITIVE_SEGMENT, HandCap
                                      capsules_in_camera, free_space_mm, model_depth_mm, surface_distance_mm)
 from handtrack.tracking.validation import require_at_least, require_fraction, require_positive
 
-__all__ = ["SurfaceTermConfig", "SurfaceData", "SurfaceRefinement", "FLEXION_JOINTS", "JOINT_PRIMITIVES",
+__all__ = ["SurfaceTermConfig", "SurfacePixels", "SurfaceData", "SurfaceRefinement", "FLEXION_JOINTS", "JOINT_PRIMITIVES",
            "huber_cost", "state_capsules", "select_surface_data", "surface_cost", "refine_with_surface"]
 
 # Joint index layout (docs/conventions.md#hand-model): thumb 0-4 (TM fe/aa, MCP fe/aa, IP), each long
@@ -40,24 +40,37 @@ JOINT_PRIMITIVES = ((PRIMITIVE_CHAIN[None, :] == _JOINT_CHAIN[:, None])
 
 
 @dataclass(frozen=True)
-class SurfaceTermConfig:
-    """The depth surface term (off by default). ``n_points`` depth points and ``n_rays`` free-space
-    rays at most, sampled on a grid in the box around the predicted hand; a point is kept within
-    ``gate_mm`` of the skin of a free joint's capsule, ``table_margin_mm`` above the table plane and not
-    ``occluder_margin_mm`` in front of the predicted skin; ``flexion_only``: refine the flexion joints
-    only (abduction keeps the prior: the dorsal depth says little about it and pulled it to its limits);
-    ``sigma_depth_mm`` / ``sigma_free_mm`` the residuals' scales, ``huber_k`` the Huber threshold
-    (in σ); ``free_margin_mm`` the free-space noise margin τ; ``iterations`` Gauss–Newton steps with a
-    finite-difference step ``fd_step_rad``, from x⁺ and from x⁺ with the free flexion joints
-    ``start_shift_sigma`` prior σ more flexed (0: x⁺ only); a joint counts as measured by depth (``depth_joints``)
-    when its std fell by more than ``gain_fraction``."""
+class SurfacePixels:
+    """Which depth pixels the term uses: at most ``n_points`` depth points and ``n_rays`` free-space rays,
+    sampled on a grid in the box around the predicted free capsules; a point is kept within ``gate_mm``
+    of a free capsule's skin, more than ``table_margin_mm`` above the table plane and not more than
+    ``occluder_margin_mm`` in front of the predicted skin (:func:`select_surface_data`)."""
 
-    enabled: bool = False
     n_points: int = 150
     n_rays: int = 150
     gate_mm: float = 15.0
     table_margin_mm: float = 6.0
     occluder_margin_mm: float = 15.0
+
+    def __post_init__(self) -> None:
+        require_at_least(self, "n_points", 0)
+        require_at_least(self, "n_rays", 0)
+        require_positive(self, "gate_mm", "occluder_margin_mm")
+
+
+@dataclass(frozen=True)
+class SurfaceTermConfig:
+    """The depth surface term (off by default, docs/tracker.md#depth-surface-term). ``pixels`` which
+    pixels; ``sigma_depth_mm`` / ``sigma_free_mm`` the residuals' scales, ``huber_k`` the Huber threshold
+    (in σ); ``free_margin_mm`` the free-space noise margin τ, ``free_scale_mm`` e₀ of the squared chord;
+    ``iterations`` Gauss–Newton steps with a finite-difference step ``fd_step_rad``, from x⁺ and from
+    x⁺ with the free flexion joints ``start_shift_sigma`` prior σ more flexed (0: x⁺ only);
+    ``flexion_only``: refine the flexion joints only (abduction keeps the prior: the dorsal depth says
+    little about it and pulled it to its limits); a joint counts as measured by depth
+    (``depth_joints``) when its std fell by more than ``gain_fraction``."""
+
+    enabled: bool = False
+    pixels: SurfacePixels = field(default_factory=SurfacePixels)
     flexion_only: bool = True
     sigma_depth_mm: float = 8.0
     sigma_free_mm: float = 12.0
@@ -66,15 +79,13 @@ class SurfaceTermConfig:
     free_scale_mm: float = 8.0
     iterations: int = 3
     fd_step_rad: float = 0.01
-    gain_fraction: float = 0.2
     start_shift_sigma: float = 1.0
+    gain_fraction: float = 0.2
 
     def __post_init__(self) -> None:
-        require_at_least(self, "n_points", 0)
-        require_at_least(self, "n_rays", 0)
         require_at_least(self, "iterations", 1)
-        require_positive(self, "gate_mm", "occluder_margin_mm", "sigma_depth_mm", "sigma_free_mm", "huber_k",
-                         "free_margin_mm", "free_scale_mm", "fd_step_rad")
+        require_positive(self, "sigma_depth_mm", "sigma_free_mm", "huber_k", "free_margin_mm", "free_scale_mm",
+                         "fd_step_rad")
         require_fraction(self, "gain_fraction")
         require_at_least(self, "start_shift_sigma", 0.0)
 
@@ -133,7 +144,7 @@ def _table_plane(points_mm: np.ndarray) -> tuple[np.ndarray, float] | None:
 
 
 def select_surface_data(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules,
-                        free_primitives: np.ndarray, config: SurfaceTermConfig,
+                        free_primitives: np.ndarray, pixels: SurfacePixels,
                         rng: np.random.Generator) -> SurfaceData:
     """Depth points and free-space rays near the capsules ``free_primitives (23,) bool`` of one state.
 
@@ -147,7 +158,7 @@ def select_surface_data(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: 
     empty = SurfaceData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
     if not np.any(free_primitives):
         return empty
-    pix, z = _grid_readings(depth_mm, intrinsics, capsules, free_primitives, config)
+    pix, z = _grid_readings(depth_mm, intrinsics, capsules, free_primitives, pixels)
     if len(z) == 0:
         return empty
     pts = backproject(pix, z, intrinsics)
@@ -155,20 +166,20 @@ def select_surface_data(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: 
                        capsules.radius_mm[free_primitives])
     near = surface_distance_mm(pts, sub)
     d = near.distance_mm[0]
-    background = ~_ray_near(pix, intrinsics, capsules, config.gate_mm)
+    background = ~_ray_near(pix, intrinsics, capsules, pixels.gate_mm)
     plane = _table_plane(pts[background])
-    above = np.ones(len(z), bool) if plane is None else pts @ plane[0] - plane[1] > config.table_margin_mm
+    above = np.ones(len(z), bool) if plane is None else pts @ plane[0] - plane[1] > pixels.table_margin_mm
     z_model, _ = model_depth_mm(pix, intrinsics, capsules)
-    occluder = z < z_model[0] - config.occluder_margin_mm          # clearly in front of the predicted skin
-    on_hand = np.flatnonzero(above & ~occluder & (np.abs(d) < config.gate_mm))
-    on_hand = _stratified(on_hand, near.primitive[0][on_hand], config.n_points, rng)
-    near_ray = _subsample(np.flatnonzero((d < config.gate_mm) | _ray_near(pix, intrinsics, sub, config.gate_mm)),
-                          config.n_rays, rng)
+    occluder = z < z_model[0] - pixels.occluder_margin_mm        # clearly in front of the predicted skin
+    on_hand = np.flatnonzero(above & ~occluder & (np.abs(d) < pixels.gate_mm))
+    on_hand = _stratified(on_hand, near.primitive[0][on_hand], pixels.n_points, rng)
+    near_ray = np.flatnonzero((d < pixels.gate_mm) | _ray_near(pix, intrinsics, sub, pixels.gate_mm))
+    near_ray = _subsample(near_ray, pixels.n_rays, rng)
     return SurfaceData(pts[on_hand], pix[near_ray], z[near_ray])
 
 
 def _grid_readings(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules,
-                   free_primitives: np.ndarray, config: SurfaceTermConfig) -> tuple[np.ndarray, np.ndarray]:
+                   free_primitives: np.ndarray, pixels: SurfacePixels) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (n, 2) and depths (n,) with a reading on a grid over the image box of the free capsules,
     its stride giving about 4 × (n_points + n_rays) pixels."""
     H, W = depth_mm.shape
@@ -176,14 +187,15 @@ def _grid_readings(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: HandC
     r = capsules.radius_mm[free_primitives]
     ends = np.concatenate([a, b])
     uv = project(ends, intrinsics)
-    pad = (np.concatenate([r, r]) + config.gate_mm) * intrinsics.fx / np.maximum(ends[:, 2], 1.0)
+    pad = (np.concatenate([r, r]) + pixels.gate_mm) * intrinsics.fx / np.maximum(ends[:, 2], 1.0)
     if not np.all(np.isfinite(uv)):
         return np.zeros((0, 2)), np.zeros(0)
     u0, v0 = np.maximum(np.floor((uv - pad[:, None]).min(0)).astype(int), 0)
     u1, v1 = np.minimum(np.ceil((uv + pad[:, None]).max(0)).astype(int) + 1, [W, H])
     if u1 <= u0 or v1 <= v0:
         return np.zeros((0, 2)), np.zeros(0)
-    stride = max(1, int(np.sqrt((u1 - u0) * (v1 - v0) / (4.0 * max(config.n_points + config.n_rays, 1)))))
+    n = 4.0 * max(pixels.n_points + pixels.n_rays, 1)
+    stride = max(1, int(np.sqrt((u1 - u0) * (v1 - v0) / n)))
     vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
     z = depth_mm[vv, uu].astype(float).ravel()
     ok = z > 0

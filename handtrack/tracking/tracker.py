@@ -254,7 +254,7 @@ class Tracker:
         if not free.any():
             return replace(corr, depth_joints=np.zeros_like(free))
         caps = state_capsules(f.geometry, self.surface_sizes, f.g_w0c, f.x)
-        data = select_surface_data(depth_mm, self.intrinsics, caps, JOINT_PRIMITIVES[free].any(axis=0), cfg,
+        data = select_surface_data(depth_mm, self.intrinsics, caps, JOINT_PRIMITIVES[free].any(axis=0), cfg.pixels,
                                    self._surface_rng)
         out = refine_with_surface(f.geometry, self.surface_sizes, f.g_w0c, self.intrinsics, f.x.copy(), f.P.copy(),
                                   free, data, cfg, constrain=f.constrain)

@@ -42,7 +42,7 @@ def _model_depth_image(geometry, sizes, g, intr, x: np.ndarray, table_mm: float 
 
 def _refine(geometry, sizes, g, intr, depth, x_prior, P_prior, free, seed=0):
     caps = state_capsules(geometry, sizes, g, x_prior)
-    data = select_surface_data(depth, intr, caps, JOINT_PRIMITIVES[free].any(axis=0), CFG,
+    data = select_surface_data(depth, intr, caps, JOINT_PRIMITIVES[free].any(axis=0), CFG.pixels,
                                np.random.default_rng(seed))
     return data, refine_with_surface(geometry, sizes, g, intr, x_prior, P_prior, free, data, CFG)
 
@@ -94,7 +94,7 @@ def test_a_single_start_can_stall_where_the_flexed_start_does_not():
     free[index] = True
     depth = _model_depth_image(geometry, sizes, g, intr, x_true)
     caps = state_capsules(geometry, sizes, g, x_prior)
-    data = select_surface_data(depth, intr, caps, JOINT_PRIMITIVES[free].any(axis=0), CFG, np.random.default_rng(0))
+    data = select_surface_data(depth, intr, caps, JOINT_PRIMITIVES[free].any(axis=0), CFG.pixels, np.random.default_rng(0))
     one = refine_with_surface(geometry, sizes, g, intr, x_prior, _prior_cov(free), free, data,
                               SurfaceTermConfig(enabled=True, start_shift_sigma=0.0))
     two = refine_with_surface(geometry, sizes, g, intr, x_prior, _prior_cov(free), free, data, CFG)

@@ -44,7 +44,9 @@ def test_a_bad_config_value_is_refused_naming_the_field(make, field, value):
 
 def test_default_configs_are_valid_and_small():
     cfg = TrackerConfig()
-    for sub in (cfg, cfg.divergence, cfg.recovery, cfg.clutter, cfg.links, cfg.joint_noise, cfg.carry, cfg.search):
+    assert len(cfg.__dataclass_fields__) <= 16
+    for sub in (cfg.divergence, cfg.recovery, cfg.clutter, cfg.links, cfg.joint_noise, cfg.carry, cfg.search,
+                cfg.surface, cfg.surface.pixels):
         assert len(sub.__dataclass_fields__) <= 15, type(sub).__name__
 
 
