@@ -3,14 +3,17 @@ correction (docs/tracker.md#depth-surface-term).
 
 With the UKF posterior ``(x⁺, P⁺)`` as prior, Gauss–Newton iterations minimise
 
-    C(x) = ½ (x − x⁺)ᵀ P⁺⁻¹ (x − x⁺) + Σ_i ρ(d(p_i; x) / σ_d) + Σ_j ρ(e_j(x) / σ_f)
+    C(x) = ½ (x − x⁺)ᵀ P⁺⁻¹ (x − x⁺) + Σ_i ρ(d(p_i; x) / σ_d) + Σ_j ρ(e_j(x)² / (2 e₀ σ_f))
 
 (``d`` the signed distance of a depth point to the capsule skin, ``e`` the free-space chord of a pixel
-ray, :mod:`handtrack.model.surface`; ρ Huber). The residuals' Jacobian ``J`` is taken by finite
-differences over the free joints F only (the joints no associated marker measures), ``H = J E_Fᵀ``;
-with IRLS weights ``W`` the step and the posterior covariance need no inverse of P⁺:
+ray, :mod:`handtrack.model.surface`, squared: smooth at the silhouette; ρ Huber). The residuals'
+Jacobian ``J`` is taken by finite differences over the free joints F only (the joints no associated
+marker measures), ``H = J E_Fᵀ``; with IRLS weights ``W`` the step and the posterior covariance need
+no inverse of P⁺:
 
     Δ = −(I + P⁺ Hᵀ W H)⁻¹ [(x − x⁺) + P⁺ Hᵀ W r(x)],     P = (I + P⁺ Hᵀ W H)⁻¹ P⁺ = (P⁺⁻¹ + Hᵀ W H)⁻¹
+
+Two starts (x⁺ and the free flexion one prior σ more flexed), the lower C wins.
 """
 
 from __future__ import annotations
@@ -27,8 +30,8 @@ from handtrack.model.surface import (PRIMITIVE_CHAIN, PRIMITIVE_SEGMENT, HandCap
                                      capsules_in_camera, free_space_mm, model_depth_mm, surface_distance_mm)
 from handtrack.tracking.validation import require_at_least, require_fraction, require_positive
 
-__all__ = ["SurfaceTermConfig", "SurfacePixels", "SurfaceData", "SurfaceRefinement", "FLEXION_JOINTS", "JOINT_PRIMITIVES",
-           "huber_cost", "state_capsules", "select_surface_data", "surface_cost", "refine_with_surface"]
+__all__ = ["SurfaceTermConfig", "SurfacePixels", "SurfaceData", "SurfaceRefinement", "FLEXION_JOINTS",
+           "JOINT_PRIMITIVES", "huber_cost", "state_capsules", "select_surface_data", "surface_cost", "refine_with_surface"]
 
 # Joint index layout (docs/conventions.md#hand-model): thumb 0-4 (TM fe/aa, MCP fe/aa, IP), each long
 # finger: MCP fe, MCP aa, PIP (DIP = 2/3 PIP). The capsules each joint moves (chain, first segment).

@@ -94,7 +94,8 @@ def test_a_single_start_can_stall_where_the_flexed_start_does_not():
     free[index] = True
     depth = _model_depth_image(geometry, sizes, g, intr, x_true)
     caps = state_capsules(geometry, sizes, g, x_prior)
-    data = select_surface_data(depth, intr, caps, JOINT_PRIMITIVES[free].any(axis=0), CFG.pixels, np.random.default_rng(0))
+    data = select_surface_data(depth, intr, caps, JOINT_PRIMITIVES[free].any(axis=0), CFG.pixels,
+                               np.random.default_rng(0))
     one = refine_with_surface(geometry, sizes, g, intr, x_prior, _prior_cov(free), free, data,
                               SurfaceTermConfig(enabled=True, start_shift_sigma=0.0))
     two = refine_with_surface(geometry, sizes, g, intr, x_prior, _prior_cov(free), free, data, CFG)
@@ -147,7 +148,6 @@ def test_a_hidden_flexed_finger_moves_towards_the_truth_on_a_rendered_frame(flex
                      _prior_cov(free), free)
     err_before = np.rad2deg(np.abs(x_prior - x_true)[SLICE_THETA][hidden_flex])
     err_after = np.rad2deg(np.abs(out.x - x_true)[SLICE_THETA][hidden_flex])
-    print(err_before.round(1), err_after.round(1))
     assert err_after.mean() < 0.8 * err_before.mean()
     assert np.all(err_after < err_before + 2.0)
     assert out.cost_after < out.cost_before
