@@ -13,7 +13,7 @@ import click
 
 from handtrack.errors import OutputExistsError
 
-MOTION_CHOICES = ("flex_ext", "abd_add", "wrist", "grasp", "opposition", "tapping", "random")
+MOTION_CHOICES = ("flex_ext", "abd_add", "wrist", "grasp", "opposition", "tapping", "random", "fist", "finger_flex")
 SKIN_CHOICES = ("light", "medium", "olive", "tan", "brown", "dark")
 
 
@@ -44,7 +44,9 @@ class _Progress:
 @click.option("--motion", type=click.Choice(MOTION_CHOICES), default="grasp", show_default=True,
               help="The exercise: finger flexion/extension, finger abduction/adduction, wrist movements "
                    "(flexion/extension, radial/ulnar deviation, pronation/supination), reach and grasp, thumb "
-                   "opposition to each fingertip, fast finger tapping, or smooth random movement (per --seed).")
+                   "opposition to each fingertip, fast finger tapping, smooth random movement (per --seed), "
+                   "a fist that closes completely (MCP 88, PIP 106 degrees), or the full flexion of one "
+                   "finger at a time (index to little, then the thumb).")
 @click.option("--seconds", type=click.FloatRange(min=0.1, max=600), metavar="S", default=None,
               help="Length of the clip (default: one cycle of the motion, 4.5-9 s); longer clips repeat it.")
 @click.option("--seed", type=int, default=0, show_default=True,
@@ -56,6 +58,9 @@ class _Progress:
               help="Fraction of frames in which each marker is hidden (in episodes of ~0.25 s).")
 @click.option("--occluder", is_flag=True,
               help="Add an object: the grasped cylinder for 'grasp', else a bar passing over the fingers.")
+@click.option("--object-diameter", type=click.FloatRange(20.0, 90.0), metavar="MM", default=None,
+              help="--motion grasp: the fingers close round a cylinder of this diameter (drawn with "
+                   "--occluder); default: the original grasp, the cylinder fitted to it.")
 @click.option("--hand-scale", type=click.FloatRange(0.6, 1.5), metavar="X", default=1.0, show_default=True,
               help="Hand size relative to an average adult hand.")
 @click.option("--left", "left_hand", is_flag=True, help="A left hand (default: right).")
@@ -112,7 +117,7 @@ class _Progress:
                    "(quality 85, about 20x smaller colour). Depth is always lossless (16zT, ~115 KB per frame).")
 @click.option("--force", is_flag=True, help="Overwrite existing output files.")
 def command(output: Path, motion: str, seconds: float | None, seed: int, clutter: int, dropout: float,
-            occluder: bool, hand_scale: float, left_hand: bool, speed: float, leave_view: bool,
+            occluder: bool, object_diameter: float | None, hand_scale: float, left_hand: bool, speed: float, leave_view: bool,
             motion_blur: bool, blur_samples: str, camera_height: float, camera_tilt: float, camera_roll: float,
             aim_offset: tuple[float, float], hand_variation: float, finger_thickness: float, marker_size: float,
             marker_size_spread: float, marker_offset: float, skin: str | None, brightness: float,
@@ -181,12 +186,15 @@ def _scene_config(ctx: click.Context, randomize: bool):
     from handtrack.synth.scene import CameraConfig, SceneConfig
 
     o = ctx.params
+    if o["object_diameter"] is not None and o["motion"] != "grasp":
+        raise click.BadParameter("only --motion grasp holds an object", param_hint="'--object-diameter'")
     # scene field -> (value, the click parameter it comes from)
     given = {
         "motion": (o["motion"], "motion"), "hand_scale": (o["hand_scale"], "hand_scale"),
         "handedness": ("left" if o["left_hand"] else "right", "left_hand"), "speed": (o["speed"], "speed"),
         "n_clutter": (o["clutter"], "clutter"), "dropout": (o["dropout"], "dropout"),
-        "occluder": (o["occluder"], "occluder"), "leave_view": (o["leave_view"], "leave_view"),
+        "occluder": (o["occluder"], "occluder"),
+        "object_diameter_mm": (o["object_diameter"] or 0.0, "object_diameter"), "leave_view": (o["leave_view"], "leave_view"),
         "exposure_ms": (15.0 if o["motion_blur"] else 0.0, "motion_blur"),
         "blur_samples": (int(o["blur_samples"]), "blur_samples"),
         "link_variation": (o["hand_variation"], "hand_variation"),

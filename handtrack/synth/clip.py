@@ -187,7 +187,7 @@ class SyntheticClip:
         rng = np.random.default_rng(config.seed)
         # the variety options draw from their own stream, so the original streams (and clips) are unchanged
         var = np.random.default_rng([config.seed, 11])
-        self.spec = motion_spec(config.motion, config.seed)
+        self.spec = motion_spec(config.motion, config.seed, config.object_diameter_mm)
         link_factors, palm_offsets = _hand_variation(config.variety.link_variation, var)
         self.hand: HandBody = make_hand(config.hand_scale, config.handedness, link_factors=link_factors,
                                         palm_offsets_mm=palm_offsets, thickness=config.variety.finger_thickness)
@@ -262,7 +262,8 @@ class SyntheticClip:
     def _poses(self, t_s: np.ndarray) -> "_Poses":
         """The hand at clip times ``t_s (N,)``: motion, arm translation (+ the leave-view drift), state."""
         c, cam = self.config, self.camera
-        motion = sample_motion(c.motion, t_s, speed=c.speed, handedness=c.handedness, seed=c.seed)
+        motion = sample_motion(c.motion, t_s, speed=c.speed, handedness=c.handedness, seed=c.seed,
+                               object_diameter_mm=c.object_diameter_mm)
         arm = motion.arm_mm * self.hand.scale          # a bigger subject reaches further
         if self._grasp_lift_mm:
             # raise the hand in proportion to the reach so the grasp closes around the object on the table
@@ -573,6 +574,9 @@ class SyntheticClip:
         rho = math.sqrt(max(sol[2] + xc * xc + zc * zc, 0.0))
         skin = 2.0 * float(hand.radii_mm[1:, 1].mean()) + MARKER_LIFT_MM
         radius = float(np.clip(rho - skin - 1.0, 12.0 * s, 45.0 * s))
+        if self.config.object_diameter_mm:      # the object of the requested size, where the fingers close
+            radius = self.config.object_diameter_mm / 2.0
+            xc, zc = _fit_centre_of_radius(x, z, radius + skin, np.array([xc, zc]))
         lift_obj = hand.table_z_mm + radius - zc                       # dowel not below the table
         lift_skin = hand.table_z_mm + 2.0 - (P[1:, 2].min() - skin)    # all skin above the table
         self._grasp_lift_mm = max(lift_obj, lift_skin, 0.0)
@@ -769,6 +773,18 @@ class SyntheticClip:
     def __iter__(self) -> Iterator[Frame]:
         for k in range(self.truth.n_frames):
             yield self.frame(k)
+
+
+def _fit_centre_of_radius(x: np.ndarray, z: np.ndarray, rho: float, centre0: np.ndarray) -> tuple[float, float]:
+    """Centre ``c`` of the circle of fixed radius ``rho`` nearest the points: Gauss–Newton on
+    ``Σ (|p − c| − ρ)²`` from ``centre0`` (10 steps)."""
+    c = np.asarray(centre0, float).copy()
+    for _ in range(10):
+        d = np.column_stack([x - c[0], z - c[1]])
+        n = np.linalg.norm(d, axis=1)
+        J = -d / n[:, None]                      # d|p − c| / dc
+        c = c - np.linalg.lstsq(J, n - rho, rcond=None)[0]
+    return float(c[0]), float(c[1])
 
 
 def _separate_discs(radius_mm: np.ndarray, points_mm: np.ndarray, gap_mm: float) -> np.ndarray:

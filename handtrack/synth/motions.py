@@ -20,10 +20,11 @@ state convention ``g(t) = {R, T}`` that is ``T = a + c − R c``
 
 from __future__ import annotations
 
-__all__ = ["ADDUCT", "CAL", "FIST", "GRASP", "GRASP_OPEN", "HALF_OPEN", "HOLD_S", "JOINT_LAG_S", "Keyframes",
-           "MAX_RANDOM_SPEED_DEG_S", "MOTIONS", "MotionSample", "MotionSpec", "OPEN", "OPPOSE",
-           "RANDOM_PERIOD_S", "SPREAD", "TAP_READY", "default_seconds", "min_jerk", "motion_spec",
-           "random_motion", "sample_motion", "wrist_translation_mm"]
+__all__ = ["ADDUCT", "CAL", "FIST", "FULL_FIST", "GRASP", "GRASP_OPEN", "HALF_OPEN", "HOLD_S", "JOINT_LAG_S",
+           "Keyframes", "MAX_RANDOM_SPEED_DEG_S", "MOTIONS", "MotionSample", "MotionSpec", "OPEN", "OPPOSE",
+           "RANDOM_PERIOD_S", "SINGLE_FINGER_FLEX_DEG", "SPREAD", "TAP_READY", "default_seconds",
+           "grasp_motion", "grasp_pose_deg", "min_jerk", "motion_spec", "random_motion", "sample_motion",
+           "wrist_translation_mm"]
 
 from dataclasses import dataclass
 from functools import lru_cache
@@ -154,21 +155,50 @@ def _build() -> dict[str, MotionSpec]:
     specs["wrist"] = MotionSpec(
         "wrist", t[-1], _still(t[-1], CAL), _kf(t, e), _still(t[-1], z3),
         description="wrist flexion/extension, radial/ulnar deviation, pronation/supination")
-    # reach and grasp: reach forward while opening the hand, close around the object, hold, release, return
+    specs["grasp"] = grasp_motion(GRASP)
+    assert tuple(specs) == MOTION_NAMES
+    specs.update(_build_extra())
+    return specs
+
+
+def grasp_motion(grasp_deg: np.ndarray) -> MotionSpec:
+    """Reach and grasp closing into ``grasp_deg (17,)``: reach forward while opening the hand, close around
+    the object, hold, release, return."""
+    z3 = [0.0, 0.0, 0.0]
+    h = HOLD_S
     tt = [0.0, h, h + 0.8, h + 1.6, h + 2.3, h + 3.3, h + 3.9, h + 5.1, h + 5.6]
-    th = [CAL, CAL, GRASP_OPEN, GRASP_OPEN, GRASP, GRASP, GRASP_OPEN, CAL, CAL]
+    th = [CAL, CAL, GRASP_OPEN, GRASP_OPEN, grasp_deg, grasp_deg, GRASP_OPEN, CAL, CAL]
     ta = [0.0, h, h + 1.6, h + 3.9, h + 5.4, h + 5.6]
     arm = [z3, z3, [130.0, 0.0, 12.0], [130.0, 0.0, 12.0], z3, z3]
     te = [0.0, h, h + 0.8, h + 1.6, h + 2.3, h + 3.9, h + 5.1, h + 5.6]
     e = [z3, z3, [0, -12, 0], [0, -5, 0], z3, z3, [0, -8, 0], z3]
-    specs["grasp"] = MotionSpec(
+    return MotionSpec(
         "grasp", tt[-1], _kf(tt, th), _kf(te, e), _kf(ta, arm),
         lift=((h, h + 1.6, (0.0, 0.0, 25.0)), (h + 3.9, h + 5.4, (0.0, 0.0, 25.0))),
         grasp_s=h + 2.8,
         description="reach forward opening the hand, cylindrical grasp with thumb opposition, release, return")
-    assert tuple(specs) == MOTION_NAMES
-    specs.update(_build_extra())
-    return specs
+
+
+def grasp_pose_deg(object_diameter_mm: float) -> np.ndarray:
+    """The power grasp :data:`GRASP` with the long fingers wrapped round a cylinder of ``object_diameter_mm``
+    (typical hand, scale 1).
+
+    The markers of a wrapping finger lie on a circle of radius ``ρ = D/2 + 2 r + lift`` (r the middle
+    phalanx's skin radius); a link of length L is then a chord of central angle ``φ = 2 asin(L / 2ρ)``.
+    With the palm tangent at the MCP: MCP flexion ``φ₁/2``, PIP flexion ``(φ₁ + φ₂)/2`` (clipped to
+    :data:`~handtrack.model.kinematics.JOINT_LIMITS_DEG`). The thumb keeps GRASP's opposition.
+    """
+    from handtrack.model.kinematics import TYPICAL_LINK_LENGTHS_MM
+    from handtrack.synth.scene import FINGER_RADII_MM, MARKER_LIFT_MM
+
+    pose = GRASP.copy()
+    for i, f in enumerate(("index", "middle", "ring", "little"), start=1):
+        rho = object_diameter_mm / 2.0 + 2.0 * FINGER_RADII_MM[i, 1] + MARKER_LIFT_MM
+        phi = 2.0 * np.rad2deg(np.arcsin(np.minimum(1.0, TYPICAL_LINK_LENGTHS_MM[i, :2] / (2.0 * rho))))
+        for name, value in ((f"{f}_mcp_flex", phi[0] / 2.0), (f"{f}_pip_flex", (phi[0] + phi[1]) / 2.0)):
+            j = JOINT_INDEX[name]
+            pose[j] = np.clip(value, *JOINT_LIMITS_DEG[j])
+    return pose
 
 
 def _build_extra() -> dict[str, MotionSpec]:
@@ -203,6 +233,30 @@ def _build_extra() -> dict[str, MotionSpec]:
         "tapping", t[-1], _kf(t, th), _kf(ta, [z3, z3, [0, -10, 0], [0, -10, 0], z3]),
         _kf(ta, [z3, z3, [0.0, 0.0, 18.0], [0.0, 0.0, 18.0], z3]),
         description="fast individual finger flexions (tapping), index to little, twice")
+    specs.update(_build_flexion())
+    return specs
+
+
+def _build_flexion() -> dict[str, MotionSpec]:
+    """The full fist and the isolated flexion of one finger at a time (hand still on the table)."""
+    z3 = [0.0, 0.0, 0.0]
+    h = HOLD_S
+    specs = {}
+    # full fist: 1.2 s to close completely (thumb over the fingers), 1.0 s held, 1.2 s to open, 0.3 s still
+    t = [0.0, h, h + 1.2, h + 2.2, h + 3.4, h + 3.7]
+    specs["fist"] = MotionSpec(
+        "fist", t[-1], _kf(t, [CAL, CAL, FULL_FIST, FULL_FIST, CAL, CAL]), _still(t[-1], z3), _still(t[-1], z3),
+        description="a fist that closes completely (MCP 88, PIP 106 deg, thumb over the fingers), held, opened")
+    # isolated flexion: each finger in turn (index, middle, ring, little, then the thumb across the palm)
+    # flexes fully in 0.6 s, holds 0.3 s, extends in 0.6 s; the others stay in the calibration posture
+    t, th = [0.0, h], [CAL, CAL]
+    for finger in ("index", "middle", "ring", "little", "thumb"):
+        pose = _single_flexion(finger)
+        t += [t[-1] + 0.6, t[-1] + 0.9, t[-1] + 1.5, t[-1] + 1.7]
+        th += [pose, pose, CAL, CAL]
+    specs["finger_flex"] = MotionSpec(
+        "finger_flex", t[-1], _kf(t, th), _still(t[-1], z3), _still(t[-1], z3),
+        description="isolated full flexion of one finger at a time (index to little, then the thumb)")
     return specs
 
 
@@ -222,6 +276,25 @@ OPPOSE = (
 )
 TAP_READY = _pose((-10.0, 10.0, 0.0, 10.0, 10.0), {"index": (-2, 10, 10), "middle": (0, 10, 10),
                                                     "ring": (2, 10, 10), "little": (5, 10, 10)})
+
+
+# the full fist (MCP 85-90, PIP 100-110 deg; within JOINT_LIMITS_DEG: MCP <= 90, PIP <= 110), the thumb
+# flexed over the middle phalanges of index and middle
+FULL_FIST = _pose((-10.0, 40.0, 0.0, 55.0, 65.0), {"index": (-2, 88, 106), "middle": (0, 88, 106),
+                                                    "ring": (2, 88, 106), "little": (5, 88, 106)})
+# one finger fully flexed, alone: (mcp, pip) for a long finger, (tm_flex, mcp_flex, ip_flex) for the thumb
+SINGLE_FINGER_FLEX_DEG = {"index": (85.0, 100.0), "middle": (85.0, 100.0), "ring": (85.0, 100.0),
+                          "little": (85.0, 100.0), "thumb": (45.0, 55.0, 70.0)}
+
+
+def _single_flexion(finger: str) -> np.ndarray:
+    """CAL with ``finger`` alone flexed to :data:`SINGLE_FINGER_FLEX_DEG`."""
+    p = CAL.copy()
+    names = (("thumb_tm_flex", "thumb_mcp_flex", "thumb_ip_flex") if finger == "thumb"
+             else (f"{finger}_mcp_flex", f"{finger}_pip_flex"))
+    for name, value in zip(names, SINGLE_FINGER_FLEX_DEG[finger]):
+        p[JOINT_INDEX[name]] = value
+    return p
 
 
 def _tap(finger: str) -> np.ndarray:
@@ -299,16 +372,24 @@ def random_motion(seed: int) -> MotionSpec:
         description="smooth random joint trajectories within the joint limits, physiologically coupled")
 
 
-def motion_spec(name: str, seed: int = 0) -> MotionSpec:
-    """The cycle of motion ``name`` (``random`` depends on ``seed``; the others do not)."""
+def motion_spec(name: str, seed: int = 0, object_diameter_mm: float = 0.0) -> MotionSpec:
+    """The cycle of motion ``name`` (``random`` depends on ``seed``; the others do not). ``object_diameter_mm``
+    > 0 closes ``grasp`` round a cylinder of that diameter (:func:`grasp_pose_deg`); 0 = :data:`GRASP`."""
     if name == "random":
         return random_motion(int(seed))
+    if name == "grasp" and object_diameter_mm > 0.0:
+        return _sized_grasp(float(object_diameter_mm))
     if name not in MOTIONS:
         raise KeyError(f"unknown motion {name!r}; known: {', '.join(ALL_MOTION_NAMES)}")
     return MOTIONS[name]
 
 
 MOTIONS: dict[str, MotionSpec] = _build()
+
+
+@lru_cache(maxsize=16)
+def _sized_grasp(object_diameter_mm: float) -> MotionSpec:
+    return grasp_motion(grasp_pose_deg(object_diameter_mm))
 
 
 def default_seconds(name: str) -> float:
@@ -319,7 +400,8 @@ def default_seconds(name: str) -> float:
 
 
 def sample_motion(name: str, t_s: np.ndarray, *, speed: float = 1.0, handedness: str = "right",
-                  calibration_deg: np.ndarray | None = None, seed: int = 0) -> MotionSample:
+                  calibration_deg: np.ndarray | None = None, seed: int = 0,
+                  object_diameter_mm: float = 0.0) -> MotionSample:
     """Evaluate motion ``name`` at clip times ``t_s (N,)``.
 
     Motion time is ``t`` during the first ``HOLD_S`` (the calibration hold lasts
@@ -327,9 +409,9 @@ def sample_motion(name: str, t_s: np.ndarray, *, speed: float = 1.0, handedness:
 
     ``calibration_deg`` (17,) replaces :data:`CALIBRATION_POSE_DEG` in every
     keyframe by adding the difference (right-hand signs; default: none). ``seed`` selects the
-    ``random`` motion's trajectory.
+    ``random`` motion's trajectory, ``object_diameter_mm`` the grasped object's size (:func:`motion_spec`).
     """
-    spec = motion_spec(name, seed)
+    spec = motion_spec(name, seed, object_diameter_mm)
     t = np.asarray(t_s, float)
     # motion clock: the first HOLD_S of the clip is real time (calibration hold), then speed × time
     clock = np.where(t < HOLD_S, t, HOLD_S + (t - HOLD_S) * speed)

@@ -16,7 +16,7 @@ through its two markers. The wrist joint centre sits ``WRIST_CENTRE_W0_MM``
 from __future__ import annotations
 
 __all__ = ["ALL_MOTION_NAMES", "CALIBRATION_POSE_DEG", "CameraConfig", "EXTRA_MOTION_NAMES",
-           "FINGERTIP_OVERHANG_MM", "FINGER_RADII_MM", "FOREARM_ELEVATION_DEG", "FOREARM_RADIUS_MM",
+           "FINGERTIP_OVERHANG_MM", "FLEXION_MOTION_NAMES", "HELD_OUT_MOTION_NAMES", "FINGER_RADII_MM", "FOREARM_ELEVATION_DEG", "FOREARM_RADIUS_MM",
            "HandBody", "KNUCKLE_RADIUS_MM", "MARKER_DIAMETER_MM", "MARKER_LIFT_MM", "MOTION_NAMES",
            "PALM_HALF_THICKNESS_MM", "ImagingConfig", "SKIN_TONES", "SceneConfig", "SceneVariety",
            "WRIST_CENTRE_W0_MM", "camera_pose", "make_hand"]
@@ -32,10 +32,14 @@ from handtrack.model.conventions import JOINT_NAMES, N_JOINTS
 from handtrack.model.geometry import HandGeometry, RigidTransform
 from handtrack.model.kinematics import markers_in_w0, mirror_angles, synthetic_calibration_points
 
-# The four original motions (what benchmarks iterate by default) and the rehab additions.
+# The four original motions (what benchmarks iterate by default), the rehab additions, and the flexion
+# scenes (the full fist, one finger at a time: the benchmark's "fist" block).
 MOTION_NAMES: tuple[str, ...] = ("flex_ext", "abd_add", "wrist", "grasp")
 EXTRA_MOTION_NAMES: tuple[str, ...] = ("opposition", "tapping", "random")
-ALL_MOTION_NAMES: tuple[str, ...] = MOTION_NAMES + EXTRA_MOTION_NAMES
+FLEXION_MOTION_NAMES: tuple[str, ...] = ("fist", "finger_flex")
+# the motions randomized (held-out) scenes are drawn from: fixed, so a seed keeps drawing the same scene
+HELD_OUT_MOTION_NAMES: tuple[str, ...] = MOTION_NAMES + EXTRA_MOTION_NAMES
+ALL_MOTION_NAMES: tuple[str, ...] = HELD_OUT_MOTION_NAMES + FLEXION_MOTION_NAMES
 # Skin albedos (linear RGB in [0, 1]) from very light to dark; "" in SceneConfig.skin_tone = the
 # original tone with the seed's small jitter.
 SKIN_TONES: dict[str, tuple[float, float, float]] = {
@@ -189,7 +193,8 @@ class SceneConfig:
     episodes of ~``dropout_episode_frames``); ``n_clutter``: blue blobs, two thirds
     static paper bits on the table, one third moving balls; ``occluder``: a
     cylinder (the grasped object for ``grasp``, a bar held above the fingers
-    otherwise); ``leave_view``: the hand drifts sideways until about half of it
+    otherwise); ``object_diameter_mm``: the grasped cylinder's diameter (``grasp`` only; the fingers
+    close round it; 0 = the original grasp, the cylinder fitted to it); ``leave_view``: the hand drifts sideways until about half of it
     is out of the image, and back; ``speed``: motion time-scale factor;
     ``imaging`` noise, motion blur and light (:class:`ImagingConfig`); ``variety`` the
     subject's and the distractors' variety (:class:`SceneVariety`).
@@ -206,6 +211,7 @@ class SceneConfig:
     dropout: float = 0.0
     dropout_episode_frames: float = 8.0
     occluder: bool = False
+    object_diameter_mm: float = 0.0
     leave_view: bool = False
     camera: CameraConfig = field(default_factory=CameraConfig)
     imaging: ImagingConfig = field(default_factory=ImagingConfig)
@@ -219,7 +225,10 @@ class SceneConfig:
         _check_ranges(self, [
             ("seconds", self.seconds > 0), ("fps", self.fps > 0), ("speed", self.speed > 0),
             ("hand_scale", 0.5 <= self.hand_scale <= 1.6), ("dropout", 0.0 <= self.dropout < 1.0),
-            ("n_clutter", self.n_clutter >= 0)])
+            ("n_clutter", self.n_clutter >= 0),
+            ("object_diameter_mm", self.object_diameter_mm == 0.0 or 20.0 <= self.object_diameter_mm <= 90.0)])
+        if self.object_diameter_mm and self.motion != "grasp":
+            raise ValueError(f"object_diameter_mm: only the grasp motion holds an object (motion {self.motion!r})")
         if not self.imaging.exposure_ms <= 1000.0 / self.fps:
             raise ValueError(f"exposure_ms: out of range ({self.imaging.exposure_ms!r})")
 

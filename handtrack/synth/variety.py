@@ -17,7 +17,7 @@ from dataclasses import replace
 import numpy as np
 
 from handtrack.synth.motions import default_seconds
-from handtrack.synth.scene import (ALL_MOTION_NAMES, MOTION_NAMES, SKIN_TONES, CameraConfig, ImagingConfig,
+from handtrack.synth.scene import (HELD_OUT_MOTION_NAMES, MOTION_NAMES, SKIN_TONES, CameraConfig, ImagingConfig,
                                    SceneConfig, SceneVariety)
 
 
@@ -32,10 +32,10 @@ def randomize_scene(seed: int, motion: str | None = None, seconds: float | None 
     ×0.88–1.12, vignetting 10–35 %, illumination gradient 0–30 %; 0–12 blue clutter bits/balls plus
     0–6 next to the hand, a blue sleeve (35 %), 0–2 large blue patches; dropout 0–15 %, an
     occluder (30 %), speed ×0.7–2.5, motion blur (30 %, 8–25 ms; it triples the render time), leaving the view
-    (10 %). ``motion`` None = any of :data:`ALL_MOTION_NAMES`; ``seconds`` None = one cycle.
+    (10 %). ``motion`` None = any of :data:`~handtrack.synth.scene.HELD_OUT_MOTION_NAMES`; ``seconds`` None = one cycle.
     """
     rng = np.random.default_rng([int(seed), 2718])
-    drawn = str(rng.choice(ALL_MOTION_NAMES))            # always drawn: the rest of the scene ignores ``motion``
+    drawn = str(rng.choice(HELD_OUT_MOTION_NAMES))            # always drawn: the rest of the scene ignores ``motion``
     motion = motion if motion is not None else drawn
     d = float(rng.uniform(8.5, 10.5))
     spread = float(min(rng.uniform(0.5, 1.5), d - 7.0, 12.0 - d))
@@ -64,7 +64,7 @@ def randomize_scene(seed: int, motion: str | None = None, seconds: float | None 
 def benchmark_suite(seconds: float | None = 4.0, seed: int = 0, n_held_out: int = 8) -> dict[str, dict[str, SceneConfig]]:
     """Named scene sets for benchmarks: ``{suite: {clip name: SceneConfig}}``.
 
-    - ``clean``: every motion (:data:`ALL_MOTION_NAMES`), default scene;
+    - ``clean``: every motion of :data:`~handtrack.synth.scene.HELD_OUT_MOTION_NAMES`, default scene;
     - ``hard``: the four original motions with clutter 8, dropout 15 %, an occluder, speed ×1.5
       (``bench_tracker_accuracy``'s "hard" variant);
     - ``stress``: one variety factor at a time on ``flex_ext`` (``skin_dark``, ``camera_tilt_roll``,
@@ -77,7 +77,7 @@ def benchmark_suite(seconds: float | None = 4.0, seed: int = 0, n_held_out: int 
     def sec(m: str) -> float:
         return float(seconds) if seconds is not None else default_seconds(m)
 
-    clean = {m: SceneConfig(motion=m, seconds=sec(m), seed=seed) for m in ALL_MOTION_NAMES}
+    clean = {m: SceneConfig(motion=m, seconds=sec(m), seed=seed) for m in HELD_OUT_MOTION_NAMES}
     hard = {m: SceneConfig(motion=m, seconds=sec(m), seed=seed, n_clutter=8, dropout=0.15, occluder=True, speed=1.5)
             for m in MOTION_NAMES}
     base = SceneConfig(motion="flex_ext", seconds=sec("flex_ext"), seed=seed)

@@ -192,3 +192,18 @@ def test_variety_options_reach_the_scene_and_keep_frame0(tmp_path, cli):
     assert tr.extra["truth/visible"][0].all()
     bad = cli("synth", "-o", tmp_path / "w.oni", "--skin", "green")
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
+
+
+def test_synth_accepts_the_flexion_motions_and_the_object_diameter(tmp_path, cli):
+    for motion, extra in (("fist", ()), ("finger_flex", ()),
+                          ("grasp", ("--object-diameter", "60", "--occluder"))):
+        out = tmp_path / f"{motion}.oni"
+        res = cli("synth", "-o", out, "--motion", motion, "--seconds", "0.2", "--lossy", *extra)
+        assert res.returncode == 0, res.stderr
+        cfg = json.loads(read_track(tmp_path / f"{motion}.truth.h5").attrs["synthetic"])
+        assert cfg["motion"] == motion
+        assert cfg["object_diameter_mm"] == (60.0 if motion == "grasp" else 0.0)
+    bad = cli("synth", "-o", tmp_path / "b.oni", "--motion", "fist", "--object-diameter", "40")
+    assert bad.returncode == 2 and "--object-diameter" in bad.stderr and "Traceback" not in bad.stderr
+    small = cli("synth", "-o", tmp_path / "s.oni", "--motion", "grasp", "--object-diameter", "5")
+    assert small.returncode == 2 and not (tmp_path / "s.oni").exists()

@@ -175,7 +175,7 @@ def test_random_motion_is_seeded_coupled_and_varied():
     for f in ("index", "middle", "ring", "little"):
         assert np.corrcoef(deg[:, j[f"{f}_mcp_flex"]], deg[:, j[f"{f}_pip_flex"]])[0, 1] > 0.6
     assert np.corrcoef(deg[:, j["ring_mcp_flex"]], deg[:, j["little_mcp_flex"]])[0, 1] > 0.6
-    assert len(ALL_MOTION_NAMES) == 7
+    assert len(ALL_MOTION_NAMES) == 9
 
 
 def test_fast_speed_closes_a_fist_in_a_third_of_a_second():
@@ -185,6 +185,102 @@ def test_fast_speed_closes_a_fist_in_a_third_of_a_second():
     start = np.flatnonzero(pip > 6.0)[0]
     end = np.flatnonzero(pip > 95.0)[0]
     assert (end - start) / 240.0 <= 0.32
+
+
+# -- the closing fist, one finger at a time, grasps of several sizes (issue 13) -------------------------
+
+from handtrack.synth.motions import FULL_FIST, grasp_pose_deg  # noqa: E402
+from handtrack.synth.scene import FLEXION_MOTION_NAMES, HELD_OUT_MOTION_NAMES  # noqa: E402
+
+LONG = ("index", "middle", "ring", "little")
+
+
+@pytest.mark.parametrize("name", FLEXION_MOTION_NAMES)
+@pytest.mark.parametrize("handedness", ["right", "left"])
+def test_flexion_motions_within_limits_and_starting_still_in_calibration_pose(name, handedness):
+    _, deg, _ = _check_limits_and_still_start(name, handedness)
+    assert np.ptp(deg, axis=0).max() > 80.0
+
+
+def test_the_fist_closes_completely_and_holds_it():
+    t = np.arange(0.0, default_seconds("fist"), 1 / FPS)
+    deg = np.rad2deg(sample_motion("fist", t).theta_rad)
+    for f in LONG:
+        mcp, pip = deg[:, JOINT_INDEX[f"{f}_mcp_flex"]], deg[:, JOINT_INDEX[f"{f}_pip_flex"]]
+        assert 85.0 <= mcp.max() <= 90.0 and 100.0 <= pip.max() <= 110.0
+        assert np.sum(mcp > mcp.max() - 0.5) >= 0.8 * FPS            # held closed for most of a second
+    assert deg[:, JOINT_INDEX["thumb_ip_flex"]].max() >= 60.0          # the thumb flexed over the fingers
+    np.testing.assert_allclose(deg.max(axis=0), np.maximum(FULL_FIST, CALIBRATION_POSE_DEG), atol=1e-9)
+    assert np.all(deg[-3:] - CALIBRATION_POSE_DEG < 1.0)               # open again at the end of the cycle
+
+
+def test_finger_flex_flexes_one_finger_at_a_time_fully():
+    t = np.arange(0.0, default_seconds("finger_flex"), 1 / 120.0)
+    deg = np.rad2deg(sample_motion("finger_flex", t).theta_rad)
+    moved = np.abs(deg - CALIBRATION_POSE_DEG) > 2.0                   # (n, 17)
+    chains = [[JOINT_INDEX[f"thumb_{j}"] for j in ("tm_flex", "mcp_flex", "ip_flex")]] + [
+        [JOINT_INDEX[f"{f}_mcp_flex"], JOINT_INDEX[f"{f}_pip_flex"]] for f in LONG]
+    chain_moved = np.column_stack([moved[:, c].any(axis=1) for c in chains])
+    assert chain_moved.sum(axis=1).max() == 1                          # never two fingers at once
+    lead = chain_moved.argmax(axis=1)[chain_moved.any(axis=1)]
+    order = [int(c) for i, c in enumerate(lead) if i == 0 or c != lead[i - 1]]
+    assert order == [1, 2, 3, 4, 0]                                    # index ... little, then the thumb
+    for f in LONG:
+        assert deg[:, JOINT_INDEX[f"{f}_mcp_flex"]].max() == pytest.approx(85.0)
+        assert deg[:, JOINT_INDEX[f"{f}_pip_flex"]].max() == pytest.approx(100.0)
+    abd = [JOINT_INDEX[f"{f}_mcp_abd"] for f in LONG] + [JOINT_INDEX["thumb_tm_abd"], JOINT_INDEX["thumb_mcp_abd"]]
+    np.testing.assert_allclose(deg[:, abd], np.broadcast_to(CALIBRATION_POSE_DEG[abd], (len(t), len(abd))))
+
+
+def test_grasp_pose_closes_more_round_a_thinner_object_and_stays_within_limits():
+    lim = joint_limits_deg("right")
+    poses = np.array([grasp_pose_deg(d) for d in (20.0, 30.0, 50.0, 70.0, 90.0)])
+    assert np.all(poses >= lim[:, 0]) and np.all(poses <= lim[:, 1])
+    flex = [JOINT_INDEX[f"{f}_{j}_flex"] for f in LONG for j in ("mcp", "pip")]
+    assert np.all(np.diff(poses[:, flex], axis=0) < 0.0)
+    # a 50 mm bottle: about the original grasp (MCP 35, PIP 45); the short little finger flexes less
+    np.testing.assert_allclose(poses[2, flex[:6]], np.tile([30.0, 48.0], 3), atol=6.0)
+
+
+@pytest.mark.parametrize("diameter", [20.0, 45.0, 90.0])
+@pytest.mark.parametrize("handedness", ["right", "left"])
+def test_sized_grasp_starts_in_calibration_pose_within_limits(diameter, handedness):
+    _, deg, _ = _check_limits_and_still_start("grasp", handedness, object_diameter_mm=diameter)
+    g = grasp_pose_deg(diameter)
+    j = JOINT_INDEX["index_pip_flex"]
+    assert deg[:, j].max() == pytest.approx(g[j], abs=1e-6)
+
+
+@pytest.mark.parametrize("diameter", [30.0, 70.0])
+def test_the_grasped_object_has_the_requested_size_and_the_fingers_touch_it(diameter):
+    from handtrack.model.conventions import CHAIN_MARKERS
+    from handtrack.synth.scene import MARKER_LIFT_MM
+    clip = SyntheticClip(SceneConfig(motion="grasp", object_diameter_mm=diameter, occluder=True,
+                                     seconds=default_seconds("grasp")))
+    occ = clip._occluder
+    assert occ["radius"] == diameter / 2.0
+    at = clip._poses(np.array([clip.spec.grasp_s]))
+    P = clip.g_w0c.inverse().apply(at.markers_cam_mm[0])
+    idx = [CHAIN_MARKERS[f][k] for f in ("index", "middle", "ring") for k in range(1, 4)]
+    gap = np.hypot(P[idx, 0] - occ["a"][0], P[idx, 2] - occ["a"][2]) - occ["radius"]
+    skin = 2.0 * clip.hand.radii_mm[1:, 1].mean() + MARKER_LIFT_MM    # finger thickness under a marker
+    assert np.all(np.abs(gap - skin) < 10.0)                           # pads on the object, not through it
+    assert occ["a"][2] - occ["radius"] >= clip.hand.table_z_mm - 1e-6   # the object stands on the table
+
+
+def test_object_diameter_is_for_the_grasp_only_and_in_range():
+    with pytest.raises(ValueError, match="object_diameter_mm"):
+        SceneConfig(motion="fist", object_diameter_mm=40.0)
+    with pytest.raises(ValueError, match="object_diameter_mm"):
+        SceneConfig(motion="grasp", object_diameter_mm=5.0)
+    assert motion_spec("grasp", object_diameter_mm=0.0) is MOTIONS["grasp"]
+
+
+def test_held_out_scenes_are_drawn_from_the_original_seven_motions():
+    from handtrack.synth.variety import randomize_scene
+    assert HELD_OUT_MOTION_NAMES == ("flex_ext", "abd_add", "wrist", "grasp", "opposition", "tapping", "random")
+    assert set(FLEXION_MOTION_NAMES) <= set(MOTIONS) and set(ALL_MOTION_NAMES) == set(MOTIONS) | {"random"}
+    assert {randomize_scene(s).motion for s in range(40)} <= set(HELD_OUT_MOTION_NAMES)
 
 
 # -- the table is solid: no skin or marker below it, in any motion ---------------------------------
