@@ -34,10 +34,18 @@ frames tracked (status ok or inferred), the longest stretch without either (s).
     .venv/bin/python benchmarks/bench_tracker_accuracy.py [--seconds 4] [--full] [--motions flex_ext,wrist]
                                                           [--held-out 4] [--held-out-seed 100]
                                                           [--sensor-depth structured_light] [--trackers joint,surface]
+                                                          [--fist]
 
 Blocks: clean, hard (and leave/small/large/fast with --full) for the four motions, and
 "held_out": scenes drawn by ``handtrack.synth.variety.randomize_scene`` (other hands, cameras,
 skin, light, distractors, motions) that no default was tuned on; the means are per block.
+
+``--fist`` adds the closing-fist blocks (issue 13): the full fist, one finger at a time, and grasps of a
+30 mm and a 70 mm cylinder (drawn), one cycle each, with ideal depth ("fist") and structured-light
+depth ("fist_sl"), and prints their table: hidden-joint RMSE, visible RMSE, ROM error over ALL frames
+(est vs truth range of each joint), and per long finger |max est − max truth| of MCP and PIP flexion
+(target: within 5°), with the mean true and estimated maxima. Only the fist blocks:
+``--motions "" --held-out 0 --fist --trackers joint,surface``.
 """
 
 from __future__ import annotations
@@ -62,7 +70,9 @@ from handtrack.detect.detector import detect_markers  # noqa: E402
 from handtrack.filter.hand_filter import HandFilterConfig  # noqa: E402
 from handtrack.model.camera import sample_depth  # noqa: E402
 from handtrack.model.ik import solve_ik  # noqa: E402
+from handtrack.model.conventions import JOINT_INDEX  # noqa: E402
 from handtrack.synth.clip import SyntheticClip  # noqa: E402
+from handtrack.synth.motions import default_seconds  # noqa: E402
 from handtrack.synth.scene import MOTION_NAMES, SceneConfig  # noqa: E402
 from handtrack.tracking.estimate import STATUS_INFERRED, STATUS_OK  # noqa: E402
 from handtrack.tracking.carry import CarryConfig  # noqa: E402
@@ -77,6 +87,13 @@ from handtrack.tracking.tracker import TrackerConfig  # noqa: E402
 # Marker at the distal end of the link each joint moves (docs/conventions.md#hand-model).
 DISTAL_MARKER = np.array([2, 2, 3, 3, 4, 6, 6, 7, 10, 10, 11, 14, 14, 15, 18, 18, 19])
 MATCH_PX = 3.0
+LONG_FINGERS = ("index", "middle", "ring", "little")
+MCP_FLEX = np.array([JOINT_INDEX[f"{f}_mcp_flex"] for f in LONG_FINGERS])
+PIP_FLEX = np.array([JOINT_INDEX[f"{f}_pip_flex"] for f in LONG_FINGERS])
+# the closing-fist scenes (--fist): (name, scene options); one cycle of each motion
+FIST_SCENES = (("fist", dict(motion="fist")), ("finger_flex", dict(motion="finger_flex")),
+               ("grasp_d30", dict(motion="grasp", object_diameter_mm=30.0, occluder=True)),
+               ("grasp_d70", dict(motion="grasp", object_diameter_mm=70.0, occluder=True)))
 FPS = 30.0              # the synthetic recordings' frame rate
 
 
@@ -210,6 +227,9 @@ def metrics(clip: Clip, xs: np.ndarray, labels, ok, truth_labels) -> dict[str, f
             if obs[:, j].sum() >= 2:
                 a, b = est[obs[:, j], j], truth[obs[:, j], j]
                 rom_err.append(abs((a.max() - a.min()) - (b.max() - b.min())))
+    # over ALL frames (issue 13's targets): each joint's range of motion, and the long fingers' peak flexion
+    rom_all = np.abs(np.ptp(est, axis=0) - np.ptp(truth, axis=0)).mean()
+    peak_est, peak_true = est.max(axis=0), truth.max(axis=0)
     g = clip.cal.g_w0c
     palm_seen = tr.visible[:, [0, 1, 5, 9, 13, 17]].sum(axis=1) >= 3   # wrist pose observable
     pos = xs[:, SLICE_T] @ g.R.T + g.T_mm
@@ -225,7 +245,11 @@ def metrics(clip: Clip, xs: np.ndarray, labels, ok, truth_labels) -> dict[str, f
                 hold=np.nanmean(rmse_hold), hold_est=np.nanmean(rmse_hold_est), wrist_mm=pos_err, euler=np.sqrt((eul ** 2).mean()),
                 rom=float(np.mean(rom_err)) if rom_err else np.nan, prec=tp / max(tp + fp, 1),
                 rec=tp / max(n_true, 1), tracked=float(np.mean(ok)), lost_s=_longest_run(~ok) / FPS,
-                unobs_share=float((~obs).mean()))
+                unobs_share=float((~obs).mean()), rom_all=float(rom_all),
+                mcp_max_err=float(np.abs(peak_est - peak_true)[MCP_FLEX].mean()),
+                pip_max_err=float(np.abs(peak_est - peak_true)[PIP_FLEX].mean()),
+                mcp_max_true=float(peak_true[MCP_FLEX].mean()), mcp_max_est=float(peak_est[MCP_FLEX].mean()),
+                pip_max_true=float(peak_true[PIP_FLEX].mean()), pip_max_est=float(peak_est[PIP_FLEX].mean()))
 
 
 def main() -> None:
@@ -241,6 +265,9 @@ def main() -> None:
     ap.add_argument("--sensor-depth", default="ideal", choices=("ideal", "structured_light"),
                     help="depth of the rendered motion scenes (structured_light: as a real Xtion/Kinect)")
     ap.add_argument("--trackers", default="", help="comma-separated subset of the trackers (default: all)")
+    ap.add_argument("--fist", action="store_true",
+                    help="also the closing-fist blocks (fist, finger_flex, grasps of 30 and 70 mm; ideal and "
+                         "structured-light depth) and their table")
     args = ap.parse_args()
     variants = args.variants.split(",") + (["leave", "small", "large", "fast"] if args.full else [])
     scenes: list[tuple[str, str, object]] = []     # (block, name, motion/variant or SceneConfig)
@@ -253,6 +280,12 @@ def main() -> None:
             sd = args.held_out_seed + i
             sc = randomize_scene(sd, seconds=args.seconds)
             scenes.append(("held_out", f"held{sd}/{sc.motion[:6]}", sc))
+    if args.fist:
+        for block, depth in (("fist", "ideal"), ("fist_sl", "structured_light")):
+            for name, opts in FIST_SCENES:
+                sc = SceneConfig.from_options(seconds=default_seconds(opts["motion"]), seed=args.seed,
+                                              sensor_depth=depth, **opts)
+                scenes.append((block, f"{name}/{'sl' if depth != 'ideal' else 'ideal'}", sc))
     base = TrackerConfig(keep_history=True)
     trackers = {
         "joint": lambda c: run_tracker(c, base),
@@ -313,9 +346,35 @@ def main() -> None:
         for tracker in trackers:
             ms = [m for b, _, t, m in rows if t == tracker and b == block]
             print(line(f"MEAN {block}", tracker, {c: np.nanmean([m[c] for m in ms]) for c in cols}))
+    if any(b.startswith("fist") for b, _, _, _ in rows):
+        print_fist_table(rows, trackers)
     worst_loss = max((m["lost_s"] for _, _, t, m in rows if t == "joint"),
                      default=float("nan"))
     print(f"longest stretch without status ok, default tracker, any clip: {worst_loss:.2f} s (target: recovered within 1 s)")
+
+
+FIST_COLS = ("unobs", "mean", "rom_all", "mcp_max_err", "pip_max_err", "mcp_max_true", "mcp_max_est",
+             "pip_max_true", "pip_max_est", "tracked")
+
+
+def print_fist_table(rows: list, trackers: dict) -> None:
+    """The closing-fist blocks: hidden / visible RMSE, ROM error over all frames, peak MCP/PIP flexion."""
+    print()
+    print("Closing fist (issue 13 targets: hidden <= 8, rom_all <= 4, mcp/pip_max_err <= 5 deg): unobs = hidden-joint")
+    print("RMSE, mean = visible RMSE, rom_all = |est - true range| over all frames (mean of 17 joints),")
+    print("mcp/pip_max_err = |max est - max true| flexion (mean of the 4 long fingers), *_true / *_est the maxima.")
+    head = f"{'clip':<18} {'tracker':<7} " + " ".join(f"{c:>12}" for c in FIST_COLS)
+    print(head)
+    print("-" * len(head))
+    fist = [r for r in rows if r[0].startswith("fist")]
+    for _, name, tracker, m in fist:
+        print(f"{name:<18} {tracker:<7} " + " ".join(f"{m[c]:12.2f}" for c in FIST_COLS))
+    print("-" * len(head))
+    for block in dict.fromkeys(b for b, _, _, _ in fist):
+        for tracker in trackers:
+            ms = [m for b, _, t, m in fist if t == tracker and b == block]
+            print(f"{'MEAN ' + block:<18} {tracker:<7} "
+                  + " ".join(f"{np.nanmean([m[c] for m in ms]):12.2f}" for c in FIST_COLS))
 
 
 if __name__ == "__main__":
