@@ -12,7 +12,10 @@ Steps (:func:`calibrate_from_pixels`):
 3. W0, g_w0c, chain base frames and link lengths (:meth:`HandGeometry.from_points`);
 4. the calibration frame's joint angles by least-squares IK with g(0) = identity;
 5. the detector's colour model learnt from the pixels around the markers;
-6. sanity checks → ``warnings`` (link lengths outside human ranges, markers out
+6. the skin sizes (finger radii, palm thickness) measured on the depth image, the per-pixel median
+   over the still frames when there are several (:func:`handtrack.model.surface.measure_surface_sizes`,
+   docs/calibration.md#surface-sizes);
+7. sanity checks → ``warnings`` (link lengths outside human ranges, markers out
    of order along a chain or across the hand, thumb on the wrong side for the
    handedness, a palm that is not roughly planar, a poor IK fit).
 
@@ -25,13 +28,14 @@ that the derived fields (g_w0c, chains, pixels) agree with the file's own
 
 from __future__ import annotations
 
-__all__ = ["CONSISTENCY_MM", "CONSISTENCY_PX", "CONSISTENCY_ROT", "Calibration", "FORMAT_NAME",
+__all__ = ["CONSISTENCY_MM", "CONSISTENCY_PX", "CONSISTENCY_ROT", "Calibration", "CalibrationSource", "FORMAT_NAME",
            "FORMAT_VERSION", "HARD_LINK_RANGE_MM", "HUMAN_LINK_RANGE_MM", "IK_RMS_WARN_MM",
            "MARKER_DIAMETER_MM", "MOVING_SPREAD_MM", "PALM_PLANE_TOLERANCE_MM", "PIXEL_MARGIN_PX",
            "PRINCIPAL_POINT_WARN", "WIDE_DEPTH_WINDOW_PX", "calibrate_from_pixels", "calibration_from_dict",
            "check_consistency", "check_pixels", "learn_detector_config", "infer_handedness",
            "infer_handedness_from_pixels", "load_calibration", "parse_points_csv", "points_csv_text",
-           "read_points_csv", "sanity_warnings", "save_calibration", "write_points_csv", "DepthSampling"]
+           "read_points_csv", "sanity_warnings", "save_calibration", "still_depth_mm", "write_points_csv",
+           "DepthSampling"]
 
 import csv
 import io
@@ -54,6 +58,7 @@ from handtrack.errors import CalibrationError, InputFileError
 from handtrack.model.camera import (DEFAULT_DEPTH_WINDOW_PX, backproject, marker_depths_mm,
                                     marker_depths_multi_mm, project)
 from handtrack.model.geometry import HandGeometry, RigidTransform, w0_from_points
+from handtrack.model.surface import SurfaceSizes, fallback_sizes, measure_surface_sizes
 
 FORMAT_NAME = "handtrack-calibration"
 FORMAT_VERSION = 1
@@ -93,20 +98,29 @@ class DepthSampling:
     frames: int = 1
 
 
+@dataclass(frozen=True)
+class CalibrationSource:
+    """Where the calibration frame came from: the file's ``"source"`` block."""
+
+    recording: str
+    frame_index: int
+
+
 @dataclass(frozen=True, eq=False)
 class Calibration:
     """Everything ``calibration.json`` holds (docs/conventions.md#calibration-file), as arrays.
 
+    ``origin`` the recording and frame (``source`` / ``frame_index`` read through it);
     ``pixels`` (21, 2) px (u, v); ``points_mm`` (21, 3) camera frame;
     ``initial_angles_deg`` (17,) JOINT_NAMES order; ``detector`` the detector settings
     learnt at calibration (the file's ``"detector"`` block, :meth:`DetectorConfig.to_dict`);
-    ``warnings`` the sanity-check messages; ``depth`` how the marker depths were sampled.
+    ``warnings`` the sanity-check messages; ``depth`` how the marker depths were sampled;
+    ``surface_sizes`` the skin sizes (the file's ``"surface"`` block; None = the fall-backs of ``geometry``).
     """
 
     image_size: tuple[int, int]
     intrinsics: Intrinsics
-    source: str
-    frame_index: int
+    origin: CalibrationSource
     handedness: str
     pixels: np.ndarray
     points_mm: np.ndarray
@@ -117,7 +131,20 @@ class Calibration:
     warnings: tuple[str, ...] = ()
     ik_rms_mm: float = float("nan")
     depth: "DepthSampling" = field(default_factory=lambda: DepthSampling())
+    surface_sizes: SurfaceSizes | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.surface_sizes is None:
+            object.__setattr__(self, "surface_sizes", fallback_sizes(self.geometry))
+
+    @property
+    def source(self) -> str:
+        return self.origin.recording
+
+    @property
+    def frame_index(self) -> int:
+        return self.origin.frame_index
 
     @property
     def depth_window_px(self) -> int:
@@ -147,6 +174,7 @@ class Calibration:
             "ik_rms_mm": float(self.ik_rms_mm),
             "detector": self.detector.to_dict(),
             "warnings": list(self.warnings),
+            "surface": self.surface_sizes.to_dict(),
         }
         out.update(self.extra)
         return out
@@ -358,13 +386,29 @@ def calibrate_from_pixels(frame: Frame, pixels: np.ndarray, intrinsics: Intrinsi
     if ik.rms_mm > IK_RMS_WARN_MM:
         warn.append(f"the hand model fits the calibration frame poorly (RMS {ik.rms_mm:.1f} mm): "
                     "check the labels, or that the fingers are extended")
-    return Calibration(image_size=(int(w), int(h)), intrinsics=intrinsics, source=str(source),
-                       frame_index=int(frame.index), handedness=handedness, pixels=pix, points_mm=points,
-                       g_w0c=g_w0c, geometry=geometry,
+    return Calibration(image_size=(int(w), int(h)), intrinsics=intrinsics,
+                       origin=CalibrationSource(str(source), int(frame.index)), handedness=handedness,
+                       pixels=pix, points_mm=points, g_w0c=g_w0c, geometry=geometry,
                        initial_angles_deg=np.degrees(np.asarray(ik.theta_rad, dtype=float)),
                        detector=learn_detector_config(frame.rgb, pix, marker_radius_px=_marker_radius_px(z, intrinsics)),
                        warnings=tuple(warn),
-                       ik_rms_mm=float(ik.rms_mm), depth=DepthSampling(depth_window_px, len(depths)))
+                       ik_rms_mm=float(ik.rms_mm), depth=DepthSampling(depth_window_px, len(depths)),
+                       surface_sizes=measure_surface_sizes(still_depth_mm(depths), pix, intrinsics, geometry))
+
+
+def still_depth_mm(depths_mm: Sequence[np.ndarray]) -> np.ndarray:
+    """Per pixel the median of the valid (non-zero) readings of the still frames' depth images (0 where
+    none has one); one image is returned as it is. Fills the pixels a structured-light sensor drops in
+    one frame at depth edges, and averages its noise."""
+    if len(depths_mm) == 1:
+        return np.asarray(depths_mm[0])
+    stack = np.stack([np.asarray(d, dtype=float) for d in depths_mm])          # (F, H, W)
+    valid = stack > 0
+    n = valid.sum(axis=0)
+    ordered = np.sort(np.where(valid, stack, np.inf), axis=0)                  # valid readings first
+    lo = np.take_along_axis(ordered, np.maximum(n - 1, 0)[None] // 2, axis=0)[0]
+    hi = np.take_along_axis(ordered, (n // 2)[None], axis=0)[0]
+    return np.where(n > 0, 0.5 * (lo + hi), 0.0)
 
 
 # ---------------------------------------------------------------------------
@@ -511,7 +555,8 @@ def _check_frames(P: np.ndarray, g_w0c: RigidTransform, geometry: HandGeometry) 
 
 
 _KNOWN_KEYS = {"format", "version", "handtrack_version", "image_size", "intrinsics", "source", "handedness",
-               "markers", "g_w0c", "chains", "initial_angles_deg", "ik_rms_mm", "detector", "warnings"}
+               "markers", "g_w0c", "chains", "initial_angles_deg", "ik_rms_mm", "detector", "warnings",
+               "surface"}
 
 
 def calibration_from_dict(data: Any) -> Calibration:
@@ -537,11 +582,60 @@ def calibration_from_dict(data: Any) -> Calibration:
     rms = data.get("ik_rms_mm", float("nan"))
     if isinstance(rms, bool) or not isinstance(rms, (int, float)):
         raise CalibrationError(f"ik_rms_mm: expected a number, got {rms!r}")
-    return Calibration(image_size=(size[0], size[1]), intrinsics=intrinsics, source=recording,
-                       frame_index=frame_index, handedness=handedness, pixels=pixels, points_mm=points,
-                       g_w0c=g_w0c, geometry=geometry, initial_angles_deg=angles, detector=detector,
-                       warnings=tuple(warnings), ik_rms_mm=float(rms), depth=_read_depth_sampling(markers),
+    return Calibration(image_size=(size[0], size[1]), intrinsics=intrinsics,
+                       origin=CalibrationSource(recording, frame_index), handedness=handedness, pixels=pixels,
+                       points_mm=points, g_w0c=g_w0c, geometry=geometry, initial_angles_deg=angles,
+                       detector=detector, warnings=tuple(warnings), ik_rms_mm=float(rms),
+                       depth=_read_depth_sampling(markers), surface_sizes=_read_surface(data.get("surface"), geometry),
                        extra={k: v for k, v in data.items() if k not in _KNOWN_KEYS})
+
+
+def _read_surface(block: Any, geometry: HandGeometry) -> SurfaceSizes:
+    """The ``"surface"`` block (docs/calibration.md#surface-sizes); a missing block or field takes the
+    fall-back of ``geometry`` (:func:`fallback_sizes`), a malformed one names the field."""
+    fb = fallback_sizes(geometry)
+    if block is None:
+        return fb
+    if not isinstance(block, Mapping):
+        raise CalibrationError("surface: expected an object")
+    radii_block = _chain_block(block, "phalanx_radius_mm")
+    flags_block = _chain_block(block, "phalanx_radius_measured")
+    radii, measured = np.array(fb.phalanx_radius_mm), np.zeros((5, 3), bool)
+    for i, chain in enumerate(CHAIN_NAMES):
+        if chain in flags_block and chain not in radii_block:
+            raise CalibrationError(f"surface.phalanx_radius_measured.{chain}: given without "
+                                   f"surface.phalanx_radius_mm.{chain}")
+        if chain not in radii_block:
+            continue
+        name = f"surface.phalanx_radius_mm.{chain}"
+        radii[i] = _array(radii_block[chain], (3,), name)
+        if np.any(radii[i] <= 0):
+            raise CalibrationError(f"{name}: radii must be positive, got {radii[i].tolist()}")
+        flags = flags_block.get(chain, [True] * 3)
+        if not (isinstance(flags, list) and len(flags) == 3 and all(isinstance(b, bool) for b in flags)):
+            raise CalibrationError(f"surface.phalanx_radius_measured.{chain}: expected 3 booleans, got {flags!r}")
+        measured[i] = flags
+    scalars = {key: _number(block.get(key, getattr(fb, key)), f"surface.{key}", positive=True)
+               for key in ("palm_half_thickness_mm", "knuckle_radius_mm", "thenar_radius_mm")}
+    overhang = _number(block.get("fingertip_overhang_mm", fb.fingertip_overhang_mm), "surface.fingertip_overhang_mm")
+    if overhang < 0:
+        raise CalibrationError(f"surface.fingertip_overhang_mm: must not be negative, got {overhang!r}")
+    palm_measured = block.get("palm_measured", False)
+    if not isinstance(palm_measured, bool):
+        raise CalibrationError(f"surface.palm_measured: expected true or false, got {palm_measured!r}")
+    return SurfaceSizes(radii, scalars["palm_half_thickness_mm"], scalars["knuckle_radius_mm"],
+                        scalars["thenar_radius_mm"], overhang, measured, palm_measured)
+
+
+def _chain_block(block: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+    """``surface.<key>``: an object keyed by chain names ({} when absent)."""
+    sub = block.get(key, {})
+    if not isinstance(sub, Mapping):
+        raise CalibrationError(f"surface.{key}: expected an object keyed by finger ({', '.join(CHAIN_NAMES)})")
+    unknown = [k for k in sub if k not in CHAIN_NAMES]
+    if unknown:
+        raise CalibrationError(f"surface.{key}.{unknown[0]}: unknown finger (expected {', '.join(CHAIN_NAMES)})")
+    return sub
 
 
 def _read_header(data: Any) -> tuple[list[int], Intrinsics]:

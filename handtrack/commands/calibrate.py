@@ -71,6 +71,21 @@ def _print_summary(cal, output: Path, verb: str = "Wrote") -> None:
         L = cal.geometry.link_lengths_mm[i]
         click.echo(f"  {chain:<7} {L[0]:6.1f} {L[1]:6.1f} {L[2]:6.1f}")
     click.echo(f"Hand-model fit of the calibration frame: {cal.ik_rms_mm:.2f} mm RMS")
+    _print_surface_sizes(cal.surface_sizes)
+
+
+def _print_surface_sizes(sizes) -> None:
+    """Finger radii per finger and segment and the palm's half thickness, fall-backs starred."""
+    click.echo("Finger radii (mm) proximal, middle, distal (* = fall-back, not measured):")
+    for i, chain in enumerate(CHAIN_NAMES):
+        cells = [f"{r:6.1f}{' ' if m else '*'}" for r, m in zip(sizes.phalanx_radius_mm[i], sizes.measured[i])]
+        click.echo(f"  {chain:<7} {''.join(cells)}")
+    palm = "measured" if sizes.palm_measured else "fall-back, not measured"
+    click.echo(f"Palm half thickness: {sizes.palm_half_thickness_mm:.1f} mm ({palm})")
+    n_fallback = int(np.count_nonzero(~sizes.measured)) + (not sizes.palm_measured)
+    if n_fallback:
+        click.echo(f"{n_fallback} of 16 sizes fell back to anthropometric values scaled to the hand "
+                   "(docs/calibration.md#surface-sizes)")
 
 
 @click.command("calibrate")

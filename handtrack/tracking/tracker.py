@@ -129,10 +129,11 @@ class Tracker:
 
     @classmethod
     def from_calibration(cls, calibration: Any, config: TrackerConfig = TrackerConfig()) -> "Tracker":
-        """From a :class:`handtrack.calib.calibration.Calibration` (geometry, g_w0c, intrinsics, initial angles)."""
+        """From a :class:`handtrack.calib.calibration.Calibration` (geometry, g_w0c, intrinsics, initial angles,
+        and the skin sizes measured at calibration for the surface term)."""
         return cls(calibration.geometry, calibration.g_w0c, calibration.intrinsics,
                    initial_angles_rad=np.deg2rad(np.asarray(calibration.initial_angles_deg, dtype=float)),
-                   config=config, surface_sizes=getattr(calibration, "surface_sizes", None))
+                   config=config, surface_sizes=calibration.surface_sizes)
 
     @property
     def reacquiring(self) -> bool:

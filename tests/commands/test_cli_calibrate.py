@@ -276,3 +276,29 @@ def test_check_accepts_true_calibrations(cli, tmp_path):
     for path in [tmp_path / "clip.truth.calibration.json"] + ([sample] if sample.exists() else []):
         r = cli("calibrate", "--check", path)
         assert r.returncode == 0 and "Checked" in r.stdout and r.stderr == "", (path, r.stderr)
+
+
+def test_check_prints_the_surface_sizes_and_which_fell_back(cli, good_calibration, tmp_path):
+    """``--check`` prints the finger radii per finger (a fall-back starred) and the palm's half thickness;
+    a file written before the ``"surface"`` block says every size fell back."""
+    cal = load_calibration(good_calibration)
+    r = cli("calibrate", "--check", good_calibration)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    head = next(i for i, line in enumerate(lines) if line.startswith("Finger radii (mm)"))
+    for i, chain in enumerate(("thumb", "index", "middle", "ring", "little")):
+        cells = re.findall(r"(\d+\.\d)(\*?)", lines[head + 1 + i])
+        assert lines[head + 1 + i].split()[0] == chain and len(cells) == 3
+        np.testing.assert_allclose([float(v) for v, _ in cells], cal.surface_sizes.phalanx_radius_mm[i], atol=0.051)
+        assert [s == "" for _, s in cells] == cal.surface_sizes.measured[i].tolist()
+    assert cal.surface_sizes.measured.any()
+    palm = "measured" if cal.surface_sizes.palm_measured else "fall-back, not measured"
+    assert f"Palm half thickness: {cal.surface_sizes.palm_half_thickness_mm:.1f} mm ({palm})" in r.stdout
+    doc = json.loads(good_calibration.read_text())
+    del doc["surface"]
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(doc))
+    r = cli("calibrate", "--check", old)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert len(re.findall(r"\d\.\d\*", r.stdout)) == 15 and "(fall-back, not measured)" in r.stdout
+    assert "16 of 16 sizes fell back" in r.stdout
