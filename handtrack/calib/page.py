@@ -118,13 +118,18 @@ def parse_labels(body: Any) -> tuple[np.ndarray, str | None]:
 
 
 def summary(cal: Calibration) -> dict[str, Any]:
-    """What the page shows before writing: link lengths, angles, warnings."""
+    """What the page shows before writing: link lengths, angles, surface sizes, warnings."""
+    sizes = cal.surface_sizes
     return {
         "handedness": cal.handedness,
         "link_lengths_mm": {c: [round(float(x), 1) for x in cal.geometry.link_lengths_mm[i]]
                             for i, c in enumerate(CHAIN_NAMES)},
         "initial_angles_deg": [round(float(a), 1) for a in cal.initial_angles_deg],
         "ik_rms_mm": round(float(cal.ik_rms_mm), 2),
+        "finger_radii_mm": {c: [round(float(r), 1) for r in sizes.phalanx_radius_mm[i]] for i, c in enumerate(CHAIN_NAMES)},
+        "finger_radii_measured": {c: sizes.measured[i].tolist() for i, c in enumerate(CHAIN_NAMES)},
+        "palm_half_thickness_mm": round(float(sizes.palm_half_thickness_mm), 1),
+        "palm_measured": bool(sizes.palm_measured),
         "warnings": list(cal.warnings),
         "pixels": np.asarray(cal.pixels).tolist(),
     }

@@ -117,6 +117,8 @@ def test_api_state_depth_preview_and_errors(served):
     prev = json.loads(data)
     assert status == 200 and prev["handedness"] == "right" and prev["warnings"] == []
     np.testing.assert_allclose(prev["link_lengths_mm"]["index"], sc.geometry.link_lengths_mm[1], atol=2)
+    assert set(prev["finger_radii_mm"]) == set(prev["finger_radii_measured"]) == set(prev["link_lengths_mm"])
+    assert any(any(m) for m in prev["finger_radii_measured"].values()) and prev["palm_half_thickness_mm"] > 0
     partial = pix.tolist()
     partial[4] = None
     status, data, _ = request(server, "POST", f"/api/preview?t={t}", body={"pixels": partial})

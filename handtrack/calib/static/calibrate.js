@@ -246,6 +246,11 @@
       tb.append(tr);
     }
     el("preview-rms").textContent = "Hand-model fit: " + r.ik_rms_mm.toFixed(2) + " mm RMS";
+    const radii = Object.entries(r.finger_radii_mm).map(([chain, rs]) => chain + " " + rs.map(
+      (x, k) => x.toFixed(1) + (r.finger_radii_measured[chain][k] ? "" : "*")).join(" / "));
+    el("preview-surface").textContent = "Finger radii (mm, * = fall-back): " + radii.join("; ") +
+      ". Palm half thickness " + r.palm_half_thickness_mm.toFixed(1) + " mm" +
+      (r.palm_measured ? "." : " (fall-back).");
     const ul = el("warnings");
     ul.textContent = "";
     const ws = r.warnings.length ? r.warnings : ["No warnings."];
