@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 
 import numpy as np
@@ -11,7 +10,7 @@ import pytest
 from drivers.oni.player_dump import player_frames
 from drivers.oni.reader import OniFileReader
 from drivers.oni.repair import ensure_playable, plan_repairs
-from fixtures.openni2_recordings import record_with_openni2
+from fixtures.openni2_recordings import record_pair_with_copies
 
 N_FRAMES = 8
 pytestmark = pytest.mark.filterwarnings("ignore:.*no field of view recorded")
@@ -19,15 +18,8 @@ pytestmark = pytest.mark.filterwarnings("ignore:.*no field of view recorded")
 
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory):
-    """Raw Recorder files and repaired copies: {"lossless": (raw, repaired), "lossy": (...)}."""
-    folder = tmp_path_factory.mktemp("recorder")
-    out = {}
-    for name, lossy in (("lossless", False), ("lossy", True)):
-        raw = record_with_openni2(folder / f"{name}.oni", frames=N_FRAMES, lossy=lossy)
-        fixed = folder / f"{name}_repaired.oni"
-        shutil.copy(raw, fixed)
-        out[name] = (raw, fixed)
-    return out
+    """Raw Recorder files and copies the tests repair: {"lossless": (raw, copy), "lossy": (...)}."""
+    return record_pair_with_copies(tmp_path_factory.mktemp("recorder"), frames=N_FRAMES)
 
 
 @pytest.mark.parametrize("name, codecs", [("lossless", {"color": "none", "depth": "16zT"}),

@@ -7,7 +7,6 @@ picture Dummy draws.
 
 from __future__ import annotations
 
-import shutil
 import warnings
 
 import numpy as np
@@ -18,7 +17,7 @@ from drivers.errors import DriverError, OniFormatError
 from drivers.oni_replay import OniReplay, RecordingNotFoundError, player_frame_counts
 from drivers.openni2_device import DriverWarning
 from fixtures.openni2_recordings import (match_dummy_depth, match_dummy_rgb, record_one_stream_with_openni2,
-                                record_with_openni2)
+                                         record_pair_with_copies)
 
 N_FRAMES = 12
 
@@ -28,12 +27,8 @@ def recordings(tmp_path_factory):
     """{'raw_lossless', 'raw_lossy', 'lossless', 'lossy'}: paths; the last two repaired copies."""
     from drivers.oni.repair import ensure_playable
 
-    folder = tmp_path_factory.mktemp("oni")
     out = {}
-    for name, lossy in (("lossless", False), ("lossy", True)):
-        raw = record_with_openni2(folder / f"raw_{name}.oni", frames=N_FRAMES, lossy=lossy)
-        fixed = folder / f"{name}.oni"
-        shutil.copyfile(raw, fixed)
+    for name, (raw, fixed) in record_pair_with_copies(tmp_path_factory.mktemp("oni"), frames=N_FRAMES).items():
         assert ensure_playable(fixed)  # Dummy recordings lack the cropping property
         out[f"raw_{name}"], out[name] = raw, fixed
     return out
