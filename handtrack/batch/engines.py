@@ -99,9 +99,14 @@ def _run_dask(jobs: list[SessionJob], engine: EngineConfig, on_result) -> None:
     distributed = _import_distributed()
     cluster = None
     if engine.kind == "dask-local":
-        # one thread per worker process: one session per worker at a time
-        cluster = distributed.LocalCluster(n_workers=min(engine.workers, len(jobs)), threads_per_worker=1,
-                                           processes=True, dashboard_address=None, silence_logs=logging.ERROR)
+        import dask
+
+        # one thread per worker process: one session per worker at a time. Saturation 1.0: the scheduler
+        # hands a worker its next session only when it is free (the default 1.1 sends two to a one-thread
+        # worker, so the last sessions can wait behind a busy worker while the other is idle)
+        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+            cluster = distributed.LocalCluster(n_workers=min(engine.workers, len(jobs)), threads_per_worker=1,
+                                               processes=True, dashboard_address=None, silence_logs=logging.ERROR)
         address = cluster
     else:
         address = engine.scheduler
