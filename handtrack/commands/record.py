@@ -5,6 +5,7 @@ from __future__ import annotations
 __all__ = ["command"]
 
 import datetime as _dt
+import signal
 import sys
 import time
 import warnings
@@ -189,6 +190,11 @@ def _record(output: Path, uri: str | None, duration: float | None, frames: int |
     if live is not None:
         live.set_state("finished", f"wrote {output.name}: {n} frames, {result.dropped} dropped "
                                    f"(played back complete)")
+    if result.interrupted and result.stop_signal not in (None, "SIGINT") and not (live is not None
+                                                                                 and live.stop.is_set()):
+        # Ctrl-C is how a recording "until Ctrl-C" ends (exit 0); another signal (a service manager's
+        # SIGTERM) is reported to the caller as 128 + its number, after the recording is published
+        click.get_current_context().exit(128 + int(getattr(signal, result.stop_signal, signal.SIGTERM)))
 
 
 def _check_sidecar(output: Path, force: bool) -> Path:

@@ -73,7 +73,11 @@ def test_record_duration_plays_back_with_the_reported_count(tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_ends_the_recording_with_a_complete_file(tmp_path):
+@pytest.mark.parametrize("stop_signal, exit_code, said", [(signal.SIGINT, 0, "stopped by Ctrl-C"),
+                                                         (signal.SIGTERM, 143, "stopped by SIGTERM")])
+def test_a_stop_signal_ends_the_recording_with_a_complete_file(tmp_path, stop_signal, exit_code, said):
+    """Ctrl-C is the normal end of a recording (exit 0); SIGTERM keeps the same complete file but exits
+    128 + 15, so a service manager sees the recording was stopped."""
     out = tmp_path / "stopped.oni"
     proc = subprocess.Popen([str(HANDTRACK), "record", "-o", str(out), "--device", "Dummy"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
@@ -89,13 +93,13 @@ def test_ctrl_c_ends_the_recording_with_a_complete_file(tmp_path):
                 progress += 1
                 break
         assert progress, "no progress line with frames"
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(stop_signal)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, stderr
-    assert "stopped by Ctrl-C" in stderr
+    assert proc.returncode == exit_code, stderr
+    assert said in stderr and "Traceback" not in stderr
     m = SUMMARY.search(stdout)
     assert m
     n, counts, complete = _played_back(out)
