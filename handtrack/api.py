@@ -91,11 +91,14 @@ def track(recording: str | os.PathLike[str], calibration: Calibration | str | os
     ``output``: also write the HDF5 track file (``smooth``: then replaced by the RTS-smoothed
     track, as ``--smooth``). ``config``: tracker options (its ``fps`` is the recording's).
     """
+    from drivers.outputs import check_output
+
     cal = calibration if isinstance(calibration, Calibration) else load_calibration(calibration)
-    out = None if output is None else Path(output)
-    if out is not None and out.exists() and not overwrite:
-        from handtrack.errors import OutputExistsError
-        raise OutputExistsError(f"{out} exists; pass overwrite=True to replace it")
+    # as the CLI: the suffix, no symlink, never the recording or the calibration, not an existing file
+    # without ``overwrite`` (then the writer claims the name exclusively, also against a parallel run)
+    out = None if output is None else check_output(
+        output, force=overwrite, suffixes=(".h5", ".hdf5"), what="track file",
+        inputs=(recording, None if isinstance(calibration, Calibration) else calibration))
     with open_recording(recording, start=start) as src:
         check_streams(src, str(recording))
         check_calibration_matches(cal, src.intrinsics, src.width, src.height, where=str(recording))
@@ -104,7 +107,7 @@ def track(recording: str | os.PathLike[str], calibration: Calibration | str | os
         attrs = {"smoothed": 0, "association": run_config.association.method,
                  "depth_used": int(run_config.filter.use_depth)}
         writer = None if out is None else open_track_writer(out, cal, source=str(recording), fps=run_config.fps,
-                                                            attrs=attrs, overwrite=True)
+                                                            attrs=attrs, overwrite=overwrite)
         estimates: list[FrameEstimate] = []
         try:
             for est in run.track(src, max_frames=max_frames):

@@ -69,6 +69,22 @@ def test_track_refuses_an_existing_output(tmp_path):
         handtrack.track(SAMPLE, REPO / "recordings" / "sample_grasp.truth.calibration.json", output=out)
 
 
+def test_track_never_writes_over_its_recording_or_a_wrong_suffix(tmp_path):
+    from drivers.outputs import OutputError
+    import shutil
+    rec = tmp_path / "s.h5"               # a recording under a track-file name: still the input
+    shutil.copyfile(SAMPLE, rec)
+    before = rec.read_bytes()
+    with pytest.raises(OutputError, match="is the input"):
+        handtrack.track(rec, REPO / "recordings" / "sample_grasp.truth.calibration.json", output=rec,
+                        overwrite=True, max_frames=2)
+    assert rec.read_bytes() == before
+    with pytest.raises(OutputError, match="must end in .h5"):
+        handtrack.track(SAMPLE, REPO / "recordings" / "sample_grasp.truth.calibration.json",
+                        output=tmp_path / "t.oni", max_frames=2)
+    assert not (tmp_path / "t.oni").exists()
+
+
 def test_open_recording_names_a_missing_file(tmp_path):
     from handtrack.errors import InputFileError
     with pytest.raises(InputFileError, match="not found"):
