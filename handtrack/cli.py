@@ -14,11 +14,15 @@ import os
 import signal
 import sys
 
-import click
+from handtrack.threads import prefer_one_blas_thread
 
-from drivers.errors import DriverError, use_plain_warnings
-from handtrack import __version__
-from handtrack.errors import HandtrackError, StoppedBySignal
+prefer_one_blas_thread()   # before numpy is imported (by drivers below): it reads them once, at load
+
+import click  # noqa: E402
+
+from drivers.errors import DriverError, use_plain_warnings  # noqa: E402
+from handtrack import __version__  # noqa: E402
+from handtrack.errors import HandtrackError, StoppedBySignal  # noqa: E402
 
 # (module in handtrack.commands, click command object name)
 COMMAND_MODULES: tuple[str, ...] = (

@@ -138,25 +138,11 @@ class _StepChild:
             signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-# one BLAS/OpenMP thread per step: the pool runs the sessions in parallel, and the tracker's small matrices
-# gain nothing from more (measured: 8 sessions of 4 s tracked one after the other in 23.5 s with the
-# default threads, 17.9 s with one; docs/batch.md)
-_SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def _step_environment() -> dict[str, str]:
-    """The step's environment: this one with one BLAS/OpenMP thread unless the user set a number."""
-    env = dict(os.environ)
-    for name in _SINGLE_THREAD_ENV:
-        env.setdefault(name, "1")
-    return env
-
-
 def _step(args: list[str], log) -> int:
     log.write(f"$ handtrack {' '.join(args)}\n")
     log.flush()
     proc = subprocess.Popen([sys.executable, "-m", "handtrack", *args], stdout=log, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, preexec_fn=_StepChild(), env=_step_environment())
+                            stdin=subprocess.DEVNULL, preexec_fn=_StepChild())
     _WorkerSignals.child = proc
     try:
         if _WorkerSignals.terminating:
