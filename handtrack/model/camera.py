@@ -107,7 +107,8 @@ def marker_depths_mm(depth_mm: np.ndarray, pixels_uv: np.ndarray, *,
     uint16, 0 = no reading: the median ``m`` of the valid readings, then the
     mean of the readings within ``inlier_mm`` of ``m``. The median rejects a
     background or neighbouring surface at a finger's edge; the trimmed mean
-    averages the sensor's quantisation steps to sub-millimetre depth.
+    averages the sensor's quantisation steps to sub-millimetre depth. NaN also where no reading
+    lies within ``inlier_mm`` of the median (readings split between two surfaces).
     """
     depth = np.asarray(depth_mm)
     h, w = depth.shape
@@ -125,7 +126,11 @@ def marker_depths_mm(depth_mm: np.ndarray, pixels_uv: np.ndarray, *,
         vh = vals[has]
         med = np.nanmedian(vh, axis=1, keepdims=True)
         near = np.abs(vh - med) <= inlier_mm
-        out[has] = np.sum(np.where(near, vh, 0.0), axis=1) / np.sum(near, axis=1)
+        count = np.sum(near, axis=1)
+        # an even count of readings on two surfaces far apart has its median between them and no
+        # reading near it: ambiguous, NaN (no warning)
+        out[has] = np.divide(np.sum(np.where(near, vh, 0.0), axis=1), count, out=np.full(len(vh), np.nan),
+                             where=count > 0)
     return out
 
 

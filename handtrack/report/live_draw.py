@@ -95,8 +95,7 @@ def frame_warnings(rgb: np.ndarray, depth_mm: np.ndarray | None, detections: Det
         if np.any((uv[:, 0] < mu) | (uv[:, 0] > w - 1 - mu) | (uv[:, 1] < mv) | (uv[:, 1] > h - 1 - mv)):
             out.append("Hand near the edge of the view")
         if depth_mm is not None and depth_mm.shape == rgb.shape[:2]:
-            with np.errstate(invalid="ignore", divide="ignore"):  # marker_depths_mm can divide 0/0 (NaN: no reading)
-                z = marker_depths_mm(depth_mm, uv)
+            z = marker_depths_mm(depth_mm, uv)
             if np.mean(~np.isfinite(z)) > DEPTH_MISSING_SHARE:
                 out.append("Depth missing on the hand: too close, too far, or a shiny surface")
     if depth_mm is None:

@@ -33,6 +33,16 @@ def test_depth_window_median_and_missing():
     assert z[0] == pytest.approx(600 + 3 / 24) and np.isnan(z[1]) and np.isnan(z[2])
 
 
+def test_depth_window_split_between_two_surfaces_is_nan_without_a_warning():
+    import warnings
+    depth = np.zeros((20, 30), np.uint16)
+    depth[7, 7], depth[7, 8] = 600, 700                        # two readings, median 650 near neither
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        z = marker_depths_mm(depth, np.array([[7.5, 7.0], [20.0, 15.0]]))
+    assert np.all(np.isnan(z))
+
+
 def test_backproject_inverts_projection():
     intr = Intrinsics.default_for(640, 480)
     rng = np.random.default_rng(0)
