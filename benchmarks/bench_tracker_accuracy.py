@@ -143,8 +143,30 @@ def render(motion: str, variant: str, seconds: float, seed: int, sensor_depth: s
     return render_scene(f"{motion}/{variant}", SceneConfig.from_options(**kw))
 
 
+CACHE_DIR: str | None = None   # --cache: rendered clips pickled here, read back when the scene matches
+
+
 def render_scene(name: str, scene: SceneConfig) -> Clip:
-    """Render ``scene``, detect every frame, calibrate from the true pixels of frame 0."""
+    """Render ``scene``, detect every frame, calibrate from the true pixels of frame 0 (read from
+    ``CACHE_DIR`` when a clip of the same name and scene was cached there: one rendering for a
+    before/after comparison of two checkouts)."""
+    if CACHE_DIR is None:
+        return _render_scene(name, scene)
+    import pickle
+    path = os.path.join(CACHE_DIR, name.replace("/", "_") + ".pkl")
+    if os.path.exists(path):
+        with open(path, "rb") as fh:
+            key, clip = pickle.load(fh)
+        if key == repr(scene):
+            return clip
+    clip = _render_scene(name, scene)
+    os.makedirs(CACHE_DIR, exist_ok=True)
+    with open(path, "wb") as fh:
+        pickle.dump((repr(scene), clip), fh, protocol=pickle.HIGHEST_PROTOCOL)
+    return clip
+
+
+def _render_scene(name: str, scene: SceneConfig) -> Clip:
     clip = SyntheticClip(scene)
     frames = list(clip)
     tr = clip.truth
@@ -307,7 +329,11 @@ def main() -> None:
     ap.add_argument("--clutter", action="store_true",
                     help="also the blue-things-that-move scenes (pen, glove, hovering bead, fingertip beads, sleeve, "
                          "colour) and their table with speed")
+    ap.add_argument("--cache", default=None, metavar="DIR",
+                    help="cache the rendered clips in DIR (pickles) and read them back when the scene matches")
     args = ap.parse_args()
+    global CACHE_DIR
+    CACHE_DIR = args.cache
     variants = args.variants.split(",") + (["leave", "small", "large", "fast"] if args.full else [])
     scenes: list[tuple[str, str, object]] = []     # (block, name, motion/variant or SceneConfig)
     for motion in [m for m in args.motions.split(",") if m]:

@@ -3,7 +3,10 @@
 A blob of this frame continues the track whose prediction p̂ = p + v is nearest, within
 ``gate_px`` + ``gate_speed_factor`` |v| (the assignment of least total squared distance, each used once); the track's
 velocity is then smoothed, ``v ← v + α (y − p − v)``. A blob that continues no track starts one
-(v = 0); a track with no blob for ``max_missed`` frames is dropped. The tracks know nothing of
+(v = 0); a track with no blob for ``max_missed`` frames is dropped — an *established* one (its ``counts`` at
+least ``established_count``) only after ``coast_frames``: a blue thing that passes behind the hand for a moment
+comes back as the same track. While a track is missed its prediction coasts on its velocity and its gate grows
+by ``coast_gate_px`` per missed frame (the extrapolation's error grows with the time). The tracks know nothing of
 markers: the moving-clutter map (:class:`~handtrack.tracking.clutter.MovingClutterMap`) counts, per
 track, the frames its blob was certified clutter.
 """
@@ -22,9 +25,11 @@ class BlobTracks:
     per-track array ``counts`` (T,) the owner may use."""
 
     def __init__(self, *, gate_px: float = 6.0, gate_speed_factor: float = 0.5, velocity_gain: float = 0.5,
-                 max_missed: int = 3, max_tracks: int = 200) -> None:
+                 max_missed: int = 3, max_tracks: int = 200, established_count: float = np.inf,
+                 coast_frames: int = 3, coast_gate_px: float = 0.0) -> None:
         self.gate_px, self.gate_speed_factor = gate_px, gate_speed_factor
         self.velocity_gain, self.max_missed, self.max_tracks = velocity_gain, max_missed, max_tracks
+        self.established_count, self.coast_frames, self.coast_gate_px = established_count, coast_frames, coast_gate_px
         self.positions_px = np.zeros((0, 2))
         self.velocity_px = np.zeros((0, 2))
         self.n_missed = np.zeros(0, dtype=np.int64)
@@ -45,7 +50,8 @@ class BlobTracks:
             return out
         p = self.predicted_px()
         d2 = ((Y[:, None, :] - p[None, :, :]) ** 2).sum(axis=2)
-        gate = self.gate_px + self.gate_speed_factor * np.linalg.norm(self.velocity_px, axis=1)
+        gate = (self.gate_px + self.gate_speed_factor * np.linalg.norm(self.velocity_px, axis=1)
+                + self.coast_gate_px * self.n_missed)
         inside = d2 <= (gate ** 2)[None, :]
         rows = np.flatnonzero(inside.any(axis=1))
         if len(rows) == 0:
@@ -82,8 +88,10 @@ class BlobTracks:
         return index
 
     def prune(self) -> None:
-        """Drop tracks missed for more than ``max_missed`` frames; keep at most ``max_tracks`` (highest counts)."""
-        keep = self.n_missed <= self.max_missed
+        """Drop tracks missed for more than ``max_missed`` frames (established ones: ``coast_frames``); keep at
+        most ``max_tracks`` (highest counts)."""
+        keep = self.n_missed <= np.where(self.counts >= self.established_count,
+                                         max(self.coast_frames, self.max_missed), self.max_missed)
         if np.count_nonzero(keep) > self.max_tracks:
             keep &= self.counts >= np.sort(self.counts[keep])[-self.max_tracks]
         if not np.all(keep):

@@ -26,6 +26,8 @@ MOVING_SIGMA_PX = 1.5
 MOVING_SIGMA_SPEED = 0.3
 MOVING_DEPTH_SIGMA_MM = 8.0  # a tracked clutter blob's next depth reading: its last one ± this
 MOVING_CERTAIN = 0.99        # clutter posterior that certifies a blob even inside a hidden marker's gate
+MOVING_COAST_FRAMES = 15     # default ClutterConfig.moving_coast_frames: 0.5 s at 30 fps
+MOVING_COAST_SIGMA_PX = 1.0  # its spread and gate grow by this per missed frame (velocity error ~1 px/frame)
 
 
 @dataclass(frozen=True)
@@ -39,7 +41,8 @@ class ClutterConfig:
     ``static_sigma_px``, used after ``static_min_frames`` certified frames with the prior weight
     ``static_prior_frames``, dropped after ``static_forget_frames`` searched frames without a blob,
     at most ``static_max_items``.
-    Moving map (:class:`MovingClutterMap`, its constants ``MOVING_*``): ``moving_map`` on/off.
+    Moving map (:class:`MovingClutterMap`, its constants ``MOVING_*``): ``moving_map`` on/off; an established
+    track missed for up to ``moving_coast_frames`` frames is kept, coasting (0: dropped after 3 as any other).
     """
 
     adaptive: bool = True
@@ -56,10 +59,11 @@ class ClutterConfig:
     static_forget_frames: int = 60
     static_max_items: int = 200
     moving_map: bool = True
+    moving_coast_frames: int = MOVING_COAST_FRAMES
 
     def __post_init__(self) -> None:
         require_non_negative(self, "rate_init", "rate_min", "static_radius_px", "static_min_frames",
-                             "static_prior_frames", "static_forget_frames")
+                             "static_prior_frames", "static_forget_frames", "moving_coast_frames")
         require_at_least(self, "rate_frames", 1.0)
         require_fraction(self, "detection_prob", "detection_prob_hidden")
         require_positive(self, "static_sigma_px", "static_max_items")
@@ -220,12 +224,16 @@ class MovingClutterMap:
     that moves unlike any marker stays clutter as it crosses the hand, and a marker it covers is coasted
     (no measurement) rather than re-associated to it. A track whose blob is taken as a marker loses one
     count per frame (a blob that was clutter for many frames and is then taken is more likely a capture
-    than a marker reappearing exactly there)."""
+    than a marker reappearing exactly there). An established track whose blob vanishes (a bead rolling under
+    the hand, behind the pen) coasts on its velocity for up to ``moving_coast_frames`` frames, its σ_t growing by
+    MOVING_COAST_SIGMA_PX per missed frame: the bead that comes back — often in the hand's depth shadow, without
+    a depth reading — continues its track as clutter instead of starting a new one that a hidden marker takes."""
 
     def __init__(self, image_area_px2: float, config: ClutterConfig = ClutterConfig()) -> None:
         self.config = config
         self.image_area_px2 = image_area_px2
-        self.tracks = BlobTracks(gate_px=MOVING_GATE_PX)
+        self.tracks = BlobTracks(gate_px=MOVING_GATE_PX, established_count=MOVING_MIN_FRAMES,
+                                 coast_frames=config.moving_coast_frames, coast_gate_px=2.0 * MOVING_COAST_SIGMA_PX)
         self._matched: np.ndarray | None = None
 
     def log_ratio(self, Y: np.ndarray, depth_mm: np.ndarray | None = None, *,
@@ -248,7 +256,8 @@ class MovingClutterMap:
         c = tr.predicted_px()[use]
         n = tr.counts[use]
         q = n / (n + MOVING_PRIOR_FRAMES)
-        var = (MOVING_SIGMA_PX + MOVING_SIGMA_SPEED * np.linalg.norm(tr.velocity_px[use], axis=1)) ** 2
+        var = (MOVING_SIGMA_PX + MOVING_SIGMA_SPEED * np.linalg.norm(tr.velocity_px[use], axis=1)
+               + MOVING_COAST_SIGMA_PX * tr.n_missed[use]) ** 2
         d2 = ((Y[:, None, :] - c[None, :, :]) ** 2).sum(axis=2)
         dens = (np.exp(-0.5 * d2 / var[None, :]) / (2.0 * np.pi * var[None, :])) @ q
         out = np.log1p(self.image_area_px2 * dens)

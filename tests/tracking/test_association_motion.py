@@ -97,3 +97,71 @@ def test_a_bead_rolling_across_a_hidden_fingertip_is_not_taken_for_it():
         wrong[moving] = sum(int(e.labels[-1] > 0) for e in est[20:])
         assert all(np.all(np.isfinite(e.angles_deg)) for e in est)
     assert wrong[True] == 0 and wrong[False] > 0, wrong
+
+
+def test_an_established_track_coasts_through_a_short_gap_and_a_new_one_does_not():
+    tracks = BlobTracks(established_count=3, coast_frames=15, coast_gate_px=2.0)
+    for k in range(6):                                    # both move 3 px/frame; only track 0 is established
+        Y = np.array([[100.0 + 3.0 * k, 200.0], [300.0 + 3.0 * k, 300.0]])
+        tracks.advance(Y, tracks.match(Y))
+    tracks.counts[:] = [5.0, 0.0]
+    for _ in range(8):                                    # both vanish for 8 frames (behind the hand)
+        tracks.advance(np.zeros((0, 2)), np.zeros(0, np.int64))
+        tracks.prune()
+    assert len(tracks) == 1 and tracks.n_missed[0] == 8
+    back = np.array([[100.0 + 3.0 * 14 + 4.0, 202.0]])   # 4.5 px off the coasted prediction: continues it
+    assert tracks.match(back).tolist() == [0]
+    plain = BlobTracks()                                  # the default: every track is dropped after 3
+    for k in range(6):
+        Y = np.array([[100.0 + 3.0 * k, 200.0]])
+        plain.advance(Y, plain.match(Y))
+    plain.counts[:] = 5.0
+    for _ in range(4):
+        plain.advance(np.zeros((0, 2)), np.zeros(0, np.int64))
+        plain.prune()
+    assert len(plain) == 0
+
+
+def test_a_certified_bead_that_vanishes_still_makes_clutter_where_it_comes_back():
+    """A bead certified as clutter rolls under the hand (no blob for 8 frames) and comes back where its
+    motion says, without a depth reading: with coasting the clutter density there is still high, wider
+    than before the gap; without, the map has forgotten it."""
+    ratios = {}
+    for coast in (0, 15):
+        mm = MovingClutterMap(AREA, ClutterConfig(moving_coast_frames=coast))
+        for k in range(10):
+            _certify(mm, np.array([[100.0 + 3.0 * k, 200.0]]), np.array([640.0]))
+        before = mm.log_ratio(np.array([[130.0, 200.0]]))[0]
+        for _ in range(8):
+            _certify(mm, np.zeros((0, 2)))
+        r = mm.log_ratio(np.array([[100.0 + 3.0 * 18 + 3.0, 201.0], [300.0, 400.0]]), np.array([np.nan, np.nan]))
+        ratios[coast] = (before, r)
+    assert ratios[0][1] is None
+    before, r = ratios[15]
+    assert 4.0 < r[0] < before and r[1] < 0.01
+
+
+GONE = (33, 43)
+
+
+def test_a_bead_that_comes_back_from_under_the_hand_next_to_a_hidden_tip_is_not_taken_for_it():
+    """INDEX_TIP hidden from frame 20; a bead rolls (3 px/frame, 2D only) towards where the tip is predicted,
+    is learnt as clutter, vanishes for 8 frames (under the hand) and comes back next to the tip's
+    prediction: with the coasting track it stays clutter, without it the tip takes it."""
+    clip = make_fk_clip(60, amount=0.6, period_s=4.0, wrist_amp=0.0, with_depth=False)
+    tip = clip.pixels[45, 8]
+    meas = []
+    for k, (m, lab) in enumerate(zip(clip.measurements, clip.labels)):
+        keep = ~np.isin(lab - 1, [8]) if k >= 20 else np.ones(len(m), bool)
+        bead = tip + np.array([3.0 * (k - 45), 1.0])
+        gone = GONE[0] <= k < GONE[1]
+        meas.append(m[keep] if gone else np.vstack([m[keep], bead[None]]))
+    cfg = TrackerConfig(filter=HandFilterConfig(use_depth=False))
+    wrong = {}
+    for coast in (0, 15):
+        tr = Tracker(clip.geometry, clip.g_w0c, clip.intrinsics, initial_angles_rad=clip.initial_angles_rad,
+                     config=replace(cfg, clutter=ClutterConfig(static_map=False, moving_coast_frames=coast)))
+        est = [tr.step(meas[k], timestamp_us=int(clip.timestamps_us[k]), frame_index=k) for k in range(len(meas))]
+        wrong[coast] = sum(int(e.labels[-1] == 9) for k, e in enumerate(est) if k >= GONE[1])
+        assert all(np.all(np.isfinite(e.angles_deg)) for e in est)
+    assert wrong[15] == 0 and wrong[0] > 0, wrong
