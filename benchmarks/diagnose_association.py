@@ -48,6 +48,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("clip", help="a .pkl written by bench_tracker_accuracy.py --cache")
     ap.add_argument("--frames", default=None, help="first:last frame to report (default: all)")
+    ap.add_argument("--missed", action="store_true",
+                    help="report the missed markers instead (a blob the truth gives marker j, labelled clutter)")
     args = ap.parse_args()
     sys.modules["__main__"].Clip = bench.Clip     # the pickles name the benchmark's Clip as __main__.Clip
     with open(args.clip, "rb") as fh:
@@ -72,7 +74,8 @@ def main() -> None:
             continue
         det, lab = step.detections, step.estimate.labels
         truth = bench.true_labels(det, tr, k)
-        bad = np.flatnonzero((lab > 0) & (lab != truth))
+        bad = (np.flatnonzero((lab == 0) & (truth > 0)) if args.missed
+               else np.flatnonzero((lab > 0) & (lab != truth)))
         if len(bad) == 0:
             continue
         Y, pred, kw, out = seen["Y"], seen["prediction"], seen["kw"], seen["out"]
@@ -89,7 +92,7 @@ def main() -> None:
         for i in bad:
             if len(Y) != len(det):
                 break
-            j = lab[i] - 1
+            j = (truth[i] if args.missed else lab[i]) - 1
             n_false += 1
             dpx = np.linalg.norm(det.centroids_px[i] - tr.pixels[k, j])
             z = np.nan if zb is None else zb[i]
@@ -102,7 +105,7 @@ def main() -> None:
                   f"2d={ll[i, j] - log_uniform:+.1f} depth={dr[i, j]:+.1f} app={ap_r[i, j]:+.1f} "
                   f"P_D={np.nan if w is None else w[j]:.1f} map={0.0 if cl is None else cl[i]:+.1f} "
                   f"post_clutter={out.posteriors[i, 0]:.3f}")
-    print(f"# {n_false} false associations in frames {k0}..{k1}")
+    print(f"# {n_false} {'missed markers' if args.missed else 'false associations'} in frames {k0}..{k1}")
 
 
 if __name__ == "__main__":

@@ -26,10 +26,12 @@ class BlobTracks:
 
     def __init__(self, *, gate_px: float = 6.0, gate_speed_factor: float = 0.5, velocity_gain: float = 0.5,
                  max_missed: int = 3, max_tracks: int = 200, established_count: float = np.inf,
-                 coast_frames: int = 3, coast_gate_px: float = 0.0) -> None:
+                 coast_frames: int = 3, coast_gate_px: float = 0.0, coast_depth_gate_mm: float = np.inf,
+                 coast_min_speed_px: float = 0.0) -> None:
         self.gate_px, self.gate_speed_factor = gate_px, gate_speed_factor
         self.velocity_gain, self.max_missed, self.max_tracks = velocity_gain, max_missed, max_tracks
         self.established_count, self.coast_frames, self.coast_gate_px = established_count, coast_frames, coast_gate_px
+        self.coast_depth_gate_mm, self.coast_min_speed_px = coast_depth_gate_mm, coast_min_speed_px
         self.positions_px = np.zeros((0, 2))
         self.velocity_px = np.zeros((0, 2))
         self.n_missed = np.zeros(0, dtype=np.int64)
@@ -43,8 +45,11 @@ class BlobTracks:
         """(T, 2) where each track's blob is expected in the next frame: p + v."""
         return self.positions_px + self.velocity_px
 
-    def match(self, Y: np.ndarray) -> np.ndarray:
-        """(M,) the track each blob of ``Y`` (M, 2) continues, −1 for none (no state changes)."""
+    def match(self, Y: np.ndarray, depth_mm: np.ndarray | None = None) -> np.ndarray:
+        """(M,) the track each blob of ``Y`` (M, 2) continues, −1 for none (no state changes). With the blobs'
+        depth readings ``depth_mm`` (M,), a blob does not continue a *coasting* track (missed last frame) whose
+        last reading differs by more than ``coast_depth_gate_mm``: what comes back where a hidden thing
+        was is that thing only if it is at its depth (a finger that covered a bead is not the bead)."""
         out = np.full(len(Y), -1, dtype=np.int64)
         if len(Y) == 0 or len(self) == 0:
             return out
@@ -53,6 +58,11 @@ class BlobTracks:
         gate = (self.gate_px + self.gate_speed_factor * np.linalg.norm(self.velocity_px, axis=1)
                 + self.coast_gate_px * self.n_missed)
         inside = d2 <= (gate ** 2)[None, :]
+        if depth_mm is not None and np.any(self.n_missed > 0):
+            z = np.asarray(depth_mm, dtype=float)
+            with np.errstate(invalid="ignore"):
+                other = np.abs(z[:, None] - self.depth_mm[None, :]) > self.coast_depth_gate_mm   # NaN: False
+            inside &= ~(other & (self.n_missed > 0)[None, :])
         rows = np.flatnonzero(inside.any(axis=1))
         if len(rows) == 0:
             return out
@@ -90,8 +100,9 @@ class BlobTracks:
     def prune(self) -> None:
         """Drop tracks missed for more than ``max_missed`` frames (established ones: ``coast_frames``); keep at
         most ``max_tracks`` (highest counts)."""
-        keep = self.n_missed <= np.where(self.counts >= self.established_count,
-                                         max(self.coast_frames, self.max_missed), self.max_missed)
+        coasts = (self.counts >= self.established_count) & (
+            np.linalg.norm(self.velocity_px, axis=1) >= self.coast_min_speed_px)
+        keep = self.n_missed <= np.where(coasts, max(self.coast_frames, self.max_missed), self.max_missed)
         if np.count_nonzero(keep) > self.max_tracks:
             keep &= self.counts >= np.sort(self.counts[keep])[-self.max_tracks]
         if not np.all(keep):

@@ -27,7 +27,9 @@ MOVING_SIGMA_SPEED = 0.3
 MOVING_DEPTH_SIGMA_MM = 8.0  # a tracked clutter blob's next depth reading: its last one ± this
 MOVING_CERTAIN = 0.99        # clutter posterior that certifies a blob even inside a hidden marker's gate
 MOVING_COAST_FRAMES = 15     # default ClutterConfig.moving_coast_frames: 0.5 s at 30 fps
-MOVING_COAST_SIGMA_PX = 1.0  # its spread and gate grow by this per missed frame (velocity error ~1 px/frame)
+MOVING_COAST_MIN_COUNT = 10  # a track coasts only when certified clutter this often (net of frames taken)
+MOVING_COAST_MIN_SPEED_PX = 1.0  # ... and moves at least this (px/frame): a still one is the static map's
+MOVING_COAST_SIGMA_PX = 0.5  # its spread and gate grow by this per missed frame (velocity error ~1 px/frame)
 
 
 @dataclass(frozen=True)
@@ -232,8 +234,10 @@ class MovingClutterMap:
     def __init__(self, image_area_px2: float, config: ClutterConfig = ClutterConfig()) -> None:
         self.config = config
         self.image_area_px2 = image_area_px2
-        self.tracks = BlobTracks(gate_px=MOVING_GATE_PX, established_count=MOVING_MIN_FRAMES,
-                                 coast_frames=config.moving_coast_frames, coast_gate_px=2.0 * MOVING_COAST_SIGMA_PX)
+        self.tracks = BlobTracks(gate_px=MOVING_GATE_PX, established_count=MOVING_COAST_MIN_COUNT,
+                                 coast_frames=config.moving_coast_frames, coast_gate_px=2.0 * MOVING_COAST_SIGMA_PX,
+                                 coast_depth_gate_mm=3.0 * MOVING_DEPTH_SIGMA_MM,
+                                 coast_min_speed_px=MOVING_COAST_MIN_SPEED_PX)
         self._matched: np.ndarray | None = None
 
     def log_ratio(self, Y: np.ndarray, depth_mm: np.ndarray | None = None, *,
@@ -249,7 +253,7 @@ class MovingClutterMap:
         cfg, tr = self.config, self.tracks
         if not cfg.moving_map:
             return None
-        self._matched = tr.match(Y)
+        self._matched = tr.match(Y, depth_mm)
         use = tr.counts >= MOVING_MIN_FRAMES
         if len(Y) == 0 or not np.any(use):
             return None
@@ -284,7 +288,8 @@ class MovingClutterMap:
         if not self.config.moving_map:
             return
         tr = self.tracks
-        matched = self._matched if self._matched is not None and len(self._matched) == len(Y) else tr.match(Y)
+        matched = (self._matched if self._matched is not None and len(self._matched) == len(Y)
+                   else tr.match(Y, depth_mm))
         self._matched = None
         index = tr.advance(Y, matched, depth_mm)
         if len(Y):

@@ -165,3 +165,20 @@ def test_a_bead_that_comes_back_from_under_the_hand_next_to_a_hidden_tip_is_not_
         wrong[coast] = sum(int(e.labels[-1] == 9) for k, e in enumerate(est) if k >= GONE[1])
         assert all(np.all(np.isfinite(e.angles_deg)) for e in est)
     assert wrong[15] == 0 and wrong[0] > 0, wrong
+
+
+def test_a_coasting_track_is_continued_only_at_its_depth_and_a_still_one_does_not_coast():
+    tracks = BlobTracks(established_count=3, coast_frames=15, coast_gate_px=1.0, coast_depth_gate_mm=24.0,
+                        coast_min_speed_px=1.0)
+    for k in range(6):                           # a bead rolling on the table (640 mm), a still one beside it
+        Y = np.array([[100.0 + 3.0 * k, 200.0], [300.0, 300.0]])
+        tracks.advance(Y, tracks.match(Y), np.array([640.0, 650.0]))
+    tracks.counts[:] = 5.0
+    for _ in range(5):                           # both covered by the hand
+        tracks.advance(np.zeros((0, 2)), np.zeros(0, np.int64))
+        tracks.prune()
+    assert len(tracks) == 1                      # the still one is dropped (the static map's business)
+    back = np.array([[100.0 + 3.0 * 10, 200.0]])
+    assert tracks.match(back, np.array([641.0])).tolist() == [0]       # the bead, at its depth
+    assert tracks.match(back, np.array([560.0])).tolist() == [-1]      # a fingertip above it: not the bead
+    assert tracks.match(back, np.array([np.nan])).tolist() == [0]      # no reading: by position alone
