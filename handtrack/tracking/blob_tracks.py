@@ -3,9 +3,9 @@
 A blob of this frame continues the track whose prediction p̂ = p + v is nearest, within
 ``gate_px`` + ``gate_speed_factor`` |v| (the assignment of least total squared distance, each used once); the track's
 velocity is then smoothed, ``v ← v + α (y − p − v)``. A blob that continues no track starts one
-(v = 0); a track with no blob for ``max_missed`` frames is dropped — an *established* one (its ``counts`` at
-least ``established_count``) only after ``coast_frames``: a blue thing that passes behind the hand for a moment
-comes back as the same track. While a track is missed its prediction coasts on its velocity and its gate grows
+(v = 0); a track with no blob for ``max_missed`` frames is dropped — an *established* moving one (its ``counts``
+at least ``established_count``, its speed at least ``coast_min_speed_px``) only after ``coast_frames``: a blue
+thing that passes behind the hand for a moment comes back as the same track. While a track is missed its prediction coasts on its velocity and its gate grows
 by ``coast_gate_px`` per missed frame (the extrapolation's error grows with the time). The tracks know nothing of
 markers: the moving-clutter map (:class:`~handtrack.tracking.clutter.MovingClutterMap`) counts, per
 track, the frames its blob was certified clutter.

@@ -29,7 +29,7 @@ MOVING_CERTAIN = 0.99        # clutter posterior that certifies a blob even insi
 MOVING_COAST_FRAMES = 15     # default ClutterConfig.moving_coast_frames: 0.5 s at 30 fps
 MOVING_COAST_MIN_COUNT = 10  # a track coasts only when certified clutter this often (net of frames taken)
 MOVING_COAST_MIN_SPEED_PX = 1.0  # ... and moves at least this (px/frame): a still one is the static map's
-MOVING_COAST_SIGMA_PX = 0.5  # its spread and gate grow by this per missed frame (velocity error ~1 px/frame)
+MOVING_COAST_SIGMA_PX = 0.5  # a coasting track's spread grows by this per missed frame, its gate by twice it
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,8 @@ class ClutterConfig:
     ``static_prior_frames``, dropped after ``static_forget_frames`` searched frames without a blob,
     at most ``static_max_items``.
     Moving map (:class:`MovingClutterMap`, its constants ``MOVING_*``): ``moving_map`` on/off; an established
-    track missed for up to ``moving_coast_frames`` frames is kept, coasting (0: dropped after 3 as any other).
+    moving track missed for up to ``moving_coast_frames`` frames is kept, coasting (0: dropped after 3 as any
+    other).
     """
 
     adaptive: bool = True
@@ -226,10 +227,12 @@ class MovingClutterMap:
     that moves unlike any marker stays clutter as it crosses the hand, and a marker it covers is coasted
     (no measurement) rather than re-associated to it. A track whose blob is taken as a marker loses one
     count per frame (a blob that was clutter for many frames and is then taken is more likely a capture
-    than a marker reappearing exactly there). An established track whose blob vanishes (a bead rolling under
-    the hand, behind the pen) coasts on its velocity for up to ``moving_coast_frames`` frames, its σ_t growing by
-    MOVING_COAST_SIGMA_PX per missed frame: the bead that comes back — often in the hand's depth shadow, without
-    a depth reading — continues its track as clutter instead of starting a new one that a hidden marker takes."""
+    than a marker reappearing exactly there). A well-established moving track (count ≥ MOVING_COAST_MIN_COUNT,
+    speed ≥ MOVING_COAST_MIN_SPEED_PX) whose blob vanishes (a bead rolling under the hand, behind the pen)
+    coasts on its velocity for up to ``moving_coast_frames`` frames, σ_t growing by MOVING_COAST_SIGMA_PX per
+    missed frame, and is continued only by a blob at its depth (±3 MOVING_DEPTH_SIGMA_MM, or without a
+    reading): the bead that comes back — often in the hand's depth shadow, without a depth reading —
+    continues its track as clutter instead of starting a new one that a hidden marker takes."""
 
     def __init__(self, image_area_px2: float, config: ClutterConfig = ClutterConfig()) -> None:
         self.config = config
