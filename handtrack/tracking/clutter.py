@@ -266,7 +266,17 @@ class MovingClutterMap:
         var = (MOVING_SIGMA_PX + MOVING_SIGMA_SPEED * np.linalg.norm(tr.velocity_px[use], axis=1)
                + MOVING_COAST_SIGMA_PX * tr.n_missed[use]) ** 2
         d2 = ((Y[:, None, :] - c[None, :, :]) ** 2).sum(axis=2)
-        dens = (np.exp(-0.5 * d2 / var[None, :]) / (2.0 * np.pi * var[None, :])) @ q
+        g = np.exp(-0.5 * d2 / var[None, :]) / (2.0 * np.pi * var[None, :])
+        # a coasting track (its wide spread reaching the blobs around) that a blob continues explains that
+        # blob only: one thing, one blob
+        idx = np.flatnonzero(use)
+        m = self._matched
+        continued = np.zeros(len(tr), dtype=bool)
+        continued[m[m >= 0]] = True
+        only = continued[idx] & (tr.n_missed[idx] > 0)
+        if np.any(only):
+            g[:, only] *= m[:, None] == idx[None, only]
+        dens = g @ q
         out = np.log1p(self.image_area_px2 * dens)
         if depth_mm is not None:
             m = self._matched
