@@ -26,6 +26,10 @@ MOVING_SIGMA_PX = 1.5
 MOVING_SIGMA_SPEED = 0.3
 MOVING_DEPTH_SIGMA_MM = 8.0  # a tracked clutter blob's next depth reading: its last one ± this
 MOVING_CERTAIN = 0.99        # clutter posterior that certifies a blob even inside a hidden marker's gate
+MOVING_COAST_FRAMES = 15     # default ClutterConfig.moving_coast_frames: 0.5 s at 30 fps
+MOVING_COAST_MIN_COUNT = 10  # a track coasts only when certified clutter this often (net of frames taken)
+MOVING_COAST_MIN_SPEED_PX = 1.0  # ... and moves at least this (px/frame): a still one is the static map's
+MOVING_COAST_SIGMA_PX = 0.5  # a coasting track's spread grows by this per missed frame, its gate by twice it
 
 
 @dataclass(frozen=True)
@@ -39,7 +43,9 @@ class ClutterConfig:
     ``static_sigma_px``, used after ``static_min_frames`` certified frames with the prior weight
     ``static_prior_frames``, dropped after ``static_forget_frames`` searched frames without a blob,
     at most ``static_max_items``.
-    Moving map (:class:`MovingClutterMap`, its constants ``MOVING_*``): ``moving_map`` on/off.
+    Moving map (:class:`MovingClutterMap`, its constants ``MOVING_*``): ``moving_map`` on/off; an established
+    moving track missed for up to ``moving_coast_frames`` frames is kept, coasting (0: dropped after 3 as any
+    other).
     """
 
     adaptive: bool = True
@@ -56,10 +62,11 @@ class ClutterConfig:
     static_forget_frames: int = 60
     static_max_items: int = 200
     moving_map: bool = True
+    moving_coast_frames: int = MOVING_COAST_FRAMES
 
     def __post_init__(self) -> None:
         require_non_negative(self, "rate_init", "rate_min", "static_radius_px", "static_min_frames",
-                             "static_prior_frames", "static_forget_frames")
+                             "static_prior_frames", "static_forget_frames", "moving_coast_frames")
         require_at_least(self, "rate_frames", 1.0)
         require_fraction(self, "detection_prob", "detection_prob_hidden")
         require_positive(self, "static_sigma_px", "static_max_items")
@@ -220,12 +227,20 @@ class MovingClutterMap:
     that moves unlike any marker stays clutter as it crosses the hand, and a marker it covers is coasted
     (no measurement) rather than re-associated to it. A track whose blob is taken as a marker loses one
     count per frame (a blob that was clutter for many frames and is then taken is more likely a capture
-    than a marker reappearing exactly there)."""
+    than a marker reappearing exactly there). A well-established moving track (count ≥ MOVING_COAST_MIN_COUNT,
+    speed ≥ MOVING_COAST_MIN_SPEED_PX) whose blob vanishes (a bead rolling under the hand, behind the pen)
+    coasts on its velocity for up to ``moving_coast_frames`` frames, σ_t growing by MOVING_COAST_SIGMA_PX per
+    missed frame, and is continued only by a blob at its depth (±3 MOVING_DEPTH_SIGMA_MM, or without a
+    reading): the bead that comes back — often in the hand's depth shadow, without a depth reading —
+    continues its track as clutter instead of starting a new one that a hidden marker takes."""
 
     def __init__(self, image_area_px2: float, config: ClutterConfig = ClutterConfig()) -> None:
         self.config = config
         self.image_area_px2 = image_area_px2
-        self.tracks = BlobTracks(gate_px=MOVING_GATE_PX)
+        self.tracks = BlobTracks(gate_px=MOVING_GATE_PX, established_count=MOVING_COAST_MIN_COUNT,
+                                 coast_frames=config.moving_coast_frames, coast_gate_px=2.0 * MOVING_COAST_SIGMA_PX,
+                                 coast_depth_gate_mm=3.0 * MOVING_DEPTH_SIGMA_MM,
+                                 coast_min_speed_px=MOVING_COAST_MIN_SPEED_PX)
         self._matched: np.ndarray | None = None
 
     def log_ratio(self, Y: np.ndarray, depth_mm: np.ndarray | None = None, *,
@@ -241,16 +256,27 @@ class MovingClutterMap:
         cfg, tr = self.config, self.tracks
         if not cfg.moving_map:
             return None
-        self._matched = tr.match(Y)
+        self._matched = tr.match(Y, depth_mm)
         use = tr.counts >= MOVING_MIN_FRAMES
         if len(Y) == 0 or not np.any(use):
             return None
         c = tr.predicted_px()[use]
         n = tr.counts[use]
         q = n / (n + MOVING_PRIOR_FRAMES)
-        var = (MOVING_SIGMA_PX + MOVING_SIGMA_SPEED * np.linalg.norm(tr.velocity_px[use], axis=1)) ** 2
+        var = (MOVING_SIGMA_PX + MOVING_SIGMA_SPEED * np.linalg.norm(tr.velocity_px[use], axis=1)
+               + MOVING_COAST_SIGMA_PX * tr.n_missed[use]) ** 2
         d2 = ((Y[:, None, :] - c[None, :, :]) ** 2).sum(axis=2)
-        dens = (np.exp(-0.5 * d2 / var[None, :]) / (2.0 * np.pi * var[None, :])) @ q
+        g = np.exp(-0.5 * d2 / var[None, :]) / (2.0 * np.pi * var[None, :])
+        # a coasting track (its wide spread reaching the blobs around) that a blob continues explains that
+        # blob only: one thing, one blob
+        idx = np.flatnonzero(use)
+        m = self._matched
+        continued = np.zeros(len(tr), dtype=bool)
+        continued[m[m >= 0]] = True
+        only = continued[idx] & (tr.n_missed[idx] > 0)
+        if np.any(only):
+            g[:, only] *= m[:, None] == idx[None, only]
+        dens = g @ q
         out = np.log1p(self.image_area_px2 * dens)
         if depth_mm is not None:
             m = self._matched
@@ -275,7 +301,8 @@ class MovingClutterMap:
         if not self.config.moving_map:
             return
         tr = self.tracks
-        matched = self._matched if self._matched is not None and len(self._matched) == len(Y) else tr.match(Y)
+        matched = (self._matched if self._matched is not None and len(self._matched) == len(Y)
+                   else tr.match(Y, depth_mm))
         self._matched = None
         index = tr.advance(Y, matched, depth_mm)
         if len(Y):
