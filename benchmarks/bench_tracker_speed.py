@@ -76,7 +76,7 @@ def time_tracker(cal, dets, frames, repeat: int, with_detector: bool) -> tuple[f
                 step = run.step(f)
                 d, e = step.detections, step.estimate
             else:
-                e = t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, roi=None)
+                e = t.step(d.centroids_px, depth_mm=f.depth, timestamp_us=f.timestamp_us, roi=None, rgb=f.rgb)
             labels_out.append((e.labels, d.centroids_px))
         best = min(best, time.perf_counter() - t0)
     return len(frames) / best, labels_out

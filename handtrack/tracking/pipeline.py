@@ -168,7 +168,7 @@ class TrackingRun:
         det = self._detect(frame, roi)
         est = tracker.step(det.centroids_px, depth_mm=frame.depth, timestamp_us=frame.timestamp_us,
                            frame_index=frame.index, roi=roi,
-                           blobs=BlobAppearance(det.areas_px, det.aspects, det.scores))
+                           blobs=BlobAppearance(det.areas_px, det.aspects, det.scores), rgb=frame.rgb)
         self.stats.add(est)
         if self.colour is not None and est.status == STATUS_OK and not tracker.reacquiring:
             self.colour.observe(frame.rgb, est.markers_observed_px)

@@ -29,10 +29,12 @@ from handtrack.model.conventions import JOINT_NAMES, N_JOINTS, SLICE_EULER, SLIC
 from handtrack.model.geometry import HandGeometry, RigidTransform
 from handtrack.model.surface import (PRIMITIVE_CHAIN, PRIMITIVE_SEGMENT, HandCapsules, SurfaceSizes,
                                      capsules_in_camera, free_space_mm, model_depth_mm, surface_distance_mm)
+from handtrack.tracking.hand_segment import HandSegmentConfig, SkinColour
 from handtrack.tracking.validation import require_at_least, require_fraction, require_positive
 
 __all__ = ["SurfaceTermConfig", "SurfacePixels", "SurfaceData", "SurfaceRefinement", "FLEXION_JOINTS",
-           "JOINT_PRIMITIVES", "huber_cost", "state_capsules", "select_surface_data", "surface_cost", "refine_with_surface"]
+           "JOINT_PRIMITIVES", "huber_cost", "state_capsules", "select_surface_data", "skin_samples", "surface_cost",
+           "refine_with_surface"]
 
 # Joint index layout (docs/conventions.md#hand-model): thumb 0-4 (TM fe/aa, MCP fe/aa, IP), each long
 # finger: MCP fe, MCP aa, PIP (DIP = 2/3 PIP). The capsules each joint moves (chain, first segment).
@@ -52,10 +54,12 @@ class SurfacePixels:
     depth edge (readings in their ``edge_window_px`` square that span more than ``edge_jump_mm``) are
     no depth points: a structured-light sensor fattens the near side of an edge and puts flying pixels
     between the two surfaces there; they stay free-space rays, the silhouette lives there (0 turns the
-    test off)."""
+    test off). ``n_far`` hand pixels that no capsule explains (farther than ``gate_mm`` from the whole
+    skin, within the segmentation's reach of a free capsule: the data-to-model residual)."""
 
     n_points: int = 150
     n_rays: int = 150
+    n_far: int = 60
     gate_mm: float = 15.0
     table_margin_mm: float = 6.0
     occluder_margin_mm: float = 15.0
@@ -65,6 +69,7 @@ class SurfacePixels:
     def __post_init__(self) -> None:
         require_at_least(self, "n_points", 0)
         require_at_least(self, "n_rays", 0)
+        require_at_least(self, "n_far", 0)
         require_at_least(self, "edge_window_px", 1)
         require_at_least(self, "edge_jump_mm", 0.0)
         require_positive(self, "gate_mm", "occluder_margin_mm")
@@ -79,10 +84,12 @@ class SurfaceTermConfig:
     x⁺ with the free flexion joints ``start_shift_sigma`` prior σ more flexed (0: x⁺ only);
     ``flexion_only``: refine the flexion joints only (abduction keeps the prior: the dorsal depth says
     little about it and pulled it to its limits); a joint counts as measured by depth
-    (``depth_joints``) when its std fell by more than ``gain_fraction``."""
+    (``depth_joints``) when its std fell by more than ``gain_fraction``; ``segment`` the hand segmentation
+    (reach, skin colour) of the data-to-model residual (:mod:`handtrack.tracking.hand_segment`)."""
 
     enabled: bool = False
     pixels: SurfacePixels = field(default_factory=SurfacePixels)
+    segment: HandSegmentConfig = field(default_factory=HandSegmentConfig)
     flexion_only: bool = True
     sigma_depth_mm: float = 8.0
     sigma_free_mm: float = 12.0
@@ -105,11 +112,15 @@ class SurfaceTermConfig:
 @dataclass(frozen=True, eq=False)
 class SurfaceData:
     """What one frame's depth offers: ``points_mm (P, 3)`` back-projected hand pixels, ``rays_uv (R, 2)``
-    pixels with sensor depth ``rays_depth_mm (R,)`` for the free-space term."""
+    pixels with sensor depth ``rays_depth_mm (R,)`` for the free-space term; ``far_points_mm (Q, 3)`` hand
+    pixels no capsule explains, their residual the distance to the nearest of ``far_primitives (23,) bool``
+    (the free capsules: the data-to-model term)."""
 
     points_mm: np.ndarray
     rays_uv: np.ndarray
     rays_depth_mm: np.ndarray
+    far_points_mm: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    far_primitives: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,20 +168,27 @@ def _table_plane(points_mm: np.ndarray) -> tuple[np.ndarray, float] | None:
 
 def select_surface_data(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules,
                         free_primitives: np.ndarray, pixels: SurfacePixels,
-                        rng: np.random.Generator) -> SurfaceData:
-    """Depth points and free-space rays near the capsules ``free_primitives (23,) bool`` of one state.
+                        rng: np.random.Generator, *, rgb: np.ndarray | None = None, skin: SkinColour | None = None,
+                        segment: HandSegmentConfig | None = None) -> SurfaceData:
+    """Depth points, far (unexplained) hand points and free-space rays near the capsules
+    ``free_primitives (23,) bool`` of one state.
 
     Grid pixels with a reading in the image box of those capsules (ends projected, widened by their
-    radius and the gate). The table: the plane fitted to the pixels whose ray passes farther than
-    ``gate_mm`` from every capsule (:func:`_table_plane`); points less than ``table_margin_mm`` above it
-    are dropped, and so are points more than ``occluder_margin_mm`` in front of the predicted skin on
-    their pixel (an occluder). Points: the rest within ``gate_mm`` of a free capsule's skin (objects
-    and the other hand farther away are not fingers). Rays: pixels whose ray passes within ``gate_mm`` of a free
-    capsule (the table where the model could put a finger). Both subsampled."""
+    radius and the segmentation's reach, or the gate without ``segment``). The table: the plane fitted to
+    the pixels whose ray passes farther than ``gate_mm`` from every capsule (:func:`_table_plane`); points
+    less than ``table_margin_mm`` above it are dropped, and so are points more than ``occluder_margin_mm``
+    in front of the predicted skin on their pixel (an occluder), points on a depth edge and, with ``rgb``
+    and a ready ``skin`` model, pixels whose colour is not skin (an object in the hand, a blue thing): the
+    rest are hand pixels. Points: hand pixels within ``gate_mm`` of a free capsule's skin; far points: hand
+    pixels farther than ``gate_mm`` from the whole skin but within ``segment.reach_mm`` of a free capsule
+    (nothing explains them: the data-to-model residual pulls a free capsule there). Rays: pixels whose
+    ray passes within ``gate_mm`` of a free capsule (the table where the model could put a finger). All
+    subsampled."""
     empty = SurfaceData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
     if not np.any(free_primitives):
         return empty
-    pix, z, edge = _grid_readings(depth_mm, intrinsics, capsules, free_primitives, pixels)
+    reach = pixels.gate_mm if segment is None else max(segment.reach_mm, pixels.gate_mm)
+    pix, z, edge = _grid_readings(depth_mm, intrinsics, capsules, free_primitives, pixels, pad_mm=reach)
     if len(z) == 0:
         return empty
     pts = backproject(pix, z, intrinsics)
@@ -182,34 +200,74 @@ def select_surface_data(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: 
     plane = _table_plane(pts[background])
     above = np.ones(len(z), bool) if plane is None else pts @ plane[0] - plane[1] > pixels.table_margin_mm
     z_model, _ = model_depth_mm(pix, intrinsics, capsules)
-    occluder = z < z_model[0] - pixels.occluder_margin_mm        # clearly in front of the predicted skin
-    on_hand = np.flatnonzero(above & ~occluder & ~edge & (np.abs(d) < pixels.gate_mm))
+    coloured = segment is not None and segment.colour and skin is not None and skin.ready and _same_size(rgb, depth_mm)
+    # clearly in front of the predicted skin, or off its silhouette (z_model = inf) unless skin colour decides
+    off = coloured and segment.off_silhouette
+    occluder = (np.isfinite(z_model[0]) | (not off)) & (z < z_model[0] - pixels.occluder_margin_mm)
+    hand = above & ~occluder & ~edge
+    if coloured:
+        uv = pix.astype(int)
+        hand &= skin.is_skin(rgb[uv[:, 1], uv[:, 0]])
+    on_hand = np.flatnonzero(hand & (np.abs(d) < pixels.gate_mm))
     on_hand = _stratified(on_hand, near.primitive[0][on_hand], pixels.n_points, rng)
+    far = np.zeros(0, int)
+    if segment is not None and pixels.n_far > 0:
+        cand = np.flatnonzero(hand & (d >= pixels.gate_mm) & (d < reach))
+        if len(cand):
+            d_all = surface_distance_mm(pts[cand], capsules).distance_mm[0]
+            far = _subsample(cand[d_all >= pixels.gate_mm], pixels.n_far, rng)
     near_ray = np.flatnonzero((d < pixels.gate_mm) | _ray_near(pix, intrinsics, sub, pixels.gate_mm))
     near_ray = _subsample(near_ray, pixels.n_rays, rng)
-    return SurfaceData(pts[on_hand], pix[near_ray], z[near_ray])
+    return SurfaceData(pts[on_hand], pix[near_ray], z[near_ray], pts[far], np.asarray(free_primitives, bool).copy())
+
+
+def _same_size(rgb: np.ndarray | None, depth_mm: np.ndarray) -> bool:
+    return rgb is not None and rgb.ndim == 3 and rgb.shape[:2] == depth_mm.shape
+
+
+def skin_samples(depth_mm: np.ndarray, rgb: np.ndarray | None, intrinsics: Intrinsics, capsules: HandCapsules,
+                 measured_primitives: np.ndarray, pixels: SurfacePixels, margin_mm: float,
+                 n_samples: int = 400) -> np.ndarray:
+    """(n, 3) colours of pixels the model explains well, to learn the skin colour from: on a grid over the
+    capsules ``measured_primitives (23,) bool`` (those a marker holds), the depth point within ``margin_mm``
+    of the skin with a measured capsule the nearest, off depth edges. Empty without a usable ``rgb``."""
+    if not _same_size(rgb, depth_mm) or not np.any(measured_primitives):
+        return np.zeros((0, 3))
+    pix, z, edge = _grid_readings(depth_mm, intrinsics, capsules, measured_primitives, pixels, pad_mm=0.0,
+                                  n_pixels=2 * n_samples)
+    if len(z) == 0:
+        return np.zeros((0, 3))
+    near = surface_distance_mm(backproject(pix, z, intrinsics), capsules)
+    good = (np.abs(near.distance_mm[0]) < margin_mm) & measured_primitives[near.primitive[0]] & ~edge
+    uv = pix[good].astype(int)
+    return rgb[uv[:, 1], uv[:, 0]].reshape(-1, 3)
 
 
 def _grid_readings(depth_mm: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules,
-                   free_primitives: np.ndarray, pixels: SurfacePixels
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   free_primitives: np.ndarray, pixels: SurfacePixels, pad_mm: float | None = None,
+                   n_pixels: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pixels (n, 2), depths (n,) and whether each is on a depth edge (n,) bool, the pixels with a
-    reading on a grid over the image box of the free capsules, its stride giving about
-    4 × (n_points + n_rays) pixels."""
+    reading on a grid over the image box of the capsules ``free_primitives``, widened by their radius and
+    ``pad_mm`` (default the gate), its stride giving about ``n_pixels`` (default 4 × (n_points + n_rays))."""
     H, W = depth_mm.shape
     a, b = capsules.a_mm[0][free_primitives], capsules.b_mm[0][free_primitives]
     r = capsules.radius_mm[free_primitives]
     ends = np.concatenate([a, b])
     uv = project(ends, intrinsics)
-    pad = (np.concatenate([r, r]) + pixels.gate_mm) * intrinsics.fx / np.maximum(ends[:, 2], 1.0)
+    pad_mm = pixels.gate_mm if pad_mm is None else pad_mm
+    pad = (np.concatenate([r, r]) + pad_mm) * intrinsics.fx / np.maximum(ends[:, 2], 1.0)
     if not np.all(np.isfinite(uv)):
         return np.zeros((0, 2)), np.zeros(0), np.zeros(0, bool)
     u0, v0 = np.maximum(np.floor((uv - pad[:, None]).min(0)).astype(int), 0)
     u1, v1 = np.minimum(np.ceil((uv + pad[:, None]).max(0)).astype(int) + 1, [W, H])
     if u1 <= u0 or v1 <= v0:
         return np.zeros((0, 2)), np.zeros(0), np.zeros(0, bool)
-    n = 4.0 * max(pixels.n_points + pixels.n_rays, 1)
-    stride = max(1, int(np.sqrt((u1 - u0) * (v1 - v0) / n)))
+    n = 4.0 * max(pixels.n_points + pixels.n_rays, 1) if n_pixels is None else float(max(n_pixels, 1))
+    # the stride of the box widened by the gate only: a wider pad (the segmentation's reach) adds pixels
+    # around it at the same density instead of thinning the grid on the fingers
+    gate_pad = (np.concatenate([r, r]) + min(pad_mm, pixels.gate_mm)) * intrinsics.fx / np.maximum(ends[:, 2], 1.0)
+    extent = (uv + gate_pad[:, None]).max(0) - (uv - gate_pad[:, None]).min(0)
+    stride = max(1, int(np.sqrt(max(extent[0] * extent[1], 1.0) / n)))
     vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
     z = depth_mm[vv, uu].astype(float).ravel()
     ok = z > 0
@@ -268,11 +326,16 @@ def _subsample(idx: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
 
 def _residuals(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransform, intrinsics: Intrinsics,
                data: SurfaceData, X: np.ndarray, config: SurfaceTermConfig) -> np.ndarray:
-    """Whitened residuals (K, P + R) of K states: ``d(p_i; x)/σ_d`` then ``e_j(x)/σ_f``."""
+    """Whitened residuals (K, P + Q + R) of K states: ``d(p_i; x)/σ_d``, the far points' distance to the
+    nearest free capsule ``d_F(q; x)/σ_d``, then ``e_j(x)²/(2 e₀ σ_f)``."""
     caps = state_capsules(geometry, sizes, g_w0c, X)
     parts = []
     if len(data.points_mm):
         parts.append(surface_distance_mm(data.points_mm, caps).distance_mm / config.sigma_depth_mm)
+    if len(data.far_points_mm) and data.far_primitives is not None:
+        m = data.far_primitives
+        sub = HandCapsules(caps.a_mm[:, m], caps.b_mm[:, m], caps.radius_mm[m])
+        parts.append(surface_distance_mm(data.far_points_mm, sub).distance_mm / config.sigma_depth_mm)
     if len(data.rays_uv):
         e = free_space_mm(data.rays_uv, data.rays_depth_mm, intrinsics, caps,
                           margin_mm=config.free_margin_mm).residual_mm
@@ -346,7 +409,7 @@ def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: Rigi
     x_prior = np.array(x_prior, dtype=float)
     r0 = res(x_prior)[0]
     cost0 = surface_cost(x_prior, x_prior, P_prior, r0, config.huber_k)
-    n_p, n_r = len(data.points_mm), len(data.rays_uv)
+    n_p, n_r = len(data.points_mm) + len(data.far_points_mm), len(data.rays_uv)
     if len(free) == 0 or r0.size == 0:
         return SurfaceRefinement(x_prior, P_prior, np.zeros(N_JOINTS, bool), cost0, cost0, n_p, n_r)
     starts = [x_prior]

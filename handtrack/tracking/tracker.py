@@ -63,6 +63,7 @@ from handtrack.tracking.correction import Correction, correct, no_correction
 from handtrack.tracking.divergence import (REACQUIRE, REACQUIRE_KEEP_FINGERS, RESET_FINGERS, DivergenceMonitor,
                                            Verdict, chain_scores)
 from handtrack.tracking.estimate import STATUS_NUMERICAL, STATUS_OK, STATUS_REACQUIRING, FrameEstimate
+from handtrack.tracking.hand_segment import SkinColour
 from handtrack.tracking.history import StepHistory
 from handtrack.tracking.joint_noise import JointNoise
 from handtrack.tracking.links import LinkCheck
@@ -70,7 +71,7 @@ from handtrack.tracking.outputs import frame_estimate, outputs_from_states
 from handtrack.tracking.recovery import reset_fingers, reset_for_reacquisition, search_palm
 from handtrack.tracking.search_region import SearchRegion
 from handtrack.tracking.surface_term import (FLEXION_JOINTS, JOINT_PRIMITIVES, refine_with_surface, select_surface_data,
-                                              state_capsules)
+                                              skin_samples, state_capsules)
 
 __all__ = ["Tracker", "TrackerConfig", "appearance_from_calibration"]
 
@@ -112,6 +113,7 @@ class Tracker:
         self.appearance = appearance
         self.surface_sizes = fallback_sizes(geometry) if surface_sizes is None else surface_sizes
         self._surface_rng = np.random.default_rng(0)
+        self.skin = SkinColour(config.surface.segment)   # learnt online from pixels the model explains
         self.intrinsics = intrinsics
         self.filter = HandFilter(geometry, g_w0c, intrinsics, initial_angles_rad=initial_angles_rad,
                                  config=config.filter)
@@ -162,12 +164,14 @@ class Tracker:
     def step(self, centroids_px: np.ndarray, *, depth_mm: np.ndarray | None = None,
              timestamp_us: int | None = None, frame_index: int | None = None,
              roi: tuple[float, float, float, float] | None = None,
-             blobs: BlobAppearance | None = None) -> FrameEstimate:
+             blobs: BlobAppearance | None = None, rgb: np.ndarray | None = None) -> FrameEstimate:
         """Track one frame: ``centroids_px`` (M, 2) blob centroids (u, v), ``depth_mm`` (H, W) registered depth.
 
         ``roi`` the box (u0, v0, u1, v1) the blobs were searched in (None: the whole image), e.g.
         :meth:`search_roi`; the static clutter map does not forget items outside it. ``blobs`` the
-        blobs' area, elongation and colour score (the appearance terms of the association).
+        blobs' area, elongation and colour score (the appearance terms of the association). ``rgb``
+        (H, W, 3) uint8 the colour image registered to the depth: the surface term's hand segmentation
+        learns and tests the skin colour on it (without it the term segments by depth only).
         """
         Y = np.asarray(centroids_px, dtype=float).reshape(-1, 2)
         finite = np.all(np.isfinite(Y), axis=1)
@@ -182,7 +186,7 @@ class Tracker:
             frame = self._gate(Y, self._associate(Y, depth_mm, pm, theta_prior))      # associate, gate
             corr = self._update(Y, frame)                                             # update
             if self.config.surface.enabled and depth_mm is not None and corr.status == STATUS_OK:
-                corr = self._refine_surface(depth_mm, corr)                           # depth surface
+                corr = self._refine_surface(depth_mm, corr, rgb)                      # depth surface
         except FilterNumericalError:
             self.filter.restore(self._last_good)
             corr = no_correction(STATUS_NUMERICAL, len(Y))
@@ -258,17 +262,25 @@ class Tracker:
                        min_associated=cfg.min_associated, reject_nis_ratio=cfg.reject_nis_ratio,
                        velocity_decay=cfg.predicted_velocity_decay, reassociate=g.reassociate)
 
-    def _refine_surface(self, depth_mm: np.ndarray, corr: Correction) -> Correction:
+    def _refine_surface(self, depth_mm: np.ndarray, corr: Correction, rgb: np.ndarray | None = None) -> Correction:
         """The depth surface term on the joints no associated marker measures
-        (:func:`~handtrack.tracking.surface_term.refine_with_surface`); records ``depth_joints``."""
+        (:func:`~handtrack.tracking.surface_term.refine_with_surface`); records ``depth_joints``. First the
+        skin colour learns from the pixels on the capsules the markers hold (when due)."""
         f, cfg = self.filter, self.config.surface
         seen = (_SEEN_BY_F @ np.all(np.isfinite(corr.observed_px), axis=1)) > 0
         free = ~seen & (FLEXION_JOINTS if cfg.flexion_only else True)
-        if not free.any():
+        learn = rgb is not None and cfg.segment.colour and self.skin.due(self._n_steps)
+        if not free.any() and not learn:
             return replace(corr, depth_joints=np.zeros_like(free))
         caps = state_capsules(f.geometry, self.surface_sizes, f.g_w0c, f.x)
+        if learn:
+            measured = ~JOINT_PRIMITIVES[~seen].any(axis=0)
+            self.skin.learn(skin_samples(depth_mm, rgb, self.intrinsics, caps, measured, cfg.pixels,
+                                         cfg.segment.learn_margin_mm))
+        if not free.any():
+            return replace(corr, depth_joints=np.zeros_like(free))
         data = select_surface_data(depth_mm, self.intrinsics, caps, JOINT_PRIMITIVES[free].any(axis=0), cfg.pixels,
-                                   self._surface_rng)
+                                   self._surface_rng, rgb=rgb, skin=self.skin, segment=cfg.segment)
         out = refine_with_surface(f.geometry, self.surface_sizes, f.g_w0c, self.intrinsics, f.x.copy(), f.P.copy(),
                                   free, data, cfg, constrain=f.constrain)
         f.set_state(out.x, out.P)
