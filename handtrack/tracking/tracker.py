@@ -18,8 +18,8 @@ estimate    ``FrameEstimate`` (outputs); next search box               ``search`
             (search_region)
 ==========  =========================================================  ======================================
 
-Each call of :meth:`Tracker.step` takes the blob centroids of one frame (and optionally its
-registered depth image) and returns a :class:`FrameEstimate` whose arrays are always finite. A frame
+Each call of :meth:`Tracker.step` takes the blob centroids of one frame (and optionally its colour and
+registered depth images) and returns a :class:`FrameEstimate` whose arrays are always finite. A frame
 the filter could not use is flagged in ``status`` (written as ``quality/status``):
 
 ====  ============  ===========================================================
