@@ -3,10 +3,13 @@ correction (docs/tracker.md#depth-surface-term).
 
 With the UKF posterior ``(x⁺, P⁺)`` as prior, Gauss–Newton iterations minimise
 
-    C(x) = ½ (x − x⁺)ᵀ P⁺⁻¹ (x − x⁺) + Σ_i ρ(d(p_i; x) / σ_d) + Σ_j ρ(e_j(x)² / (2 e₀ σ_f))
+    C(x) = ½ (x − x⁺)ᵀ P⁺⁻¹ (x − x⁺) + Σ_i ρ(d(p_i; x) / σ_d) + Σ_q ρ(d_F(q; x) / σ_d)
+           + Σ_j ρ(e_j(x)² / (2 e₀ σ_f))
 
-(``d`` the signed distance of a depth point to the capsule skin, ``e`` the free-space chord of a pixel
-ray, :mod:`handtrack.model.surface`, squared: smooth at the silhouette; ρ Huber). The residuals'
+(``d`` the signed distance of a depth point to the capsule skin, ``d_F`` that of a far hand point — a
+segmented hand pixel no capsule explains, :mod:`handtrack.tracking.hand_segment` — to the free capsules
+(the data-to-model term), ``e`` the free-space chord of a pixel ray, :mod:`handtrack.model.surface`,
+squared: smooth at the silhouette; ρ Huber). The residuals'
 Jacobian ``J`` is taken by finite differences over the free joints F only (the joints no associated
 marker measures), ``H = J E_Fᵀ``; with IRLS weights ``W`` the step and the posterior covariance need
 no inverse of P⁺:
