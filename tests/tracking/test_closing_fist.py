@@ -64,9 +64,9 @@ def test_the_surface_term_brings_the_fist_closer_to_its_true_flexion(peak_errors
     assert mcp < 0.5 * mcp_off and pip < 0.75 * pip_off
 
 
-@pytest.mark.xfail(strict=True, reason="issue 13 target not reached yet (strict: a pass turns this red, then drop the mark): "
-                                       "MCP/PIP peak errors ≈ 14/30° on this "
-                                        "clip (docs/tracker.md#depth-surface-term)")
+@pytest.mark.xfail(strict=True, reason="issue 13's target is not reached yet: MCP/PIP peak errors ≈ 14/30° on "
+                                       "this clip (docs/tracker.md#depth-surface-term); strict, so a pass turns "
+                                       "it red and the mark goes with the fix")
 def test_a_closing_fist_reaches_within_5_deg_of_its_true_flexion(peak_errors):
     (mcp, pip), (mcp_off, pip_off) = peak_errors
     assert mcp <= 5.0 and pip <= 5.0
