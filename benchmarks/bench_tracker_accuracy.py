@@ -19,6 +19,8 @@ searching its frames' blobs where ``handtrack track`` would (the box around the 
     fullimg    the default searching the whole image every frame instead of the box around the
                tracked hand (``Tracker.search_roi``; ``handtrack track`` searches the box)
     surface    the default with the depth surface term (TrackerConfig.surface, docs/tracker.md#depth-surface-term)
+    surf_nomiss  the surface term without its missed-marker rows (docs/tracker.md#missed-markers-negative-information)
+    missed     the missed-marker rows alone (the surface term with no depth pixels)
     ik         per-frame least-squares IK on the blobs with the TRUE association
                (3D from the depth image): the floor the measurements allow
 
@@ -90,7 +92,8 @@ from handtrack.tracking.divergence import DivergenceConfig  # noqa: E402
 from handtrack.tracking.joint_noise import JointNoiseConfig  # noqa: E402
 from handtrack.tracking.pipeline import TrackingRun  # noqa: E402
 from handtrack.tracking.search_region import SearchRegionConfig  # noqa: E402
-from handtrack.tracking.surface_term import SurfaceTermConfig  # noqa: E402
+from handtrack.tracking.missed_markers import MissedMarkerConfig  # noqa: E402
+from handtrack.tracking.surface_term import SurfacePixels, SurfaceTermConfig  # noqa: E402
 from handtrack.tracking.tracker import TrackerConfig  # noqa: E402
 
 # Marker at the distal end of the link each joint moves (docs/conventions.md#hand-model).
@@ -342,6 +345,10 @@ def main() -> None:
                                                           divergence=DivergenceConfig(finger_reset=False))),
         "fullimg": lambda c: run_tracker(c, TrackerConfig(search=SearchRegionConfig(enabled=False))),
         "surface": lambda c: run_tracker(c, TrackerConfig(surface=SurfaceTermConfig(enabled=True))),
+        "surf_nomiss": lambda c: run_tracker(c, TrackerConfig(surface=SurfaceTermConfig(
+            enabled=True, missed_markers=MissedMarkerConfig(enabled=False)))),
+        "missed": lambda c: run_tracker(c, TrackerConfig(surface=SurfaceTermConfig(
+            enabled=True, pixels=SurfacePixels(n_points=0, n_rays=0)))),
         "ik": run_ik,
     }
     if args.trackers:
@@ -379,6 +386,7 @@ def main() -> None:
     print("nomap = the default without the static clutter map and the per-finger reset;")
     print("fullimg = the default searching the whole image every frame (not the box around the tracked hand);")
     print("surface = the default with the depth surface term on the joints no marker measures.")
+    print("surf_nomiss = surface without its missed-marker rows; missed = the missed-marker rows alone (no depth pixels).")
 
     def line(label: str, tracker: str, vals: dict) -> str:
         return f"{label:<18} {tracker:<7} " + " ".join(

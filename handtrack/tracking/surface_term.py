@@ -18,6 +18,7 @@ Two starts (x⁺ and the free flexion one prior σ more flexed), the lower C win
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -29,6 +30,7 @@ from handtrack.model.conventions import JOINT_NAMES, N_JOINTS, SLICE_EULER, SLIC
 from handtrack.model.geometry import HandGeometry, RigidTransform
 from handtrack.model.surface import (PRIMITIVE_CHAIN, PRIMITIVE_SEGMENT, HandCapsules, SurfaceSizes,
                                      capsules_in_camera, free_space_mm, model_depth_mm, surface_distance_mm)
+from handtrack.tracking.missed_markers import MissedMarkerConfig
 from handtrack.tracking.validation import require_at_least, require_fraction, require_positive
 
 __all__ = ["SurfaceTermConfig", "SurfacePixels", "SurfaceData", "SurfaceRefinement", "FLEXION_JOINTS",
@@ -79,7 +81,8 @@ class SurfaceTermConfig:
     x⁺ with the free flexion joints ``start_shift_sigma`` prior σ more flexed (0: x⁺ only);
     ``flexion_only``: refine the flexion joints only (abduction keeps the prior: the dorsal depth says
     little about it and pulled it to its limits); a joint counts as measured by depth
-    (``depth_joints``) when its std fell by more than ``gain_fraction``."""
+    (``depth_joints``) when its std fell by more than ``gain_fraction``; ``missed_markers`` the
+    missed-marker rows stacked with the depth rows (:mod:`handtrack.tracking.missed_markers`)."""
 
     enabled: bool = False
     pixels: SurfacePixels = field(default_factory=SurfacePixels)
@@ -93,6 +96,7 @@ class SurfaceTermConfig:
     fd_step_rad: float = 0.01
     start_shift_sigma: float = 1.0
     gain_fraction: float = 0.2
+    missed_markers: MissedMarkerConfig = field(default_factory=MissedMarkerConfig)
 
     def __post_init__(self) -> None:
         require_at_least(self, "iterations", 1)
@@ -332,17 +336,23 @@ def _gauss_newton(res, x0: np.ndarray, x_prior: np.ndarray, P_prior: np.ndarray,
 
 def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransform,
                         intrinsics: Intrinsics, x_prior: np.ndarray, P_prior: np.ndarray, free_joints: np.ndarray,
-                        data: SurfaceData, config: SurfaceTermConfig, constrain=None) -> SurfaceRefinement:
+                        data: SurfaceData, config: SurfaceTermConfig, constrain=None,
+                        extra_residuals: Callable[[np.ndarray], np.ndarray] | None = None) -> SurfaceRefinement:
     """Minimise C(x) over the state by Gauss–Newton with the depth Jacobian over ``free_joints (17,) bool``.
 
     Two starts (:func:`_gauss_newton`): x⁺, and x⁺ with the free flexion joints ``start_shift_sigma``
     prior σ more flexed (the free space is one-sided: it cannot pull a finger held too straight
     out of a valley where a straighter PIP trades against a more flexed MCP); the lower C wins.
-    ``constrain`` maps (K, 26) states into the joint limits. The covariance: ``(I + P⁺ Hᵀ W H)⁻¹ P⁺``
+    ``constrain`` maps (K, 26) states into the joint limits; ``extra_residuals`` maps (K, 26) states to
+    (K, R) whitened rows appended to the depth rows (the same Huber ρ and Jacobian), e.g. the
+    missed-marker rows. The covariance: ``(I + P⁺ Hᵀ W H)⁻¹ P⁺``
     at the last linearisation of the winner."""
     free = np.flatnonzero(free_joints) + SLICE_THETA.start
     clamp = constrain if constrain is not None else (lambda X: X)
-    res = lambda X: _residuals(geometry, sizes, g_w0c, intrinsics, data, X, config)  # noqa: E731
+    def res(X: np.ndarray) -> np.ndarray:
+        r = _residuals(geometry, sizes, g_w0c, intrinsics, data, X, config)
+        return r if extra_residuals is None else np.concatenate([r, extra_residuals(np.atleast_2d(X))], axis=1)
+
     x_prior = np.array(x_prior, dtype=float)
     r0 = res(x_prior)[0]
     cost0 = surface_cost(x_prior, x_prior, P_prior, r0, config.huber_k)

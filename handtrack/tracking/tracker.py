@@ -51,7 +51,7 @@ import numpy as np
 
 from handtrack.filter.hand_filter import MARKER_DEPENDS, HandFilter, PredictedMeasurements
 from handtrack.filter.ukf import FilterNumericalError
-from handtrack.model.camera import sample_depth
+from handtrack.model.camera import project, sample_depth
 from handtrack.model.conventions import SLICE_THETA, SLICE_V
 from handtrack.model.surface import SurfaceSizes, fallback_sizes
 from handtrack.tracking.association import AppearanceModel, Association, BlobAppearance, associate
@@ -69,8 +69,10 @@ from handtrack.tracking.links import LinkCheck
 from handtrack.tracking.outputs import frame_estimate, outputs_from_states
 from handtrack.tracking.recovery import reset_fingers, reset_for_reacquisition, search_palm
 from handtrack.tracking.search_region import SearchRegion
-from handtrack.tracking.surface_term import (FLEXION_JOINTS, JOINT_PRIMITIVES, refine_with_surface, select_surface_data,
-                                              state_capsules)
+from handtrack.tracking.missed_markers import (marker_visibility, missed_marker_residuals, missed_markers,
+                                               occluder_factor)
+from handtrack.tracking.surface_term import (FLEXION_JOINTS, JOINT_PRIMITIVES, SurfaceData, refine_with_surface,
+                                              select_surface_data, state_capsules)
 
 __all__ = ["Tracker", "TrackerConfig", "appearance_from_calibration"]
 
@@ -181,8 +183,8 @@ class Tracker:
             pm, theta_prior = self._predict(dt)                                       # predict
             frame = self._gate(Y, self._associate(Y, depth_mm, pm, theta_prior))      # associate, gate
             corr = self._update(Y, frame)                                             # update
-            if self.config.surface.enabled and depth_mm is not None and corr.status == STATUS_OK:
-                corr = self._refine_surface(depth_mm, corr)                           # depth surface
+            if self._surface_runs(depth_mm, corr):
+                corr = self._refine_surface(depth_mm, corr, frame, Y)                 # depth surface
         except FilterNumericalError:
             self.filter.restore(self._last_good)
             corr = no_correction(STATUS_NUMERICAL, len(Y))
@@ -258,21 +260,55 @@ class Tracker:
                        min_associated=cfg.min_associated, reject_nis_ratio=cfg.reject_nis_ratio,
                        velocity_decay=cfg.predicted_velocity_decay, reassociate=g.reassociate)
 
-    def _refine_surface(self, depth_mm: np.ndarray, corr: Correction) -> Correction:
+    def _surface_runs(self, depth_mm: np.ndarray | None, corr: Correction) -> bool:
+        """The surface term runs on an ok frame with depth; without depth only its missed-marker rows,
+        when ``surface.missed_markers.without_depth``."""
+        cfg = self.config.surface
+        mm = cfg.missed_markers
+        return (cfg.enabled and corr.status == STATUS_OK
+                and (depth_mm is not None or (mm.enabled and mm.without_depth)))
+
+    def _refine_surface(self, depth_mm: np.ndarray | None, corr: Correction, g: _Frame | None = None,
+                        Y: np.ndarray | None = None) -> Correction:
         """The depth surface term on the joints no associated marker measures
-        (:func:`~handtrack.tracking.surface_term.refine_with_surface`); records ``depth_joints``."""
+        (:func:`~handtrack.tracking.surface_term.refine_with_surface`), with the rows of the markers
+        predicted visible but not detected (:mod:`~handtrack.tracking.missed_markers`, needs the frame
+        ``g`` and its blobs ``Y``); records ``depth_joints``."""
         f, cfg = self.filter, self.config.surface
-        seen = (_SEEN_BY_F @ np.all(np.isfinite(corr.observed_px), axis=1)) > 0
+        associated = np.all(np.isfinite(corr.observed_px), axis=1)
+        seen = (_SEEN_BY_F @ associated) > 0
         free = ~seen & (FLEXION_JOINTS if cfg.flexion_only else True)
         if not free.any():
             return replace(corr, depth_joints=np.zeros_like(free))
-        caps = state_capsules(f.geometry, self.surface_sizes, f.g_w0c, f.x)
-        data = select_surface_data(depth_mm, self.intrinsics, caps, JOINT_PRIMITIVES[free].any(axis=0), cfg.pixels,
-                                   self._surface_rng)
+        extra = None
+        if cfg.missed_markers.enabled and g is not None and Y is not None:
+            extra = self._missed_marker_rows(depth_mm, corr, g, Y, associated, free)
+        if depth_mm is None:
+            data = SurfaceData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
+        else:
+            caps = state_capsules(f.geometry, self.surface_sizes, f.g_w0c, f.x)
+            data = select_surface_data(depth_mm, self.intrinsics, caps, JOINT_PRIMITIVES[free].any(axis=0),
+                                       cfg.pixels, self._surface_rng)
         out = refine_with_surface(f.geometry, self.surface_sizes, f.g_w0c, self.intrinsics, f.x.copy(), f.P.copy(),
-                                  free, data, cfg, constrain=f.constrain)
+                                  free, data, cfg, constrain=f.constrain, extra_residuals=extra)
         f.set_state(out.x, out.P)
-        return replace(corr, depth_joints=out.depth_joints)
+        # evidence code 1 is "measured by the depth surface": without depth nothing was (the missed-marker
+        # rows alone only bound a joint from one side)
+        return replace(corr, depth_joints=out.depth_joints if depth_mm is not None else np.zeros_like(free))
+
+    def _missed_marker_rows(self, depth_mm: np.ndarray | None, corr: Correction, g: _Frame, Y: np.ndarray,
+                            associated: np.ndarray, free: np.ndarray):
+        """The residual function of the markers that move a free joint, are predicted in view, were not
+        associated and have no unassociated blob in their gate (:func:`missed_markers`); None if none."""
+        f, mcfg = self.filter, self.config.surface.missed_markers
+        missed = missed_markers(associated, g.pm.markers.in_view, corr.labels, g.assoc.mahalanobis2, g.gate_chi2,
+                                Y, g.pm.markers.y_px, candidate_px=mcfg.candidate_px)
+        idx = np.flatnonzero(missed & MARKER_DEPENDS[free].any(axis=0))
+        if len(idx) == 0:
+            return None
+        vis = marker_visibility(f.geometry, self.surface_sizes, f.g_w0c, f.x, mcfg, idx)
+        occ = occluder_factor(depth_mm, project(vis.points_mm[0], self.intrinsics), vis.z_mm[0], mcfg)
+        return missed_marker_residuals(f.geometry, self.surface_sizes, f.g_w0c, idx, occ, mcfg)
 
     def _learn(self, Y: np.ndarray, g: _Frame | None, corr: Correction, dt: float, roi) -> None:
         """After the correction: history for the smoother, joint noise, carry-over, clutter model."""
