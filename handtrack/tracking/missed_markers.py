@@ -147,7 +147,8 @@ def sight_margin_mm(points_mm: np.ndarray, capsules: HandCapsules, own: np.ndarr
     """m_i = min over the capsules not ``own`` of the distance between the sight segment ``[0, p_i]``
     (camera centre to marker) and the capsule axis ``[a_k, b_k]``, less r_k: ``points_mm (K, n, 3)``,
     ``own (n, 23)`` → ``(K, n)`` mm (< 0: a capsule blocks the line of sight). Closest points of two
-    segments by the clamped normal equations (Ericson 2005, §5.1.9)."""
+    segments by the clamped normal equations (Ericson 2005, Real-Time Collision Detection, closest
+    points of two segments)."""
     P = np.asarray(points_mm, dtype=float)[:, :, None, :]                # (K, n, 1, 3) sight direction d1
     a, b = capsules.a_mm[:, None], capsules.b_mm[:, None]                # (K, 1, 23, 3)
     d2 = b - a

@@ -349,9 +349,12 @@ def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: Rigi
     at the last linearisation of the winner."""
     free = np.flatnonzero(free_joints) + SLICE_THETA.start
     clamp = constrain if constrain is not None else (lambda X: X)
+    has_data = len(data.points_mm) > 0 or len(data.rays_uv) > 0
+
     def res(X: np.ndarray) -> np.ndarray:
-        r = _residuals(geometry, sizes, g_w0c, intrinsics, data, X, config)
-        return r if extra_residuals is None else np.concatenate([r, extra_residuals(np.atleast_2d(X))], axis=1)
+        X = np.atleast_2d(X)
+        r = _residuals(geometry, sizes, g_w0c, intrinsics, data, X, config) if has_data else np.zeros((len(X), 0))
+        return r if extra_residuals is None else np.concatenate([r, extra_residuals(X)], axis=1)
 
     x_prior = np.array(x_prior, dtype=float)
     r0 = res(x_prior)[0]
