@@ -342,8 +342,8 @@ def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: Rigi
 
     Two starts (:func:`_gauss_newton`): x⁺, and x⁺ with the free flexion joints ``start_shift_sigma``
     prior σ more flexed (the free space is one-sided: it cannot pull a finger held too straight
-    out of a valley where a straighter PIP trades against a more flexed MCP); the lower C wins.
-    ``constrain`` maps (K, 26) states into the joint limits; ``extra_residuals`` maps (K, 26) states to
+    out of a valley where a straighter PIP trades against a more flexed MCP); the lower C wins (x⁺ alone
+    without depth pixels). ``constrain`` maps (K, 26) states into the joint limits; ``extra_residuals`` maps (K, 26) states to
     (K, R) whitened rows appended to the depth rows (the same Huber ρ and Jacobian), e.g. the
     missed-marker rows. The covariance: ``(I + P⁺ Hᵀ W H)⁻¹ P⁺``
     at the last linearisation of the winner."""
@@ -364,7 +364,7 @@ def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: Rigi
         return SurfaceRefinement(x_prior, P_prior, np.zeros(N_JOINTS, bool), cost0, cost0, n_p, n_r)
     starts = [x_prior]
     flex = np.flatnonzero(free_joints & FLEXION_JOINTS) + SLICE_THETA.start
-    if config.start_shift_sigma > 0 and len(flex):
+    if config.start_shift_sigma > 0 and len(flex) and has_data:      # the second start is for the free space
         shifted = x_prior.copy()
         shifted[flex] += config.start_shift_sigma * np.sqrt(np.diag(P_prior)[flex])
         starts.append(shifted)
