@@ -370,11 +370,11 @@ def main() -> None:
         "nomap": lambda c: run_tracker(c, TrackerConfig(clutter=ClutterConfig(static_map=False),
                                                           divergence=DivergenceConfig(finger_reset=False))),
         "fullimg": lambda c: run_tracker(c, TrackerConfig(search=SearchRegionConfig(enabled=False))),
-        "surface": lambda c: run_tracker(c, TrackerConfig(surface=SurfaceTermConfig(enabled=True))),
-        "surf_nomiss": lambda c: run_tracker(c, TrackerConfig(surface=SurfaceTermConfig(
-            enabled=True, missed_markers=MissedMarkerConfig(enabled=False)))),
-        "missed": lambda c: run_tracker(c, TrackerConfig(surface=SurfaceTermConfig(
-            enabled=True, pixels=SurfacePixels(n_points=0, n_rays=0)))),
+        "surface": lambda c: run_tracker(c, TrackerConfig(surface=SurfaceTermConfig(enabled=True),
+                                                          missed_markers=MissedMarkerConfig(enabled=True))),
+        "surf_nomiss": lambda c: run_tracker(c, TrackerConfig(surface=SurfaceTermConfig(enabled=True),
+                                                              missed_markers=MissedMarkerConfig(enabled=False))),
+        "missed": lambda c: run_tracker(c, TrackerConfig(missed_markers=MissedMarkerConfig(enabled=True))),
         "ik": run_ik,
     }
     if args.trackers:

@@ -11,6 +11,7 @@ from handtrack.tracking.clutter import ClutterConfig
 from handtrack.tracking.divergence import DivergenceConfig
 from handtrack.tracking.joint_noise import JointNoiseConfig
 from handtrack.tracking.links import LinkConfig
+from handtrack.tracking.missed_markers import MissedMarkerConfig
 from handtrack.tracking.recovery import RecoveryConfig
 from handtrack.tracking.search_region import SearchRegionConfig
 from handtrack.tracking.surface_term import SurfaceTermConfig
@@ -43,6 +44,7 @@ class TrackerConfig:
     carry: CarryConfig = field(default_factory=CarryConfig)
     search: SearchRegionConfig = field(default_factory=SearchRegionConfig)
     surface: SurfaceTermConfig = field(default_factory=SurfaceTermConfig)
+    missed_markers: MissedMarkerConfig = field(default_factory=lambda: MissedMarkerConfig(enabled=False))
 
     def __post_init__(self) -> None:
         require_positive(self, "fps", "max_dt_s", "reject_nis_ratio")

@@ -34,7 +34,6 @@ from handtrack.model.geometry import HandGeometry, RigidTransform
 from handtrack.model.surface import (PRIMITIVE_CHAIN, PRIMITIVE_SEGMENT, HandCapsules, SurfaceSizes,
                                      capsules_in_camera, free_space_mm, model_depth_mm, surface_distance_mm)
 from handtrack.tracking.hand_segment import HandSegmentConfig, SkinColour
-from handtrack.tracking.missed_markers import MissedMarkerConfig
 from handtrack.tracking.validation import require_at_least, require_fraction, require_positive
 
 __all__ = ["SurfaceTermConfig", "SurfacePixels", "SurfaceData", "SurfaceRefinement", "FLEXION_JOINTS",
@@ -90,9 +89,8 @@ class SurfaceTermConfig:
     ``flexion_only``: refine the flexion joints only (abduction keeps the prior: the dorsal depth says
     little about it and pulled it to its limits); a joint counts as measured by depth
     (``depth_joints``) when its std fell by more than ``gain_fraction``; ``segment`` the hand segmentation
-    (reach, skin colour) of the data-to-model residual (:mod:`handtrack.tracking.hand_segment`);
-    ``missed_markers`` the missed-marker rows stacked with the depth rows
-    (:mod:`handtrack.tracking.missed_markers`)."""
+    (reach, skin colour) of the data-to-model residual (:mod:`handtrack.tracking.hand_segment`). The
+    missed-marker rows (``TrackerConfig.missed_markers``) are stacked with the depth rows when both run."""
 
     enabled: bool = False
     pixels: SurfacePixels = field(default_factory=SurfacePixels)
@@ -107,7 +105,6 @@ class SurfaceTermConfig:
     fd_step_rad: float = 0.01
     start_shift_sigma: float = 1.0
     gain_fraction: float = 0.2
-    missed_markers: MissedMarkerConfig = field(default_factory=MissedMarkerConfig)
 
     def __post_init__(self) -> None:
         require_at_least(self, "iterations", 1)

@@ -265,28 +265,31 @@ class Tracker:
                        velocity_decay=cfg.predicted_velocity_decay, reassociate=g.reassociate)
 
     def _surface_runs(self, depth_mm: np.ndarray | None, corr: Correction) -> bool:
-        """The surface term runs on an ok frame with depth; without depth only its missed-marker rows,
-        when ``surface.missed_markers.without_depth``."""
-        cfg = self.config.surface
+        """The MAP refinement runs on an ok frame: with the depth surface term (``surface.enabled``, a depth
+        image) and/or the missed-marker rows (``missed_markers.enabled``; without depth only when
+        ``missed_markers.without_depth``)."""
+        cfg = self.config
         mm = cfg.missed_markers
-        return (cfg.enabled and corr.status == STATUS_OK
-                and (depth_mm is not None or (mm.enabled and mm.without_depth)))
+        return corr.status == STATUS_OK and ((cfg.surface.enabled and depth_mm is not None)
+                                             or (mm.enabled and (depth_mm is not None or mm.without_depth)))
 
     def _refine_surface(self, depth_mm: np.ndarray | None, corr: Correction, g: _Frame | None = None,
                         Y: np.ndarray | None = None, rgb: np.ndarray | None = None) -> Correction:
-        """The depth surface term on the joints no associated marker measures
-        (:func:`~handtrack.tracking.surface_term.refine_with_surface`), with the rows of the markers
-        predicted visible but not detected (:mod:`~handtrack.tracking.missed_markers`, needs the frame
-        ``g`` and its blobs ``Y``); records ``depth_joints``. First the skin colour learns from the pixels on
-        the capsules the markers hold (when due)."""
+        """The MAP refinement of the joints no associated marker measures
+        (:func:`~handtrack.tracking.surface_term.refine_with_surface`): the depth surface term's rows when
+        it is on, the rows of the markers predicted visible but not detected
+        (:mod:`~handtrack.tracking.missed_markers`, needs the frame ``g`` and its blobs ``Y``) when they are;
+        records ``depth_joints``. First the skin colour learns from the pixels on the capsules the markers
+        hold (when due)."""
         f, cfg = self.filter, self.config.surface
+        use_depth = cfg.enabled and depth_mm is not None
         associated = np.all(np.isfinite(corr.observed_px), axis=1)
         seen = (_SEEN_BY_F @ associated) > 0
         free = ~seen & (FLEXION_JOINTS if cfg.flexion_only else True)
-        learn = rgb is not None and depth_mm is not None and cfg.segment.colour and self.skin.due(self._n_steps)
+        learn = use_depth and rgb is not None and cfg.segment.colour and self.skin.due(self._n_steps)
         if not free.any() and not learn:
             return replace(corr, depth_joints=np.zeros_like(free))
-        caps = None if depth_mm is None else state_capsules(f.geometry, self.surface_sizes, f.g_w0c, f.x)
+        caps = state_capsules(f.geometry, self.surface_sizes, f.g_w0c, f.x) if use_depth else None
         if learn:
             measured = ~JOINT_PRIMITIVES[~seen].any(axis=0)
             self.skin.learn(skin_samples(depth_mm, rgb, self.intrinsics, caps, measured, cfg.pixels,
@@ -294,25 +297,28 @@ class Tracker:
         if not free.any():
             return replace(corr, depth_joints=np.zeros_like(free))
         extra = None
-        if cfg.missed_markers.enabled and g is not None and Y is not None:
+        if self.config.missed_markers.enabled and g is not None and Y is not None:
             extra = self._missed_marker_rows(depth_mm, corr, g, Y, associated, free)
-        if depth_mm is None:
-            data = SurfaceData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
-        else:
+        if use_depth:
             data = select_surface_data(depth_mm, self.intrinsics, caps, JOINT_PRIMITIVES[free].any(axis=0),
                                        cfg.pixels, self._surface_rng, rgb=rgb, skin=self.skin, segment=cfg.segment)
+        else:
+            data = SurfaceData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
+        if extra is None and not (len(data.points_mm) or len(data.rays_uv) or len(data.far_points_mm)):
+            return replace(corr, depth_joints=np.zeros_like(free))
         out = refine_with_surface(f.geometry, self.surface_sizes, f.g_w0c, self.intrinsics, f.x.copy(), f.P.copy(),
                                   free, data, cfg, constrain=f.constrain, extra_residuals=extra)
         f.set_state(out.x, out.P)
-        # evidence code 1 is "measured by the depth surface": without depth nothing was (the missed-marker
-        # rows alone only bound a joint from one side)
-        return replace(corr, depth_joints=out.depth_joints if depth_mm is not None else np.zeros_like(free))
+        # evidence code 1 is "measured by the depth surface": only where depth pixels were used (the
+        # missed-marker rows alone bound a joint from one side; they measure nothing)
+        measured_by_depth = use_depth and bool(len(data.points_mm) or len(data.far_points_mm))
+        return replace(corr, depth_joints=out.depth_joints if measured_by_depth else np.zeros_like(free))
 
     def _missed_marker_rows(self, depth_mm: np.ndarray | None, corr: Correction, g: _Frame, Y: np.ndarray,
                             associated: np.ndarray, free: np.ndarray):
         """The residual function of the markers that move a free joint, are predicted in view, were not
         associated and have no unassociated blob in their gate (:func:`missed_markers`); None if none."""
-        f, mcfg = self.filter, self.config.surface.missed_markers
+        f, mcfg = self.filter, self.config.missed_markers
         missed = missed_markers(associated, g.pm.markers.in_view, corr.labels, g.assoc.mahalanobis2, g.gate_chi2,
                                 Y, g.pm.markers.y_px, candidate_px=mcfg.candidate_px)
         idx = np.flatnonzero(missed & MARKER_DEPENDS[free].any(axis=0))

@@ -193,7 +193,8 @@ def test_the_tracker_without_depth_flexes_a_finger_whose_turned_away_markers_van
             out.append(tracker.step(m[keep], timestamp_us=int(clip.timestamps_us[k])))
         return out
 
-    default, missed = run(TrackerConfig()), run(TrackerConfig(surface=SurfaceTermConfig(enabled=True)))
+    default = run(TrackerConfig(missed_markers=MissedMarkerConfig(enabled=False)))
+    missed = run(TrackerConfig(missed_markers=MissedMarkerConfig(enabled=True)))
     flex = [JOINT_INDEX[f"{f}_{j}"] for f in ("index", "middle", "ring", "little") for j in ("mcp_flex", "pip_flex")]
     hidden = ~shown[:, [MARKER_INDEX[f"{f}_TIP"] for f in ("INDEX", "MIDDLE", "RING", "LITTLE")]].any(axis=1)
     assert hidden.sum() >= 5, "the clip must hide the fingertips for a while"

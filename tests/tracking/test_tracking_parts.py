@@ -44,9 +44,9 @@ def test_a_bad_config_value_is_refused_naming_the_field(make, field, value):
 
 def test_default_configs_are_valid_and_small():
     cfg = TrackerConfig()
-    assert len(cfg.__dataclass_fields__) <= 16
+    assert len(cfg.__dataclass_fields__) <= 17
     for sub in (cfg.divergence, cfg.recovery, cfg.clutter, cfg.links, cfg.joint_noise, cfg.carry, cfg.search,
-                cfg.surface, cfg.surface.pixels):
+                cfg.surface, cfg.surface.pixels, cfg.missed_markers):
         assert len(sub.__dataclass_fields__) <= 15, type(sub).__name__
 
 
