@@ -45,6 +45,7 @@ __all__ = [
     "PRIMITIVE_NAMES", "PRIMITIVE_CHAIN", "PRIMITIVE_SEGMENT", "HandCapsules", "SurfaceSizes",
     "SurfaceDistance", "FreeSpace", "capsules_in_camera", "capsules_in_w0", "fallback_sizes",
     "free_space_mm", "measure_surface_sizes", "model_depth_mm", "pixel_rays", "ray_capsule_intervals",
+    "rays_near_capsules",
     "surface_distance_mm",
 ]
 
@@ -82,7 +83,7 @@ _EPS = 1e-9
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), _EPS)
+    return v / np.maximum(np.sqrt(np.einsum("...i,...i->...", v, v)), _EPS)[..., None]
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,51 +174,73 @@ class HandCapsules:
     radius_mm: np.ndarray
 
 
-def capsules_in_w0(geometry: HandGeometry, sizes: SurfaceSizes, theta_rad: np.ndarray) -> HandCapsules:
-    """The 23 capsules in W0 with ``g = identity`` for joint angles ``theta_rad (K, 17)`` (or ``(17,)``)."""
-    theta = np.atleast_2d(np.asarray(theta_rad, dtype=float))
+# flat indices into the (K, 5 · 6, 3) frames of chain_frames: start, end and joint-axis frame of the
+# 15 phalanx capsules (chain-major)
+_SEG_FLAT = (np.arange(5)[:, None, None] * 6 + _SEG).reshape(15, 3)
+_Z = np.array([0.0, 0.0, 1.0])
+
+
+def _palm_capsules(geometry: HandGeometry, sizes: SurfaceSizes) -> tuple[np.ndarray, np.ndarray]:
+    """``a, b (8, 3)`` of the palm fan, knuckle bars and thenar in W0: they hang on the chain bases only,
+    no joint moves them."""
+    base = np.asarray(geometry.base_T_mm, dtype=float)
+    mcp, tm = base[1:], base[0]                                        # long-finger MCPs, THUMB_TM
+    h, kr, tr = sizes.palm_half_thickness_mm, sizes.knuckle_radius_mm, sizes.thenar_radius_mm
+    centre = 0.55 * (mcp[0] + mcp[1]) / 2.0
+    a = np.concatenate([np.broadcast_to(-(h + MARKER_LIFT_MM) * _Z, (4, 3)), mcp[:-1] - (kr + MARKER_LIFT_MM) * _Z,
+                        (tm - (tr + MARKER_LIFT_MM) * _Z)[None]])
+    b = np.concatenate([mcp - (h + MARKER_LIFT_MM) * _Z, mcp[1:] - (kr + MARKER_LIFT_MM) * _Z,
+                        (centre - (tr + MARKER_LIFT_MM) * _Z)[None]])
+    return a, b
+
+
+def _capsule_ends_w0(geometry: HandGeometry, sizes: SurfaceSizes, theta: np.ndarray) -> np.ndarray:
+    """``(K, 2, 23, 3)``: the capsules' ends a (``[:, 0]``) and b (``[:, 1]``) in W0 for ``theta (K, 17)``."""
     R, p = chain_frames(geometry, theta)                               # (K, 5, 6, 3, 3), (K, 5, 6, 3)
     K = len(theta)
-    k_idx, c_idx = np.arange(K)[:, None, None], np.arange(5)[None, :, None]
-    start = p[k_idx, c_idx, _SEG[None, ..., 0]]                        # (K, 5, 3, 3)
-    end = p[k_idx, c_idx, _SEG[None, ..., 1]]
-    axis = R[k_idx, c_idx, _SEG[None, ..., 2]][..., :, 2]
+    pf = p.reshape(K, 30, 3)
+    start = pf[:, _SEG_FLAT[:, 0]].reshape(K, 5, 3, 3)
+    end = pf[:, _SEG_FLAT[:, 1]].reshape(K, 5, 3, 3)
+    axis = R[..., :, 2].reshape(K, 30, 3)[:, _SEG_FLAT[:, 2]].reshape(K, 5, 3, 3)
     direction = _unit(end - start)
     dorsal = -_unit(np.cross(axis, direction))                         # (K, 5, 3, 3)
-    z = np.array([0.0, 0.0, 1.0])
     # marker normals at the 4 markers of each chain: base, two joints, tip
-    n_base = _unit(dorsal[:, :, 0] + 2.0 * z)
-    n_joint = _unit(dorsal[:, :, :-1] + dorsal[:, :, 1:])
-    n_at = np.concatenate([n_base[:, :, None], n_joint, dorsal[:, :, 2:]], axis=2)   # (K, 5, 4, 3)
+    n_at = np.empty((K, 5, 4, 3))
+    n_at[:, :, 0] = _unit(dorsal[:, :, 0] + 2.0 * _Z)
+    n_at[:, :, 1:3] = _unit(dorsal[:, :, :-1] + dorsal[:, :, 1:])
+    n_at[:, :, 3] = dorsal[:, :, 2]
     off = (sizes.phalanx_radius_mm + MARKER_LIFT_MM)[None, ..., None]
-    A = start - off * n_at[:, :, :3]
-    B = end - off * n_at[:, :, 1:]
+    ends = np.empty((K, 2, 23, 3))
+    A = ends[:, 0, :15].reshape(K, 5, 3, 3)                            # views into ends
+    B = ends[:, 1, :15].reshape(K, 5, 3, 3)
+    np.subtract(start, off * n_at[:, :, :3], out=A)
+    np.subtract(end, off * n_at[:, :, 1:], out=B)
     B[:, :, 2] += sizes.fingertip_overhang_mm * direction[:, :, 2]
-    mcp = p[:, 1:, 0]                                                  # (K, 4, 3) long-finger MCPs
-    h, kr, tr = sizes.palm_half_thickness_mm, sizes.knuckle_radius_mm, sizes.thenar_radius_mm
-    wrist = np.broadcast_to(-(h + MARKER_LIFT_MM) * z, (K, 4, 3))
-    palm_b = mcp - (h + MARKER_LIFT_MM) * z
-    knuck_a, knuck_b = mcp[:, :-1] - (kr + MARKER_LIFT_MM) * z, mcp[:, 1:] - (kr + MARKER_LIFT_MM) * z
-    tm = p[:, 0, 0]
-    centre = 0.55 * (mcp[:, 0] + mcp[:, 1]) / 2.0
-    thenar_a, thenar_b = (tm - (tr + MARKER_LIFT_MM) * z)[:, None], (centre - (tr + MARKER_LIFT_MM) * z)[:, None]
-    a = np.concatenate([A.reshape(K, 15, 3), wrist, knuck_a, thenar_a], axis=1)
-    b = np.concatenate([B.reshape(K, 15, 3), palm_b, knuck_b, thenar_b], axis=1)
-    return HandCapsules(a, b, sizes.radii_mm())
+    ends[:, 0, 15:], ends[:, 1, 15:] = _palm_capsules(geometry, sizes)
+    return ends
+
+
+def capsules_in_w0(geometry: HandGeometry, sizes: SurfaceSizes, theta_rad: np.ndarray) -> HandCapsules:
+    """The 23 capsules in W0 with ``g = identity`` for joint angles ``theta_rad (K, 17)`` (or ``(17,)``)."""
+    ends = _capsule_ends_w0(geometry, sizes, np.atleast_2d(np.asarray(theta_rad, dtype=float)))
+    return HandCapsules(ends[:, 0], ends[:, 1], sizes.radii_mm())
 
 
 def capsules_in_camera(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransform,
                        theta_rad: np.ndarray, T_mm: np.ndarray, euler_rad: np.ndarray) -> HandCapsules:
     """The capsules at states ``(Θ (K, 17), T (K, 3), euler (K, 3))``: ``R_w0c (R(euler) x + T) + T_w0c``,
-    the transform of :func:`handtrack.model.kinematics.markers_in_camera`."""
-    caps = capsules_in_w0(geometry, sizes, theta_rad)
-    K = caps.a_mm.shape[0]
+    the transform of :func:`handtrack.model.kinematics.markers_in_camera` (both ends of all capsules
+    in one (K, 46, 3) product)."""
+    ends = _capsule_ends_w0(geometry, sizes, np.atleast_2d(np.asarray(theta_rad, dtype=float)))
+    K = ends.shape[0]
     T = np.broadcast_to(np.asarray(T_mm, dtype=float).reshape(-1, 3), (K, 3))
     e = np.broadcast_to(np.asarray(euler_rad, dtype=float).reshape(-1, 3), (K, 3))
     M = g_w0c.R[None] @ euler_zyx_to_matrix(np.ascontiguousarray(e))  # (K, 3, 3)
     t = T @ g_w0c.R.T + g_w0c.T_mm
-    move = lambda x: np.einsum("kij,knj->kni", M, x) + t[:, None, :]  # noqa: E731
-    return HandCapsules(move(caps.a_mm), move(caps.b_mm), caps.radius_mm)
+    moved = ends.reshape(K, 46, 3) @ M.transpose(0, 2, 1)
+    moved += t[:, None, :]
+    moved = moved.reshape(K, 2, 23, 3)
+    return HandCapsules(moved[:, 0], moved[:, 1], sizes.radii_mm())
 
 
 @dataclass(frozen=True, eq=False)
@@ -232,34 +255,90 @@ class SurfaceDistance:
     s: np.ndarray
 
 
+def _changed_pairs(capsules: HandCapsules) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(k, n)`` of the capsules of states 1 … K−1 that differ (bitwise) from state 0's, or None when
+    there is one state or most capsules differ. The finite-difference states of a Gauss–Newton step
+    move one joint each: only the capsules of its chain change (3 of 23), the rest are state 0's to
+    the bit, so their distances and ray intervals are state 0's (a NaN end counts as changed)."""
+    a, b = capsules.a_mm, capsules.b_mm
+    K, n = a.shape[:2]
+    if K < 2:
+        return None
+    changed = ~(np.all(a[1:] == a[:1], axis=2) & np.all(b[1:] == b[:1], axis=2))      # (K − 1, n)
+    if 2 * np.count_nonzero(changed) > changed.size:
+        return None
+    kk, nn = np.nonzero(changed)
+    return kk + 1, nn
+
+
+def _expand(values: np.ndarray, K: int, n: int, kk: np.ndarray, nn: np.ndarray) -> np.ndarray:
+    """``(K, P, n)`` from the values ``(P, n + C)`` of state 0's n capsules then the C changed pairs
+    ``(kk, nn)``: state 0's everywhere, the changed pairs' where they differ."""
+    out = np.empty((K,) + values.shape[:1] + (n,))
+    out[:] = values[None, :, :n]
+    out[kk, :, nn] = values[:, n:].T
+    return out
+
+
+def _capsule_list(capsules: HandCapsules):
+    """The capsules to evaluate and how to spread their values over the states: ``a, b (…, m, 3)``,
+    ``r (m,)`` and ``expand`` mapping values ``(…, P, m)`` to ``(K, P, 23)``. With a finite-difference
+    batch (:func:`_changed_pairs`) the list is state 0's 23 capsules then the changed pairs; otherwise
+    all ``(K, 23)`` capsules and ``expand`` is the identity."""
+    a, b, r = capsules.a_mm, capsules.b_mm, capsules.radius_mm
+    pairs = _changed_pairs(capsules)
+    if pairs is None:
+        return a, b, r, lambda v: v
+    kk, nn = pairs
+    K, n = a.shape[:2]
+    return (np.concatenate([a[0], a[kk, nn]]), np.concatenate([b[0], b[kk, nn]]), np.concatenate([r, r[nn]]),
+            lambda v: _expand(v, K, n, kk, nn))
+
+
+def _point_segment(P: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distances ``‖p − a − s (b − a)‖ − r`` and segment parameters s of points ``P (..., P, 3)``
+    to capsules ``a, b (..., m, 3)``, ``r (m,)`` → ``(..., P, m)`` each, from dot products (no
+    (…, P, m, 3) array): ``‖p − a − s ab‖² = ‖p − a‖² − 2 s (p − a)·ab + s² ‖ab‖²``."""
+    ab = b - a
+    L2 = np.maximum(np.einsum("...ni,...ni->...n", ab, ab), _EPS)[..., None, :]
+    pa = P @ np.swapaxes(a, -1, -2)                                    # p·a (..., P, m)
+    pab = P @ np.swapaxes(ab, -1, -2)
+    pab -= np.einsum("...ni,...ni->...n", a, ab)[..., None, :]          # (p − a)·ab
+    s = np.clip(pab / L2, 0.0, 1.0)
+    d2 = np.einsum("...pi,...pi->...p", P, P)[..., None] - 2.0 * pa
+    d2 += np.einsum("...ni,...ni->...n", a, a)[..., None, :]
+    d2 += s * (s * L2 - 2.0 * pab)
+    sd = np.sqrt(np.maximum(d2, 0.0))
+    sd -= r
+    return sd, s
+
+
 def surface_distance_mm(points_mm: np.ndarray, capsules: HandCapsules) -> SurfaceDistance:
     """Signed distance of ``points_mm`` ((P, 3) shared by all states, or (K, P, 3)) to the union of capsules.
 
-    All K × P × 23 point–axis distances from dot products (no (K, P, 23, 3) array)."""
+    All K × P × 23 point–axis distances from dot products (no (K, P, 23, 3) array); with shared points
+    only state 0's capsules and the capsules of later states that differ from them are evaluated
+    (:func:`_changed_pairs`: a finite-difference batch costs about one state plus 3 capsules per state)."""
     a, b, r = capsules.a_mm, capsules.b_mm, capsules.radius_mm
-    K = a.shape[0]
+    K, n = a.shape[:2]
     P = np.asarray(points_mm, dtype=float)
-    P = np.broadcast_to(P, (K,) + P.shape) if P.ndim == 2 else P
-    ab = b - a                                                         # (K, n, 3)
-    L2 = np.maximum(np.einsum("kni,kni->kn", ab, ab), _EPS)
-    pa = P @ a.transpose(0, 2, 1)                                      # p·a (K, P, n)
-    pab = P @ ab.transpose(0, 2, 1)
-    a_ab = np.einsum("kni,kni->kn", a, ab)[:, None, :]
-    aa = np.einsum("kni,kni->kn", a, a)[:, None, :]
-    pp = np.einsum("kpi,kpi->kp", P, P)[..., None]
-    s = np.clip((pab - a_ab) / L2[:, None, :], 0.0, 1.0)
-    # ‖p − a − s ab‖² = ‖p − a‖² − 2 s (p − a)·ab + s² ‖ab‖²
-    d2 = pp - 2.0 * pa + aa - 2.0 * s * (pab - a_ab) + s * s * L2[:, None, :]
-    sd = np.sqrt(np.maximum(d2, 0.0)) - r
+    if P.ndim == 2:
+        a_l, b_l, r_l, expand = _capsule_list(capsules)
+        sd, s = _point_segment(P if a_l.ndim == 2 else np.broadcast_to(P, (K,) + P.shape), a_l, b_l, r_l)
+        sd, s = expand(sd), expand(s)
+        P = np.broadcast_to(P, (K,) + P.shape)
+    else:
+        sd, s = _point_segment(P, a, b, r)
     k = np.argmin(sd, axis=2)                                          # (K, P)
-    pick = lambda x: np.take_along_axis(x, k[..., None], axis=2)[..., 0]  # noqa: E731
-    s_k = pick(s)
-    a_k = np.take_along_axis(a, k[..., None], axis=1)                  # (K, P, 3)
-    ab_k = np.take_along_axis(ab, k[..., None], axis=1)
-    diff = P - a_k - s_k[..., None] * ab_k
-    norm = np.linalg.norm(diff, axis=-1, keepdims=True)
+    kk, pp = np.arange(K)[:, None], np.arange(P.shape[1])[None, :]
+    s_k = s[kk, pp, k]
+    a_k = a[kk, k]                                                     # (K, P, 3)
+    diff = P - a_k
+    diff -= s_k[..., None] * (b[kk, k] - a_k)
+    norm = _norm(diff)[..., None]
     normal = np.where(norm > _EPS, diff / np.maximum(norm, _EPS), 0.0)
-    return SurfaceDistance(pick(sd), k, normal, s_k)
+    return SurfaceDistance(sd[kk, pp, k], k, normal, s_k)
 
 
 def pixel_rays(pixels_uv: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
@@ -267,36 +346,76 @@ def pixel_rays(pixels_uv: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     return backproject(pixels_uv, np.ones(len(np.asarray(pixels_uv).reshape(-1, 2))), intrinsics)
 
 
-def _quadratic_interval(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Roots ``t₁ ≤ t₂`` of ``A t² + B t + C = 0`` (A > 0); (+inf, −inf) where there is none."""
+def _norm(v: np.ndarray) -> np.ndarray:
+    """‖v‖ over the last axis (one einsum, none of np.linalg.norm's checks)."""
+    return np.sqrt(np.einsum("...i,...i->...", v, v))
+
+
+def _pair_intervals(dd: np.ndarray, da: np.ndarray, db: np.ndarray, du: np.ndarray, aa: np.ndarray,
+                    bb: np.ndarray, au: np.ndarray, L: np.ndarray, r2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_in, t_out) (M,)`` of M ray–capsule pairs from their dot products (ray δ, ends a, b, unit axis
+    u, length L, radius² r²): the capsule is the union of its two end spheres and the finite cylinder,
+    three quadratics solved at once; t_in > t_out = a miss."""
+    # rows: sphere at a, sphere at b, infinite cylinder |(t δ − a)⊥|² = r²
+    A = np.stack([dd, dd, dd - du * du])
+    B = np.stack([-2.0 * da, -2.0 * db, 2.0 * (du * au - da)])
+    C = np.stack([aa - r2, bb - r2, aa - au * au - r2])
     disc = B * B - 4.0 * A * C
     ok = disc >= 0.0
     sq = np.sqrt(np.where(ok, disc, 0.0))
     A2 = 2.0 * np.maximum(A, _EPS)
-    return np.where(ok, (-B - sq) / A2, np.inf), np.where(ok, (-B + sq) / A2, -np.inf)
-
-
-def _pair_intervals(d: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(t_in, t_out) (M,)`` of M ray–capsule pairs (``d, a, b (M, 3)``, ``r (M,)``); t_in > t_out = a miss."""
-    dot = lambda x, y: np.einsum("mi,mi->m", x, y)  # noqa: E731
-    ab = b - a
-    L = np.maximum(np.sqrt(dot(ab, ab)), _EPS)
-    u = ab / L[:, None]
-    dd, du, da, db = dot(d, d), dot(d, u), dot(d, a), dot(d, b)
-    aa, bb, au, r2 = dot(a, a), dot(b, b), dot(a, u), r * r
-    parts = [_quadratic_interval(dd, -2.0 * da, aa - r2),             # sphere at a
-             _quadratic_interval(dd, -2.0 * db, bb - r2)]             # sphere at b
-    # infinite cylinder |(t d − a)⊥|² = r², clipped to the slab 0 ≤ s(t) = t (d·u) − a·u ≤ L
-    lo_c, hi_c = _quadratic_interval(dd - du * du, 2.0 * (du * au - da), aa - au * au - r2)
+    lo = np.where(ok, (-B - sq) / A2, np.inf)
+    hi = np.where(ok, (-B + sq) / A2, -np.inf)
+    # the cylinder clipped to the slab 0 ≤ s(t) = t (δ·u) − a·u ≤ L
     parallel = np.abs(du) < _EPS
     du_safe = np.where(parallel, 1.0, du)
     s0, s1 = au / du_safe, (au + L) / du_safe
-    lo_s = np.where(parallel, -np.inf, np.minimum(s0, s1))
-    hi_s = np.where(parallel, np.inf, np.maximum(s0, s1))
-    parts.append((np.maximum(lo_c, lo_s), np.minimum(hi_c, hi_s)))
-    t_in = np.minimum.reduce([np.where(lo > hi, np.inf, lo) for lo, hi in parts])
-    t_out = np.maximum.reduce([np.where(lo > hi, -np.inf, hi) for lo, hi in parts])
-    return t_in, t_out
+    np.maximum(lo[2], np.where(parallel, -np.inf, np.minimum(s0, s1)), out=lo[2])
+    np.minimum(hi[2], np.where(parallel, np.inf, np.maximum(s0, s1)), out=hi[2])
+    miss = lo > hi
+    return np.where(miss, np.inf, lo).min(axis=0), np.where(miss, -np.inf, hi).max(axis=0)
+
+
+def _ray_intervals(d: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """``t_in, t_out (..., P, m)`` of rays ``d (P, 3)`` and capsules ``a, b (..., m, 3)``, ``r (m,)``;
+    the quadratics are solved only for the pairs whose ray passes within the capsule's bounding sphere
+    (centre (a + b)/2, radius ‖b − a‖/2 + r), from ray–end dot products taken as matrix products."""
+    ab = b - a
+    length = _norm(ab)                                                   # (..., m)
+    L = np.maximum(length, _EPS)
+    u = ab / L[..., None]
+    m = 0.5 * (a + b)
+    R = 0.5 * length + r
+    dT = d.T
+    dm = m @ dT                                                          # (..., m, P)
+    dd = np.einsum("pi,pi->p", d, d)
+    # ‖m‖² − (δ·m)²/‖δ‖² ≤ R²: the ray passes within the bounding sphere
+    near = np.einsum("...ni,...ni->...n", m, m)[..., :, None] - dm * dm / dd <= (R * R)[..., :, None]
+    idx = np.nonzero(near)                                               # (..., m, P) indices
+    cap, ray = idx[:-1], idx[-1]
+    t_in = np.full(near.shape, np.inf)
+    t_out = np.full(near.shape, -np.inf)
+    dots = lambda x, y: np.einsum("...ni,...ni->...n", x, y)[cap]        # noqa: E731
+    t_in[idx], t_out[idx] = _pair_intervals(dd[ray], (a @ dT)[idx], (b @ dT)[idx], (u @ dT)[idx], dots(a, a),
+                                            dots(b, b), dots(a, u), L[cap], (r * r)[idx[-2]])
+    return np.swapaxes(t_in, -1, -2), np.swapaxes(t_out, -1, -2)
+
+
+def rays_near_capsules(rays: np.ndarray, capsules: HandCapsules, gate_mm: float) -> np.ndarray:
+    """``(P,) bool``: the ray ``t δ`` (``rays (P, 3)``) passes within ``gate_mm`` of the skin of a capsule
+    of state 0, tested at the depth ``e_z`` of each capsule's ends and centre ``e``:
+    ``‖δ e_z − e‖ − r < gate``, with ``‖δ e_z − e‖² = e_z² ‖δ‖² − 2 e_z δ·e + ‖e‖²`` from one matrix
+    product (``(P, 3 · 23)``, no (P, 23, 3) array)."""
+    d = np.asarray(rays, dtype=float)
+    a, b = capsules.a_mm[0], capsules.b_mm[0]
+    ends = np.concatenate([a, b, 0.5 * (a + b)])                          # (3n, 3)
+    z = ends[:, 2]
+    reach = np.tile(capsules.radius_mm, 3) + gate_mm                      # skin + gate
+    d2 = np.einsum("pi,pi->p", d, d)[:, None] * (z * z)
+    d2 -= (d @ (2.0 * z[:, None] * ends).T)
+    d2 += np.einsum("ni,ni->n", ends, ends)
+    return np.any((d2 < reach * reach) & (reach > 0), axis=1)
 
 
 def ray_capsule_intervals(rays: np.ndarray, capsules: HandCapsules) -> tuple[np.ndarray, np.ndarray]:
@@ -304,28 +423,20 @@ def ray_capsule_intervals(rays: np.ndarray, capsules: HandCapsules) -> tuple[np.
     (``t_in > t_out`` = a miss). A capsule is convex, the union of the finite cylinder and its two end
     spheres, so its interval is [min of the parts' entries, max of their exits]. Only the ray–capsule
     pairs whose ray passes within the capsule's bounding sphere (centre (a + b)/2, radius ‖b − a‖/2 + r)
-    solve the quadratics."""
-    d = np.asarray(rays, dtype=float)
-    a, b, r = capsules.a_mm, capsules.b_mm, capsules.radius_mm
-    K, n = a.shape[:2]
-    m = 0.5 * (a + b)
-    R = 0.5 * np.linalg.norm(b - a, axis=-1) + r                         # (K, n)
-    dm = d @ m.transpose(0, 2, 1)                                        # (K, P, n)
-    dd = np.einsum("pi,pi->p", d, d)[None, :, None]
-    near = np.einsum("kni,kni->kn", m, m)[:, None, :] - dm * dm / dd <= (R * R)[:, None, :]
-    kk, pp, nn = np.nonzero(near)
-    t_in = np.full((K, len(d), n), np.inf)
-    t_out = np.full((K, len(d), n), -np.inf)
-    t_in[kk, pp, nn], t_out[kk, pp, nn] = _pair_intervals(d[pp], a[kk, nn], b[kk, nn], r[nn])
-    return t_in, t_out
+    solve the quadratics, and of states 1 … K−1 only the capsules that differ from state 0's
+    (:func:`_changed_pairs`)."""
+    a, b, r, expand = _capsule_list(capsules)
+    t_in, t_out = _ray_intervals(np.asarray(rays, dtype=float), a, b, r)
+    return expand(t_in), expand(t_out)
 
 
 def model_depth_mm(pixels_uv: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Depth Z (K, P) mm of the model's first surface on each pixel (inf = no skin there) and the
     capsule hit (K, P) (−1 = none): a rendered depth image of the model at those pixels."""
-    t_in, t_out = ray_capsule_intervals(pixel_rays(pixels_uv, intrinsics), capsules)
-    t_in = np.where((t_in <= t_out) & (t_out > 0.0), np.maximum(t_in, 0.0), np.inf)
+    a, b, r, expand = _capsule_list(capsules)
+    t_in, t_out = _ray_intervals(pixel_rays(pixels_uv, intrinsics), a, b, r)
+    t_in = expand(np.where((t_in <= t_out) & (t_out > 0.0), np.maximum(t_in, 0.0), np.inf))
     k = np.argmin(t_in, axis=2)
     z = np.take_along_axis(t_in, k[..., None], axis=2)[..., 0]
     return z, np.where(np.isfinite(z), k, -1)
@@ -348,12 +459,13 @@ def free_space_mm(pixels_uv: np.ndarray, sensor_depth_mm: np.ndarray, intrinsics
     Zero where the sensor sees the model's surface (z_s = t_in) or something in front of it; the chord
     of the ray through the model where the sensor sees clearly behind it (the table under a finger)."""
     rays = pixel_rays(pixels_uv, intrinsics)
-    t_in, t_out = ray_capsule_intervals(rays, capsules)
-    zs = np.asarray(sensor_depth_mm, dtype=float).reshape(1, -1, 1)
+    a, b, r, expand = _capsule_list(capsules)
+    t_in, t_out = _ray_intervals(rays, a, b, r)
+    zs = np.asarray(sensor_depth_mm, dtype=float).reshape(-1, 1)
     inside = np.minimum(t_out, zs - margin_mm) - np.maximum(t_in, 0.0)
-    inside = np.where((zs > 0) & (t_in <= t_out), np.maximum(inside, 0.0), 0.0)
+    inside = expand(np.where((zs > 0) & (t_in <= t_out), np.maximum(inside, 0.0), 0.0))
     k = np.argmax(inside, axis=2)
-    e = np.take_along_axis(inside, k[..., None], axis=2)[..., 0] * np.linalg.norm(rays, axis=1)[None]
+    e = np.take_along_axis(inside, k[..., None], axis=2)[..., 0] * _norm(rays)[None]
     return FreeSpace(e, np.where(e > 0, k, -1))
 
 

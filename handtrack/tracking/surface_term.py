@@ -28,7 +28,8 @@ from handtrack.model.camera import backproject, project
 from handtrack.model.conventions import JOINT_NAMES, N_JOINTS, SLICE_EULER, SLICE_T, SLICE_THETA
 from handtrack.model.geometry import HandGeometry, RigidTransform
 from handtrack.model.surface import (PRIMITIVE_CHAIN, PRIMITIVE_SEGMENT, HandCapsules, SurfaceSizes,
-                                     capsules_in_camera, free_space_mm, model_depth_mm, surface_distance_mm)
+                                     capsules_in_camera, free_space_mm, model_depth_mm, rays_near_capsules,
+                                     surface_distance_mm)
 from handtrack.tracking.validation import require_at_least, require_fraction, require_positive
 
 __all__ = ["SurfaceTermConfig", "SurfacePixels", "SurfaceData", "SurfaceRefinement", "FLEXION_JOINTS",
@@ -237,14 +238,7 @@ def _depth_edges(depth_mm: np.ndarray, box: tuple[int, int, int, int], window_px
 def _ray_near(pix: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules, gate_mm: float) -> np.ndarray:
     """(P,) bool: the ray of each pixel passes within ``gate_mm`` of a capsule's skin (its axis at the
     capsule's depth: the point of the ray at the depth of each capsule's ends)."""
-    rays = backproject(pix, np.ones(len(pix)), intrinsics)
-    a, b, r = capsules.a_mm[0], capsules.b_mm[0], capsules.radius_mm
-    near = np.zeros(len(pix), bool)
-    for p in (a, b, 0.5 * (a + b)):
-        pts = rays[:, None, :] * p[None, :, 2:3]                        # (P, n, 3) ray at each end's depth
-        sd = np.linalg.norm(pts - p[None], axis=2) - r[None]
-        near |= np.any(sd < gate_mm, axis=1)
-    return near
+    return rays_near_capsules(backproject(pix, np.ones(len(pix)), intrinsics), capsules, gate_mm)
 
 
 def _stratified(idx: np.ndarray, group: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
