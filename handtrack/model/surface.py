@@ -37,7 +37,8 @@ from handtrack.errors import CalibrationError
 from handtrack.model.camera import backproject
 from handtrack.model.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, N_MARKERS
 from handtrack.model.geometry import HandGeometry, RigidTransform
-from handtrack.model.kinematics import TYPICAL_LINK_LENGTHS_MM, chain_frames
+from handtrack.model import kinematics as _kin
+from handtrack.model.kinematics import TYPICAL_LINK_LENGTHS_MM
 from handtrack.model.rotations import euler_zyx_to_matrix
 
 __all__ = [
@@ -174,10 +175,50 @@ class HandCapsules:
     radius_mm: np.ndarray
 
 
-# flat indices into the (K, 5 · 6, 3) frames of chain_frames: start, end and joint-axis frame of the
-# 15 phalanx capsules (chain-major)
-_SEG_FLAT = (np.arange(5)[:, None, None] * 6 + _SEG).reshape(15, 3)
+# flat indices into the frame-major (K, 6 · 5, 3) frames of _frame_origins_axes (frame f of chain c is
+# row 5 f + c): start, end and joint-axis frame of the 15 phalanx capsules (chain-major)
+_SEG_FLAT = (_SEG * 5 + np.arange(5)[:, None, None]).reshape(15, 3)
+_FK_CACHE: list = [None, None]        # (geometry, its kinematics FK tables): one hand is tracked at a time
 _Z = np.array([0.0, 0.0, 1.0])
+_ROT1, _ROT2 = np.array([1, 2, 0]), np.array([2, 0, 1])                # (u × v)_i = u_{i+1} v_{i+2} − u_{i+2} v_{i+1}
+
+
+def _frame_origins_axes(geometry: HandGeometry, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Origins and z columns (joint axes) of all DH frames, ``(K, 6 · 5, 3)`` each, frame-major: the
+    frames of :func:`handtrack.model.kinematics.chain_frames` without their x, y columns, by the
+    recursion of ``kinematics._origins_flat`` (each frame's (x, y) columns as one complex vector;
+    ``Rz(θ)``: ``w ← e^{−iθ} w``, ``Rx(±π/2)`` swaps y and z) that also keeps each frame's z."""
+    if _FK_CACHE[0] is not geometry:
+        _FK_CACHE[:] = [geometry, _kin._fk_tables(geometry)]
+    tab = _FK_CACHE[1]
+    n_rows = _kin._N_ROWS
+    K = theta.shape[0]
+    th = (theta @ _kin._THETA_MAP_ROWS).reshape(K, n_rows, 5, 1)
+    e = np.exp(-1j * th)
+    w = np.empty((K, 5, 3), dtype=complex)
+    w[:] = tab.w0
+    z = np.empty((K, 5, 3))
+    z[:] = tab.z0
+    p = np.empty((K, n_rows + 1, 5, 3))
+    zf = np.empty((K, n_rows + 1, 5, 3))
+    p[:, 0] = tab.base_T_mm
+    zf[:, 0] = z
+    for r in range(n_rows):
+        c = _kin._ROW_CHAINS[r]            # pad rows (θ = 0, a = 0) leave w and p as they are
+        if c != _kin._ALL_CHAINS or not tab.has_a[r]:
+            p[:, r + 1] = p[:, r]
+        wc = w[:, c]
+        np.multiply(e[:, r, c], wc, out=wc)
+        if tab.has_a[r]:
+            np.add(p[:, r, c], tab.a_rows[r, c] * wc.real, out=p[:, r + 1, c])
+        if r < n_rows - 1:
+            neg, pos = _kin._ALPHA_ROWS[r]
+            if neg is not None:
+                _kin._swap_yz(w, z, neg, -1)
+            if pos is not None:
+                _kin._swap_yz(w, z, pos, +1)
+        zf[:, r + 1] = z
+    return p.reshape(K, -1, 3), zf.reshape(K, -1, 3)
 
 
 def _palm_capsules(geometry: HandGeometry, sizes: SurfaceSizes) -> tuple[np.ndarray, np.ndarray]:
@@ -196,18 +237,21 @@ def _palm_capsules(geometry: HandGeometry, sizes: SurfaceSizes) -> tuple[np.ndar
 
 def _capsule_ends_w0(geometry: HandGeometry, sizes: SurfaceSizes, theta: np.ndarray) -> np.ndarray:
     """``(K, 2, 23, 3)``: the capsules' ends a (``[:, 0]``) and b (``[:, 1]``) in W0 for ``theta (K, 17)``."""
-    R, p = chain_frames(geometry, theta)                               # (K, 5, 6, 3, 3), (K, 5, 6, 3)
+    pf, zf = _frame_origins_axes(geometry, theta)
     K = len(theta)
-    pf = p.reshape(K, 30, 3)
     start = pf[:, _SEG_FLAT[:, 0]].reshape(K, 5, 3, 3)
     end = pf[:, _SEG_FLAT[:, 1]].reshape(K, 5, 3, 3)
-    axis = R[..., :, 2].reshape(K, 30, 3)[:, _SEG_FLAT[:, 2]].reshape(K, 5, 3, 3)
+    axis = zf[:, _SEG_FLAT[:, 2]].reshape(K, 5, 3, 3)
     direction = _unit(end - start)
-    dorsal = -_unit(np.cross(axis, direction))                         # (K, 5, 3, 3)
+    # −(axis × direction) (K, 5, 3, 3), its components by index rotation (np.cross costs more here)
+    cross = direction[..., _ROT1] * axis[..., _ROT2]
+    cross -= direction[..., _ROT2] * axis[..., _ROT1]
+    dorsal = _unit(cross)
     # marker normals at the 4 markers of each chain: base, two joints, tip
     n_at = np.empty((K, 5, 4, 3))
-    n_at[:, :, 0] = _unit(dorsal[:, :, 0] + 2.0 * _Z)
-    n_at[:, :, 1:3] = _unit(dorsal[:, :, :-1] + dorsal[:, :, 1:])
+    np.add(dorsal[:, :, 0], 2.0 * _Z, out=n_at[:, :, 0])
+    np.add(dorsal[:, :, :-1], dorsal[:, :, 1:], out=n_at[:, :, 1:3])
+    n_at[:, :, :3] = _unit(n_at[:, :, :3])
     n_at[:, :, 3] = dorsal[:, :, 2]
     off = (sizes.phalanx_radius_mm + MARKER_LIFT_MM)[None, ..., None]
     ends = np.empty((K, 2, 23, 3))
@@ -385,20 +429,26 @@ def _ray_intervals(d: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray
     length = _norm(ab)                                                   # (..., m)
     L = np.maximum(length, _EPS)
     u = ab / L[..., None]
-    m = 0.5 * (a + b)
-    R = 0.5 * length + r
-    dT = d.T
-    dm = m @ dT                                                          # (..., m, P)
+    m = a.shape[-2]
+    abu = np.concatenate([a, b, u], axis=-2)                             # (..., 3m, 3)
+    proj = abu @ d.T                                                     # δ·a, δ·b, δ·u (..., 3m, P)
+    da, db, du = proj[..., :m, :], proj[..., m:2 * m, :], proj[..., 2 * m:, :]
+    sq = np.einsum("...ni,...ni->...n", abu[..., :2 * m, :], abu[..., :2 * m, :])
+    aa, bb = sq[..., :m], sq[..., m:]
+    au = np.einsum("...ni,...ni->...n", a, u)
     dd = np.einsum("pi,pi->p", d, d)
-    # ‖m‖² − (δ·m)²/‖δ‖² ≤ R²: the ray passes within the bounding sphere
-    near = np.einsum("...ni,...ni->...n", m, m)[..., :, None] - dm * dm / dd <= (R * R)[..., :, None]
-    idx = np.nonzero(near)                                               # (..., m, P) indices
+    # bounding sphere (centre c = (a + b)/2, radius R = ‖b − a‖/2 + r): ‖c‖² − (δ·c)²/‖δ‖² ≤ R²,
+    # ‖c‖² = (‖a‖² + ‖b‖² + 2 a·b)/4 = (‖a‖² + ‖b‖²)/2 − ‖b − a‖²/4
+    dc = 0.5 * (da + db)
+    R = 0.5 * length + r
+    cc = 0.5 * (aa + bb) - 0.25 * length * length
+    near = (cc - R * R)[..., :, None] * dd <= dc * dc                    # (..., m, P)
+    idx = np.nonzero(near)
     cap, ray = idx[:-1], idx[-1]
     t_in = np.full(near.shape, np.inf)
     t_out = np.full(near.shape, -np.inf)
-    dots = lambda x, y: np.einsum("...ni,...ni->...n", x, y)[cap]        # noqa: E731
-    t_in[idx], t_out[idx] = _pair_intervals(dd[ray], (a @ dT)[idx], (b @ dT)[idx], (u @ dT)[idx], dots(a, a),
-                                            dots(b, b), dots(a, u), L[cap], (r * r)[idx[-2]])
+    t_in[idx], t_out[idx] = _pair_intervals(dd[ray], da[idx], db[idx], du[idx], aa[cap], bb[cap], au[cap],
+                                            L[cap], (r * r)[idx[-2]])
     return np.swapaxes(t_in, -1, -2), np.swapaxes(t_out, -1, -2)
 
 

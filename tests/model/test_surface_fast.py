@@ -15,9 +15,9 @@ from hypothesis import given, settings, strategies as st
 
 from drivers.base import Intrinsics
 from handtrack.model.geometry import HandGeometry, RigidTransform
-from handtrack.model.kinematics import joint_limits_deg, synthetic_calibration_points
+from handtrack.model.kinematics import chain_frames, joint_limits_deg, synthetic_calibration_points
 from handtrack.model.surface import (
-    PRIMITIVE_CHAIN, HandCapsules, _changed_pairs, capsules_in_camera, fallback_sizes, free_space_mm,
+    PRIMITIVE_CHAIN, HandCapsules, _changed_pairs, _frame_origins_axes, capsules_in_camera, fallback_sizes, free_space_mm,
     model_depth_mm, pixel_rays, ray_capsule_intervals, rays_near_capsules, surface_distance_mm,
 )
 
@@ -237,3 +237,27 @@ def test_degenerate_and_axis_parallel_capsules():
     np.testing.assert_allclose(out.distance_mm, sd_ref.min(axis=2), atol=1e-9)
     np.testing.assert_allclose(out.distance_mm[0], [4.0, -5.0, -8.0], atol=1e-9)
     np.testing.assert_allclose(out.normal[0, 0], [0.0, 0.0, -1.0], atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seeds, st.integers(1, 6))
+def test_frame_origins_and_axes_are_those_of_chain_frames(seed, K):
+    rng = np.random.default_rng(seed)
+    lim = np.deg2rad(joint_limits_deg())
+    theta = rng.uniform(lim[:, 0] - 0.3, lim[:, 1] + 0.3, (K, 17))
+    R, p = chain_frames(GEOMETRY, theta)                               # (K, 5, 6, 3, 3), (K, 5, 6, 3)
+    origins, axes = _frame_origins_axes(GEOMETRY, theta)              # (K, 6 · 5, 3) frame-major
+    np.testing.assert_allclose(origins, p.transpose(0, 2, 1, 3).reshape(K, 30, 3), atol=1e-9)
+    np.testing.assert_allclose(axes, R[..., :, 2].transpose(0, 2, 1, 3).reshape(K, 30, 3), atol=1e-12)
+
+
+def test_capsules_of_a_batch_are_those_of_each_state_alone():
+    rng = np.random.default_rng(7)
+    lim = np.deg2rad(joint_limits_deg())
+    theta = rng.uniform(lim[:, 0], lim[:, 1], (5, 17))
+    T, e = rng.uniform(-30, 30, (5, 3)), rng.uniform(-0.4, 0.4, (5, 3))
+    caps = capsules_in_camera(GEOMETRY, SIZES, G_W0C, theta, T, e)
+    for k in range(5):
+        one = capsules_in_camera(GEOMETRY, SIZES, G_W0C, theta[k], T[k], e[k])
+        np.testing.assert_allclose(caps.a_mm[k], one.a_mm[0], atol=1e-9)
+        np.testing.assert_allclose(caps.b_mm[k], one.b_mm[0], atol=1e-9)
