@@ -2,6 +2,9 @@
 
 Rows:
     tracker           association + augmented UKF per frame, blobs detected beforehand
+    tracker + surface the tracker row with the depth surface term (TrackerConfig(surface=
+                      SurfaceTermConfig(enabled=True)), docs/tracker.md#depth-surface-term): it runs on
+                      the frames with hidden finger joints (use --motion flex_ext to see its cost)
     detector+tracker  blob detection (in the tracker's search box, as `handtrack track`) + association + UKF
     filterpy          the same hand model and associations run through filterpy's
                       UnscentedKalmanFilter (per-sigma-point fx/hx calls, additive noise)
@@ -13,6 +16,9 @@ Rows:
                       includes the ~1 s start-up, which is also shown on its own)
 
     .venv/bin/python benchmarks/bench_tracker_speed.py [--seconds 3] [--repeat 5] [--e2e-frames 900]
+                                                       [--motion flex_ext] [--no-e2e]
+
+``--no-e2e`` skips the .oni and end-to-end rows (the in-process rows only, for side-by-side runs).
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ from handtrack.model.camera import project  # noqa: E402
 from handtrack.synth.clip import SyntheticClip  # noqa: E402
 from handtrack.synth.scene import SceneConfig  # noqa: E402
 from handtrack.tracking.pipeline import TrackingRun  # noqa: E402
+from handtrack.tracking.surface_term import SurfaceTermConfig  # noqa: E402
 from handtrack.tracking.tracker import Tracker, TrackerConfig  # noqa: E402
 
 
@@ -59,16 +66,19 @@ def one_core():
         cv2.setNumThreads(threads)
 
 
-def time_tracker(cal, dets, frames, repeat: int, with_detector: bool) -> tuple[float, list]:
+def time_tracker(cal, dets, frames, repeat: int, with_detector: bool,
+                 config: TrackerConfig | None = None) -> tuple[float, list]:
     """Frames/s of the tracker alone (the full-image blobs of ``dets``), or of the loop of
-    ``handtrack track`` (:class:`TrackingRun`: search box, detection, step) with the detector."""
+    ``handtrack track`` (:class:`TrackingRun`: search box, detection, step) with the detector;
+    ``config`` the tracker's (default: ``TrackerConfig()``)."""
+    config = TrackerConfig() if config is None else config
     best = np.inf
     labels_out = []
     for _ in range(repeat):
         if with_detector:
-            run = TrackingRun(cal, TrackerConfig())
+            run = TrackingRun(cal, config)
         else:
-            t = Tracker.from_calibration(cal, TrackerConfig())
+            t = Tracker.from_calibration(cal, config)
         labels_out = []
         t0 = time.perf_counter()
         for d, f in zip(dets, frames):
@@ -155,6 +165,7 @@ def main() -> None:
     ap.add_argument("--motion", default="grasp")
     ap.add_argument("--e2e-frames", type=int, default=900,
                     help="length of the recording for the end-to-end rows (900 = a 30 s session)")
+    ap.add_argument("--no-e2e", action="store_true", help="skip the .oni and end-to-end rows")
     args = ap.parse_args()
     clip = SyntheticClip(SceneConfig(motion=args.motion, seconds=args.seconds, n_clutter=4, seed=2))
     frames = list(clip)
@@ -168,6 +179,9 @@ def main() -> None:
     with one_core():
         fps_tracker, labels = time_tracker(cal, dets, frames, args.repeat, with_detector=False)
         rows.append(("tracker (association + UKF)", fps_tracker))
+        fps_surface, _ = time_tracker(cal, dets, frames, args.repeat, with_detector=False,
+                                      config=TrackerConfig(surface=SurfaceTermConfig(enabled=True)))
+        rows.append(("tracker + depth surface term", fps_surface))
         fps_det, _ = time_tracker(cal, dets, frames, args.repeat, with_detector=True)
         rows.append(("detector + tracker", fps_det))
         t0 = time.perf_counter()
@@ -180,55 +194,66 @@ def main() -> None:
         fps_filter = time_filter(cal, labels, args.repeat)
         rows.append(("our filter on the same work (predict + 2D update)", fps_filter))
 
-    with tempfile.TemporaryDirectory() as tmp:
-        from drivers.oni.reader import OniFileReader
-        from drivers.oni.writer import OniWriter
+    if not args.no_e2e:
+        with tempfile.TemporaryDirectory() as tmp:
+            _e2e_rows(args, clip, frames, cal, rows, Path(tmp))
+    _print(args, n, rows, fps_filter, fps_fp, fps_tracker)
 
-        oni = Path(tmp) / "bench.oni"
-        cam = clip.camera
-        reps = max(1, int(np.ceil(args.e2e_frames / n)))
-        with OniWriter(oni, width=cam.width, height=cam.height, fps=30.0, hfov_rad=cam.hfov_rad,
-                       vfov_rad=cam.vfov_rad) as w:
-            for r in range(reps):
-                for f in frames:
-                    w.write(f.rgb, f.depth, int(f.timestamp_us + r * n * 1e6 / 30.0))
-        n_oni = reps * n
-        t0 = time.perf_counter()
-        with OniFileReader(oni) as rd:
-            for _ in rd:
-                pass
-        fps_replay = n_oni / (time.perf_counter() - t0)
-        rows.append(("replay only (.oni read)", fps_replay))
-        from drivers.prefetch import ProcessPrefetch
-        t0 = time.perf_counter()
-        with ProcessPrefetch(oni) as src:
-            for _ in src:
-                pass
-        rows.append(("replay only, decoded in a worker process", n_oni / (time.perf_counter() - t0)))
-        calp = Path(tmp) / "cal.json"
-        save_calibration(cal, calp)
-        exe = Path(sys.executable).parent / "handtrack"
-        out = Path(tmp) / "out.h5"
-        t0 = time.perf_counter()
-        subprocess.run([str(exe), "track", "--replay", str(oni), "--calibration", str(calp), "-o", str(out),
-                        "--quiet"], check=True, capture_output=True)
-        t_e2e = time.perf_counter() - t0
-        fps_e2e = n_oni / t_e2e
-        rows.append((f"track --replay end to end ({n_oni} frames)", fps_e2e))
-        t0 = time.perf_counter()
-        subprocess.run([str(exe), "track", "--replay", str(oni), "--calibration", str(calp), "-o", str(out),
-                        "--quiet", "--force", "--frames", "1"], check=True, capture_output=True)
-        t_start = time.perf_counter() - t0
-        rows.append(("  of which start-up (track --frames 1), s", t_start))
-        rows.append(("track --replay without start-up", (n_oni - 1) / max(t_e2e - t_start, 1e-9)))
-        from handtrack.calib.calibration import load_calibration
-        from drivers.oni.reader import OniFileReader as _R
-        with _R(oni) as rd:
-            decoded = [f for _, f in zip(range(60), rd)]
-        cal2 = load_calibration(calp)
-        nb = np.mean([len(detect_markers(f.rgb, cal2.detector)) for f in decoded])
-        rows.append((f"  blobs/frame on the decoded .oni (JPEG): {nb:.0f}", float("nan")))
 
+def _e2e_rows(args, clip, frames, cal, rows: list, tmp: Path) -> None:
+    """The .oni replay and ``track --replay`` end-to-end rows (appended to ``rows``)."""
+    n = len(frames)
+    from drivers.oni.reader import OniFileReader
+    from drivers.oni.writer import OniWriter
+
+    oni = tmp / "bench.oni"
+    cam = clip.camera
+    reps = max(1, int(np.ceil(args.e2e_frames / n)))
+    with OniWriter(oni, width=cam.width, height=cam.height, fps=30.0, hfov_rad=cam.hfov_rad,
+                   vfov_rad=cam.vfov_rad) as w:
+        for r in range(reps):
+            for f in frames:
+                w.write(f.rgb, f.depth, int(f.timestamp_us + r * n * 1e6 / 30.0))
+    n_oni = reps * n
+    t0 = time.perf_counter()
+    with OniFileReader(oni) as rd:
+        for _ in rd:
+            pass
+    fps_replay = n_oni / (time.perf_counter() - t0)
+    rows.append(("replay only (.oni read)", fps_replay))
+    from drivers.prefetch import ProcessPrefetch
+    t0 = time.perf_counter()
+    with ProcessPrefetch(oni) as src:
+        for _ in src:
+            pass
+    rows.append(("replay only, decoded in a worker process", n_oni / (time.perf_counter() - t0)))
+    calp = tmp / "cal.json"
+    save_calibration(cal, calp)
+    exe = Path(sys.executable).parent / "handtrack"
+    out = tmp / "out.h5"
+    t0 = time.perf_counter()
+    subprocess.run([str(exe), "track", "--replay", str(oni), "--calibration", str(calp), "-o", str(out),
+                    "--quiet"], check=True, capture_output=True)
+    t_e2e = time.perf_counter() - t0
+    fps_e2e = n_oni / t_e2e
+    rows.append((f"track --replay end to end ({n_oni} frames)", fps_e2e))
+    t0 = time.perf_counter()
+    subprocess.run([str(exe), "track", "--replay", str(oni), "--calibration", str(calp), "-o", str(out),
+                    "--quiet", "--force", "--frames", "1"], check=True, capture_output=True)
+    t_start = time.perf_counter() - t0
+    rows.append(("  of which start-up (track --frames 1), s", t_start))
+    rows.append(("track --replay without start-up", (n_oni - 1) / max(t_e2e - t_start, 1e-9)))
+    from handtrack.calib.calibration import load_calibration
+    from drivers.oni.reader import OniFileReader as _R
+    with _R(oni) as rd:
+        decoded = [f for _, f in zip(range(60), rd)]
+    cal2 = load_calibration(calp)
+    nb = np.mean([len(detect_markers(f.rgb, cal2.detector)) for f in decoded])
+    rows.append((f"  blobs/frame on the decoded .oni (JPEG): {nb:.0f}", float("nan")))
+
+
+def _print(args, n: int, rows: list, fps_filter: float, fps_fp: float, fps_tracker: float) -> None:
+    """The table of ``rows`` (name, frames/s; ", s" rows are seconds, NaN rows information)."""
     print(f"Synthetic clip: {args.motion}, {n} frames 640x480, 4 clutter blobs; in-process rows "
           f"single-threaded (one BLAS, one OpenCV thread); `track` and the worker row use both cores")
     print(f"{'what':<48} {'frames/s':>10} {'ms/frame':>9} {'x real time':>12}")
