@@ -324,19 +324,88 @@ def _expand(values: np.ndarray, K: int, n: int, kk: np.ndarray, nn: np.ndarray) 
     return out
 
 
-def _capsule_list(capsules: HandCapsules):
-    """The capsules to evaluate and how to spread their values over the states: ``a, b (…, m, 3)``,
-    ``r (m,)`` and ``expand`` mapping values ``(…, P, m)`` to ``(K, P, 23)``. With a finite-difference
-    batch (:func:`_changed_pairs`) the list is state 0's 23 capsules then the changed pairs; otherwise
-    all ``(K, 23)`` capsules and ``expand`` is the identity."""
+_CHAIN_CAPSULES = np.arange(15).reshape(5, 3)                        # the phalanx capsules of each chain
+_OTHER_CHAIN = ~np.eye(5, dtype=bool)
+
+
+@dataclass(frozen=True, eq=False)
+class _Batch:
+    """What to evaluate for K states and how to reduce it (:func:`_capsule_list`): capsules ``a, b
+    (…, m, 3)``, ``r (m,)``; ``pairs`` the changed pairs (None: all K × 23 capsules are listed);
+    ``chain (K,)`` the one finger chain each state changes, ``lcols (K, 3)`` the list columns of its
+    three capsules (None when some state changes the palm or two chains)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    r: np.ndarray
+    K: int
+    n: int
+    pairs: tuple[np.ndarray, np.ndarray] | None = None
+    chain: np.ndarray | None = None
+    lcols: np.ndarray | None = None
+
+    def expand(self, v: np.ndarray) -> np.ndarray:
+        """Values ``(…, P, m)`` of the list → ``(K, P, n)`` per state and capsule."""
+        return v if self.pairs is None else _expand(v, self.K, self.n, *self.pairs)
+
+    def argmin(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per state and point the least value over the state's capsules, ``(K, P)`` each: the value,
+        the capsule and its column in ``v`` (for :meth:`pick`). With one changed chain per state the
+        (K, P, n) array is never formed: state 0's best capsule outside each chain (5 candidates per
+        point) against each state's own chain (3 list columns)."""
+        if self.chain is None:
+            full = self.expand(v)
+            cap = np.argmin(full, axis=2)
+            return np.take_along_axis(full, cap[..., None], axis=2)[..., 0], cap, cap
+        P, n, K = v.shape[0], self.n, self.K
+        ch = v[:, :15].reshape(P, 5, 3)
+        ch_arg = ch.argmin(axis=2)                                         # (P, 5)
+        ch_min = np.take_along_axis(ch, ch_arg[..., None], axis=2)[..., 0]
+        palm_cap = v[:, 15:n].argmin(axis=1) + 15
+        palm_min = v[np.arange(P), palm_cap]
+        # state 0's best capsule outside chain c: over the other chains (lower indices first) and the palm
+        others = np.where(_OTHER_CHAIN, ch_min[:, None, :], np.inf)       # (P, c, other chain)
+        oc = others.argmin(axis=2)
+        o_min = np.take_along_axis(others, oc[..., None], axis=2)[..., 0]
+        o_cap = 3 * oc + np.take_along_axis(ch_arg, oc, axis=1)
+        out_min = np.minimum(o_min, palm_min[:, None])[:, self.chain]      # (P, K)
+        out_cap = np.where(o_min <= palm_min[:, None], o_cap, palm_cap[:, None])[:, self.chain]
+        own = v[:, self.lcols]                                              # (P, K, 3)
+        own_arg = own.argmin(axis=2)
+        own_min = np.take_along_axis(own, own_arg[..., None], axis=2)[..., 0]
+        ks = np.arange(K)[None, :]
+        take_own = own_min <= out_min
+        val = np.where(take_own, own_min, out_min)
+        cap = np.where(take_own, _CHAIN_CAPSULES[self.chain][ks, own_arg], out_cap)
+        col = np.where(take_own, self.lcols[ks, own_arg], out_cap)
+        return val.T, cap.T, col.T
+
+    def pick(self, v: np.ndarray, col: np.ndarray) -> np.ndarray:
+        """``(K, P)``: the values ``v`` (list layout) at the columns ``col`` of :meth:`argmin`."""
+        K, P = col.shape
+        if self.chain is None:
+            return self.expand(v)[np.arange(K)[:, None], np.arange(P)[None, :], col]
+        return v[np.arange(P)[None, :], col]
+
+
+def _capsule_list(capsules: HandCapsules) -> _Batch:
+    """The capsules to evaluate for K states: with a finite-difference batch (:func:`_changed_pairs`)
+    state 0's 23 capsules then the changed pairs, otherwise all ``(K, 23)`` capsules."""
     a, b, r = capsules.a_mm, capsules.b_mm, capsules.radius_mm
+    K, n = a.shape[:2]
     pairs = _changed_pairs(capsules)
     if pairs is None:
-        return a, b, r, lambda v: v
+        return _Batch(a, b, r, K, n)
     kk, nn = pairs
-    K, n = a.shape[:2]
-    return (np.concatenate([a[0], a[kk, nn]]), np.concatenate([b[0], b[kk, nn]]), np.concatenate([r, r[nn]]),
-            lambda v: _expand(v, K, n, kk, nn))
+    listed = _Batch(np.concatenate([a[0], a[kk, nn]]), np.concatenate([b[0], b[kk, nn]]),
+                    np.concatenate([r, r[nn]]), K, n, pairs)
+    chain = np.zeros(K, dtype=int)
+    chain[kk] = PRIMITIVE_CHAIN[nn]
+    if n != N_PRIMITIVES or np.any(PRIMITIVE_CHAIN[nn] < 0) or np.any(chain[kk] != PRIMITIVE_CHAIN[nn]):
+        return listed                                   # the palm or two chains in one state: expand
+    lcols = _CHAIN_CAPSULES[chain].copy()
+    lcols[kk, PRIMITIVE_SEGMENT[nn]] = n + np.arange(len(kk))
+    return _Batch(listed.a, listed.b, listed.r, K, n, pairs, chain, lcols)
 
 
 def _point_segment(P: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray
@@ -367,22 +436,19 @@ def surface_distance_mm(points_mm: np.ndarray, capsules: HandCapsules) -> Surfac
     a, b, r = capsules.a_mm, capsules.b_mm, capsules.radius_mm
     K, n = a.shape[:2]
     P = np.asarray(points_mm, dtype=float)
-    if P.ndim == 2:
-        a_l, b_l, r_l, expand = _capsule_list(capsules)
-        sd, s = _point_segment(P if a_l.ndim == 2 else np.broadcast_to(P, (K,) + P.shape), a_l, b_l, r_l)
-        sd, s = expand(sd), expand(s)
-        P = np.broadcast_to(P, (K,) + P.shape)
-    else:
-        sd, s = _point_segment(P, a, b, r)
-    k = np.argmin(sd, axis=2)                                          # (K, P)
-    kk, pp = np.arange(K)[:, None], np.arange(P.shape[1])[None, :]
-    s_k = s[kk, pp, k]
+    batch = _capsule_list(capsules) if P.ndim == 2 else _Batch(a, b, r, K, n)
+    sd, s = _point_segment(np.broadcast_to(P, (K,) + P.shape[-2:]) if batch.a.ndim == 3 and P.ndim == 2 else P,
+                           batch.a, batch.b, batch.r)
+    P = np.broadcast_to(P, (K,) + P.shape[-2:])
+    sd_k, k, col = batch.argmin(sd)                                    # (K, P)
+    s_k = batch.pick(s, col)
+    kk = np.arange(K)[:, None]
     a_k = a[kk, k]                                                     # (K, P, 3)
     diff = P - a_k
     diff -= s_k[..., None] * (b[kk, k] - a_k)
     norm = _norm(diff)[..., None]
     normal = np.where(norm > _EPS, diff / np.maximum(norm, _EPS), 0.0)
-    return SurfaceDistance(sd[kk, pp, k], k, normal, s_k)
+    return SurfaceDistance(sd_k, k, normal, s_k)
 
 
 def pixel_rays(pixels_uv: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
@@ -420,11 +486,14 @@ def _pair_intervals(dd: np.ndarray, da: np.ndarray, db: np.ndarray, du: np.ndarr
     return np.where(miss, np.inf, lo).min(axis=0), np.where(miss, -np.inf, hi).max(axis=0)
 
 
-def _ray_intervals(d: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def _ray_intervals(d: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray,
+                   max_depth: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``t_in, t_out (..., P, m)`` of rays ``d (P, 3)`` and capsules ``a, b (..., m, 3)``, ``r (m,)``;
     the quadratics are solved only for the pairs whose ray passes within the capsule's bounding sphere
-    (centre (a + b)/2, radius ‖b − a‖/2 + r), from ray–end dot products taken as matrix products."""
+    (centre c = (a + b)/2, radius R = ‖b − a‖/2 + r), from ray–end dot products taken as matrix
+    products. ``max_depth (P,)``: pairs whose bounding sphere starts at or beyond it on the ray
+    (``t_in ≥ (δ·c − ‖δ‖ R)/‖δ‖² ≥ max_depth``) are reported as misses too (the caller needs only the
+    part of each ray in front of that depth)."""
     ab = b - a
     length = _norm(ab)                                                   # (..., m)
     L = np.maximum(length, _EPS)
@@ -443,6 +512,8 @@ def _ray_intervals(d: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray
     R = 0.5 * length + r
     cc = 0.5 * (aa + bb) - 0.25 * length * length
     near = (cc - R * R)[..., :, None] * dd <= dc * dc                    # (..., m, P)
+    if max_depth is not None:
+        near &= dc - np.sqrt(dd) * R[..., :, None] < max_depth * dd
     idx = np.nonzero(near)
     cap, ray = idx[:-1], idx[-1]
     t_in = np.full(near.shape, np.inf)
@@ -475,20 +546,18 @@ def ray_capsule_intervals(rays: np.ndarray, capsules: HandCapsules) -> tuple[np.
     pairs whose ray passes within the capsule's bounding sphere (centre (a + b)/2, radius ‖b − a‖/2 + r)
     solve the quadratics, and of states 1 … K−1 only the capsules that differ from state 0's
     (:func:`_changed_pairs`)."""
-    a, b, r, expand = _capsule_list(capsules)
-    t_in, t_out = _ray_intervals(np.asarray(rays, dtype=float), a, b, r)
-    return expand(t_in), expand(t_out)
+    batch = _capsule_list(capsules)
+    t_in, t_out = _ray_intervals(np.asarray(rays, dtype=float), batch.a, batch.b, batch.r)
+    return batch.expand(t_in), batch.expand(t_out)
 
 
 def model_depth_mm(pixels_uv: np.ndarray, intrinsics: Intrinsics, capsules: HandCapsules
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Depth Z (K, P) mm of the model's first surface on each pixel (inf = no skin there) and the
     capsule hit (K, P) (−1 = none): a rendered depth image of the model at those pixels."""
-    a, b, r, expand = _capsule_list(capsules)
-    t_in, t_out = _ray_intervals(pixel_rays(pixels_uv, intrinsics), a, b, r)
-    t_in = expand(np.where((t_in <= t_out) & (t_out > 0.0), np.maximum(t_in, 0.0), np.inf))
-    k = np.argmin(t_in, axis=2)
-    z = np.take_along_axis(t_in, k[..., None], axis=2)[..., 0]
+    batch = _capsule_list(capsules)
+    t_in, t_out = _ray_intervals(pixel_rays(pixels_uv, intrinsics), batch.a, batch.b, batch.r)
+    z, k, _ = batch.argmin(np.where((t_in <= t_out) & (t_out > 0.0), np.maximum(t_in, 0.0), np.inf))
     return z, np.where(np.isfinite(z), k, -1)
 
 
@@ -509,13 +578,16 @@ def free_space_mm(pixels_uv: np.ndarray, sensor_depth_mm: np.ndarray, intrinsics
     Zero where the sensor sees the model's surface (z_s = t_in) or something in front of it; the chord
     of the ray through the model where the sensor sees clearly behind it (the table under a finger)."""
     rays = pixel_rays(pixels_uv, intrinsics)
-    a, b, r, expand = _capsule_list(capsules)
-    t_in, t_out = _ray_intervals(rays, a, b, r)
+    batch = _capsule_list(capsules)
     zs = np.asarray(sensor_depth_mm, dtype=float).reshape(-1, 1)
+    # only the ray in front of z_s − τ counts: capsules that start behind it (or rays without a reading)
+    # give 0, their quadratics are skipped
+    t_in, t_out = _ray_intervals(rays, batch.a, batch.b, batch.r,
+                                 max_depth=np.where(zs[:, 0] > 0, zs[:, 0] - margin_mm, -np.inf))
     inside = np.minimum(t_out, zs - margin_mm) - np.maximum(t_in, 0.0)
-    inside = expand(np.where((zs > 0) & (t_in <= t_out), np.maximum(inside, 0.0), 0.0))
-    k = np.argmax(inside, axis=2)
-    e = np.take_along_axis(inside, k[..., None], axis=2)[..., 0] * _norm(rays)[None]
+    # the largest chord: the least of its negative
+    neg, k, _ = batch.argmin(np.where((zs > 0) & (t_in <= t_out), np.minimum(-inside, 0.0), 0.0))
+    e = -neg * _norm(rays)[None]
     return FreeSpace(e, np.where(e > 0, k, -1))
 
 
