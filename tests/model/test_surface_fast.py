@@ -261,3 +261,24 @@ def test_capsules_of_a_batch_are_those_of_each_state_alone():
         one = capsules_in_camera(GEOMETRY, SIZES, G_W0C, theta[k], T[k], e[k])
         np.testing.assert_allclose(caps.a_mm[k], one.a_mm[0], atol=1e-9)
         np.testing.assert_allclose(caps.b_mm[k], one.b_mm[0], atol=1e-9)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seeds)
+def test_batches_that_change_two_chains_or_the_palm_equal_each_state_alone(seed):
+    rng = np.random.default_rng(seed)
+    caps, _ = _fd_batch(rng, 6)
+    a, b = caps.a_mm.copy(), caps.b_mm.copy()
+    a[1, 3:6] += rng.normal(0, 2, (3, 3))        # state 1: a second chain (index) moves as well
+    b[2, 17] += rng.normal(0, 2, 3)              # state 2: a palm capsule moves
+    caps = HandCapsules(a, b, caps.radius_mm)
+    pts = 0.5 * (a[0] + b[0])[rng.integers(23, size=100)] + rng.normal(0, 15, (100, 3))
+    uv = _pixels_on_hand(rng, caps, 100)
+    zs = rng.uniform(300, 900, 100)
+    dist, fs, (z, hit) = (surface_distance_mm(pts, caps), free_space_mm(uv, zs, K_CAM, caps),
+                          model_depth_mm(uv, K_CAM, caps))
+    for k in range(len(a)):
+        one = _state(caps, k)
+        np.testing.assert_allclose(dist.distance_mm[k], surface_distance_mm(pts, one).distance_mm[0], atol=1e-9)
+        np.testing.assert_allclose(fs.residual_mm[k], free_space_mm(uv, zs, K_CAM, one).residual_mm[0], atol=1e-9)
+        np.testing.assert_allclose(z[k], model_depth_mm(uv, K_CAM, one)[0][0], atol=1e-9)
