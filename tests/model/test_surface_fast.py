@@ -1,4 +1,4 @@
-"""The surface model's fast paths against straightforward references (docs/surface-model.md#evaluation).
+"""The surface model's fast paths against straightforward references (docs/surface-model.md#evaluation-and-cost).
 
 The fast paths: a finite-difference batch evaluates state 0's capsules and only the capsules the other
 states change; ray–capsule intervals from matrix-product dot products with a bounding-sphere
