@@ -167,16 +167,17 @@ def test_an_occluded_or_already_turned_away_finger_is_not_pushed():
         assert np.rad2deg(np.abs(out.x - prior)).max() < 0.5
 
 
-def test_the_tracker_without_depth_flexes_a_finger_whose_turned_away_markers_vanish():
-    """A closing fist from the forward kinematics, 2D only: a marker is measured only while its disc faces
-    the camera (facing cosine > 0.3). The missed-marker rows (the surface term runs without depth on
-    them alone) bring the hidden long-finger flexions nearer the truth than the default tracker, and mark
-    no joint as measured by depth."""
+@pytest.mark.parametrize("with_depth", [False, True])
+def test_the_rows_alone_flex_a_finger_whose_turned_away_markers_vanish(with_depth):
+    """A closing fist from the forward kinematics: a marker is measured only while its disc faces the
+    camera (facing cosine > 0.3). The missed-marker rows alone (no depth surface term; with or without a
+    depth image) bring the hidden long-finger flexions nearer the truth than the tracker without them,
+    and mark no joint as measured by depth (evidence 1): a one-sided bound is not a measurement."""
     from handtrack.tracking.config import TrackerConfig
     from handtrack.tracking.tracker import Tracker
     from tests.fixtures.fk_clips import make_fk_clip
 
-    clip = make_fk_clip(45, seed=2, with_depth=False, period_s=3.0, wrist_amp=0.3)
+    clip = make_fk_clip(45, seed=2, with_depth=with_depth, period_s=3.0, wrist_amp=0.3)
     X = np.zeros((len(clip.theta_rad), STATE_DIM))
     X[:, :3], X[:, 6:9], X[:, SLICE_THETA] = clip.T_mm, clip.euler_rad, clip.theta_rad
     _, normals = markers_and_normals_in_camera(clip.geometry, clip.g_w0c, X)
@@ -190,7 +191,7 @@ def test_the_tracker_without_depth_flexes_a_finger_whose_turned_away_markers_van
         out = []
         for k, (m, lab) in enumerate(zip(clip.measurements, clip.labels)):
             keep = (lab == 0) | shown[k, np.maximum(lab - 1, 0)]
-            out.append(tracker.step(m[keep], timestamp_us=int(clip.timestamps_us[k])))
+            out.append(tracker.step(m[keep], depth_mm=clip.depth[k], timestamp_us=int(clip.timestamps_us[k])))
         return out
 
     default = run(TrackerConfig(missed_markers=MissedMarkerConfig(enabled=False)))
