@@ -138,11 +138,30 @@ class _StepChild:
             signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def _step_environment() -> dict[str, str] | None:
+    """The step's environment: the worker's (None: inherit it), less the ``MALLOC_TRIM_THRESHOLD_`` that
+    Dask's nanny sets for its worker processes (``distributed.nanny.pre-spawn-environ``). It is meant for
+    the worker's own memory; in a ``track`` step it turns off glibc's adaptive mmap threshold, so each
+    frame's large arrays are mapped and unmapped again (8 sessions on 2 Dask workers: 17.1 s with it,
+    12.5 s without; docs/batch.md). A value the user set (not Dask's) is kept."""
+    value = os.environ.get(_DASK_TRIM)
+    if value is None or "distributed" not in sys.modules:   # a Dask worker has it loaded (and its config)
+        return None
+    import dask
+
+    if str(dask.config.get("distributed.nanny.pre-spawn-environ", {}).get(_DASK_TRIM)) != value:
+        return None
+    return {k: v for k, v in os.environ.items() if k != _DASK_TRIM}
+
+
+_DASK_TRIM = "MALLOC_TRIM_THRESHOLD_"
+
+
 def _step(args: list[str], log) -> int:
     log.write(f"$ handtrack {' '.join(args)}\n")
     log.flush()
     proc = subprocess.Popen([sys.executable, "-m", "handtrack", *args], stdout=log, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, preexec_fn=_StepChild())
+                            stdin=subprocess.DEVNULL, preexec_fn=_StepChild(), env=_step_environment())
     _WorkerSignals.child = proc
     try:
         if _WorkerSignals.terminating:
