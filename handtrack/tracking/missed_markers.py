@@ -74,8 +74,10 @@ OWN_PRIMITIVES = _own_primitives()
 
 @dataclass(frozen=True)
 class MissedMarkerConfig:
-    """The missed-marker term (docs/tracker.md#missed-markers-negative-information), run with the surface
-    term. ``p_detect`` P_D; ``facing_cos0`` / ``facing_scale`` c₀, s_c of the facing logistic;
+    """The missed-marker term (docs/tracker.md#missed-markers-negative-information): rows of the MAP
+    refinement after the marker update, alone or with the depth surface term. ``enabled``: a
+    ``MissedMarkerConfig()`` asks for them; the default ``TrackerConfig`` has them off (they worsen the
+    measured ROM, see the docs). ``p_detect`` P_D; ``facing_cos0`` / ``facing_scale`` c₀, s_c of the facing logistic;
     ``sight_scale_mm`` s_m of the line-of-sight logistic; a depth reading more than
     ``occluder_margin_mm`` in front of the predicted marker (over ``occluder_scale_mm``) is an unmodelled
     occluder (o_i → 0); an unassociated blob inside the association gate or within ``candidate_px`` of
