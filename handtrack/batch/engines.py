@@ -103,8 +103,11 @@ def _run_dask(jobs: list[SessionJob], engine: EngineConfig, on_result) -> None:
 
         # one thread per worker process: one session per worker at a time. Saturation 1.0: the scheduler
         # hands a worker its next session only when it is free (the default 1.1 sends two to a one-thread
-        # worker, so the last sessions can wait behind a busy worker while the other is idle)
-        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+        # worker, so the last sessions can wait behind a busy worker while the other is idle). No
+        # statistical profiler: it samples the worker's threads every 10 ms, CPU the track steps need
+        # (docs/batch.md#engines)
+        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0,
+                              "distributed.worker.profile.enabled": False}):
             cluster = distributed.LocalCluster(n_workers=min(engine.workers, len(jobs)), threads_per_worker=1,
                                                processes=True, dashboard_address=None, silence_logs=logging.ERROR)
         address = cluster
