@@ -35,7 +35,8 @@ import numpy as np
 from drivers.base import Intrinsics
 from handtrack.errors import CalibrationError
 from handtrack.model.camera import backproject
-from handtrack.model.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, N_MARKERS
+from handtrack.model.conventions import (CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, N_MARKERS, SLICE_EULER, SLICE_T,
+                                         SLICE_THETA)
 from handtrack.model.geometry import HandGeometry, RigidTransform
 from handtrack.model import kinematics as _kin
 from handtrack.model.kinematics import TYPICAL_LINK_LENGTHS_MM
@@ -45,6 +46,7 @@ __all__ = [
     "FALLBACK_PHALANX_RADII_MM", "FALLBACK_PALM_HALF_THICKNESS_MM", "MARKER_LIFT_MM", "N_PRIMITIVES",
     "PRIMITIVE_NAMES", "PRIMITIVE_CHAIN", "PRIMITIVE_SEGMENT", "HandCapsules", "SurfaceSizes",
     "SurfaceDistance", "FreeSpace", "capsules_in_camera", "capsules_in_w0", "fallback_sizes",
+    "markers_and_normals_in_camera", "markers_normals_and_capsules_in_camera",
     "free_space_mm", "measure_surface_sizes", "model_depth_mm", "pixel_rays", "ray_capsule_intervals",
     "rays_near_capsules",
     "surface_distance_mm",
@@ -235,10 +237,13 @@ def _palm_capsules(geometry: HandGeometry, sizes: SurfaceSizes) -> tuple[np.ndar
     return a, b
 
 
-def _capsule_ends_w0(geometry: HandGeometry, sizes: SurfaceSizes, theta: np.ndarray) -> np.ndarray:
-    """``(K, 2, 23, 3)``: the capsules' ends a (``[:, 0]``) and b (``[:, 1]``) in W0 for ``theta (K, 17)``."""
-    pf, zf = _frame_origins_axes(geometry, theta)
-    K = len(theta)
+def _segments_and_marker_normals(pf: np.ndarray, zf: np.ndarray
+                                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """From the frame origins and axes of :func:`_frame_origins_axes`: each phalanx's ``start``, ``end``,
+    unit ``direction`` (K, 5, 3, 3) and the unit dorsal disc normals ``n_at`` (K, 5, 4, 3) at the 4
+    markers of each chain — the base 2:1 between its first segment's dorsal normal and the palm normal
+    (W0's Z), a joint the bisector of its two segments, the tip its last segment."""
+    K = len(pf)
     start = pf[:, _SEG_FLAT[:, 0]].reshape(K, 5, 3, 3)
     end = pf[:, _SEG_FLAT[:, 1]].reshape(K, 5, 3, 3)
     axis = zf[:, _SEG_FLAT[:, 2]].reshape(K, 5, 3, 3)
@@ -247,12 +252,19 @@ def _capsule_ends_w0(geometry: HandGeometry, sizes: SurfaceSizes, theta: np.ndar
     cross = direction[..., _ROT1] * axis[..., _ROT2]
     cross -= direction[..., _ROT2] * axis[..., _ROT1]
     dorsal = _unit(cross)
-    # marker normals at the 4 markers of each chain: base, two joints, tip
     n_at = np.empty((K, 5, 4, 3))
     np.add(dorsal[:, :, 0], 2.0 * _Z, out=n_at[:, :, 0])
     np.add(dorsal[:, :, :-1], dorsal[:, :, 1:], out=n_at[:, :, 1:3])
     n_at[:, :, :3] = _unit(n_at[:, :, :3])
     n_at[:, :, 3] = dorsal[:, :, 2]
+    return start, end, direction, n_at
+
+
+def _capsule_ends(geometry: HandGeometry, sizes: SurfaceSizes, start: np.ndarray, end: np.ndarray,
+                  direction: np.ndarray, n_at: np.ndarray) -> np.ndarray:
+    """``(K, 2, 23, 3)``: the capsules' ends a (``[:, 0]``) and b (``[:, 1]``) in W0, the phalanx axes
+    ``radius + lift`` below the markers along their normals (:func:`_segments_and_marker_normals`)."""
+    K = len(start)
     off = (sizes.phalanx_radius_mm + MARKER_LIFT_MM)[None, ..., None]
     ends = np.empty((K, 2, 23, 3))
     A = ends[:, 0, :15].reshape(K, 5, 3, 3)                            # views into ends
@@ -262,6 +274,45 @@ def _capsule_ends_w0(geometry: HandGeometry, sizes: SurfaceSizes, theta: np.ndar
     B[:, :, 2] += sizes.fingertip_overhang_mm * direction[:, :, 2]
     ends[:, 0, 15:], ends[:, 1, 15:] = _palm_capsules(geometry, sizes)
     return ends
+
+
+def _capsule_ends_w0(geometry: HandGeometry, sizes: SurfaceSizes, theta: np.ndarray) -> np.ndarray:
+    """``(K, 2, 23, 3)``: the capsules' ends a (``[:, 0]``) and b (``[:, 1]``) in W0 for ``theta (K, 17)``."""
+    return _capsule_ends(geometry, sizes, *_segments_and_marker_normals(*_frame_origins_axes(geometry, theta)))
+
+
+# DH frame of each chain's 4 markers (base, two joints, tip): thumb 0, 2, 4, 5; long fingers 0, 2, 3, 4
+_MARKER_FRAME = np.array([[0, 2, 4, 5]] + [[0, 2, 3, 4]] * 4)
+_MARKER_FLAT = _MARKER_FRAME * 5 + np.arange(5)[:, None]                 # into the frame-major origins
+_CHAIN_MARKER_IDX = np.array([CHAIN_MARKERS[c] for c in CHAIN_NAMES])   # (5, 4) marker indices
+
+
+def _markers_w0(pf: np.ndarray, n_at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Marker positions and unit disc normals ``(K, 21, 3)`` in W0 (WRIST at the origin, normal Z)."""
+    K = len(pf)
+    pos = np.zeros((K, N_MARKERS, 3))
+    nrm = np.zeros((K, N_MARKERS, 3))
+    nrm[:, MARKER_INDEX["WRIST"]] = _Z
+    pos[:, _CHAIN_MARKER_IDX] = pf[:, _MARKER_FLAT]
+    nrm[:, _CHAIN_MARKER_IDX] = n_at
+    return pos, nrm
+
+
+def _w0_to_camera(g_w0c: RigidTransform, T_mm: np.ndarray, euler_rad: np.ndarray, K: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``(M (K, 3, 3), t (K, 3))`` of ``x ↦ R_w0c (R(euler) x + T) + T_w0c`` (as
+    :func:`handtrack.model.kinematics.markers_in_camera`) for K states."""
+    T = np.broadcast_to(np.asarray(T_mm, dtype=float).reshape(-1, 3), (K, 3))
+    e = np.broadcast_to(np.asarray(euler_rad, dtype=float).reshape(-1, 3), (K, 3))
+    return g_w0c.R[None] @ euler_zyx_to_matrix(np.ascontiguousarray(e)), T @ g_w0c.R.T + g_w0c.T_mm
+
+
+def _capsules_to_camera(ends: np.ndarray, sizes: SurfaceSizes, M: np.ndarray, t: np.ndarray) -> HandCapsules:
+    K = ends.shape[0]
+    moved = ends.reshape(K, 46, 3) @ M.transpose(0, 2, 1)               # both ends of all capsules at once
+    moved += t[:, None, :]
+    moved = moved.reshape(K, 2, 23, 3)
+    return HandCapsules(moved[:, 0], moved[:, 1], sizes.radii_mm())
 
 
 def capsules_in_w0(geometry: HandGeometry, sizes: SurfaceSizes, theta_rad: np.ndarray) -> HandCapsules:
@@ -276,15 +327,34 @@ def capsules_in_camera(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: Rigid
     the transform of :func:`handtrack.model.kinematics.markers_in_camera` (both ends of all capsules
     in one (K, 46, 3) product)."""
     ends = _capsule_ends_w0(geometry, sizes, np.atleast_2d(np.asarray(theta_rad, dtype=float)))
-    K = ends.shape[0]
-    T = np.broadcast_to(np.asarray(T_mm, dtype=float).reshape(-1, 3), (K, 3))
-    e = np.broadcast_to(np.asarray(euler_rad, dtype=float).reshape(-1, 3), (K, 3))
-    M = g_w0c.R[None] @ euler_zyx_to_matrix(np.ascontiguousarray(e))  # (K, 3, 3)
-    t = T @ g_w0c.R.T + g_w0c.T_mm
-    moved = ends.reshape(K, 46, 3) @ M.transpose(0, 2, 1)
-    moved += t[:, None, :]
-    moved = moved.reshape(K, 2, 23, 3)
-    return HandCapsules(moved[:, 0], moved[:, 1], sizes.radii_mm())
+    return _capsules_to_camera(ends, sizes, *_w0_to_camera(g_w0c, T_mm, euler_rad, ends.shape[0]))
+
+
+def markers_and_normals_in_camera(geometry: HandGeometry, g_w0c: RigidTransform, X: np.ndarray
+                                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Marker positions and unit dorsal disc normals ``(K, 21, 3)`` in the camera frame of states
+    ``X (K, 26)``: the normals the capsules are offset along (:func:`_segments_and_marker_normals`)."""
+    pos, nrm, _ = _markers_and_capsules(geometry, None, g_w0c, X)
+    return pos, nrm
+
+
+def markers_normals_and_capsules_in_camera(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidTransform,
+                                           X: np.ndarray) -> tuple[np.ndarray, np.ndarray, HandCapsules]:
+    """:func:`markers_and_normals_in_camera` and :func:`capsules_in_camera` of states ``X (K, 26)`` from
+    one forward kinematics."""
+    return _markers_and_capsules(geometry, sizes, g_w0c, X)
+
+
+def _markers_and_capsules(geometry: HandGeometry, sizes: SurfaceSizes | None, g_w0c: RigidTransform,
+                          X: np.ndarray) -> tuple[np.ndarray, np.ndarray, HandCapsules | None]:
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    pf, zf = _frame_origins_axes(geometry, X[:, SLICE_THETA])
+    start, end, direction, n_at = _segments_and_marker_normals(pf, zf)
+    pos, nrm = _markers_w0(pf, n_at)
+    M, t = _w0_to_camera(g_w0c, X[:, SLICE_T], X[:, SLICE_EULER], len(X))
+    caps = None if sizes is None else _capsules_to_camera(_capsule_ends(geometry, sizes, start, end, direction, n_at),
+                                                          sizes, M, t)
+    return pos @ M.transpose(0, 2, 1) + t[:, None, :], nrm @ M.transpose(0, 2, 1), caps
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,9 +14,11 @@ that might be it is the association's business), costs
 
     c(x) = −log(1 − P_D v_i(x)),   as the residual row  r_i = √(2 c(x))  (½ r² = c)
 
-P_D the probability that the detector finds a visible disc. The marker normals follow the surface model
-(:mod:`handtrack.model.surface`): the base of a chain 2:1 between its first segment's dorsal normal and the
-palm normal, a joint the bisector of its two segments, a tip its last segment, WRIST the palm normal.
+P_D the probability that the detector finds a visible disc. The marker positions, normals and capsules
+come from the surface model in one forward kinematics
+(:func:`handtrack.model.surface.markers_normals_and_capsules_in_camera`): the base of a chain 2:1 between
+its first segment's dorsal normal and the palm normal, a joint the bisector of its two segments, a tip its
+last segment, WRIST the palm normal.
 """
 
 from __future__ import annotations
@@ -28,12 +30,10 @@ import numpy as np
 
 from drivers.base import Intrinsics
 from handtrack.model.camera import project, sample_depth
-from handtrack.model.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, N_MARKERS, SLICE_EULER, SLICE_T, \
-    SLICE_THETA
+from handtrack.model.conventions import CHAIN_MARKERS, CHAIN_NAMES, MARKER_INDEX, N_MARKERS
 from handtrack.model.geometry import HandGeometry, RigidTransform
-from handtrack.model.kinematics import chain_frames
-from handtrack.model.rotations import euler_zyx_to_matrix
-from handtrack.model.surface import N_PRIMITIVES, PRIMITIVE_NAMES, HandCapsules, SurfaceSizes, capsules_in_camera
+from handtrack.model.surface import (N_PRIMITIVES, PRIMITIVE_NAMES, HandCapsules, SurfaceSizes,
+                                     markers_and_normals_in_camera, markers_normals_and_capsules_in_camera)
 from handtrack.tracking.validation import require_fraction, require_non_negative, require_positive
 
 __all__ = ["MissedMarkerConfig", "MarkerVisibility", "OWN_PRIMITIVES", "markers_and_normals_in_camera",
@@ -41,11 +41,6 @@ __all__ = ["MissedMarkerConfig", "MarkerVisibility", "OWN_PRIMITIVES", "markers_
            "missed_marker_residuals"]
 
 _EPS = 1e-9
-# DH frame of each chain marker (base, two joints, tip): long fingers 0, 2, 3, 4; thumb 0, 2, 4, 5
-_MARKER_FRAME = np.array([[0, 2, 4, 5]] + [[0, 2, 3, 4]] * 4)
-_CHAIN_MARKER_IDX = np.array([CHAIN_MARKERS[c] for c in CHAIN_NAMES])          # (5, 4)
-# DH frames (start, end, joint-axis frame) of the three segments, as handtrack.model.surface
-_SEG = np.array([((0, 2, 1), (2, 4, 3), (4, 5, 4))] + [((0, 2, 1), (2, 3, 2), (3, 4, 3))] * 4)
 
 
 def _own_primitives() -> np.ndarray:
@@ -122,29 +117,6 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * x))
 
 
-def markers_and_normals_in_camera(geometry: HandGeometry, g_w0c: RigidTransform, X: np.ndarray
-                                  ) -> tuple[np.ndarray, np.ndarray]:
-    """Marker positions and unit dorsal disc normals ``(K, 21, 3)`` in the camera frame of states ``X (K, 26)``."""
-    X = np.atleast_2d(X)
-    K = len(X)
-    R, p = chain_frames(geometry, X[:, SLICE_THETA])                   # (K, 5, 6, 3, 3), (K, 5, 6, 3)
-    k_idx, c_idx = np.arange(K)[:, None, None], np.arange(5)[None, :, None]
-    start, end = p[k_idx, c_idx, _SEG[None, ..., 0]], p[k_idx, c_idx, _SEG[None, ..., 1]]
-    axis = R[k_idx, c_idx, _SEG[None, ..., 2]][..., :, 2]
-    dorsal = -_unit(np.cross(axis, _unit(end - start)))                # (K, 5, 3, 3)
-    z = np.array([0.0, 0.0, 1.0])
-    n_chain = np.concatenate([_unit(dorsal[:, :, :1] + 2.0 * z), _unit(dorsal[:, :, :-1] + dorsal[:, :, 1:]),
-                              dorsal[:, :, 2:]], axis=2)              # (K, 5, 4, 3)
-    pos = np.zeros((K, N_MARKERS, 3))
-    nrm = np.zeros((K, N_MARKERS, 3))
-    nrm[:, MARKER_INDEX["WRIST"]] = z
-    pos[:, _CHAIN_MARKER_IDX] = p[k_idx, c_idx, _MARKER_FRAME[None]]
-    nrm[:, _CHAIN_MARKER_IDX] = n_chain
-    M = g_w0c.R[None] @ euler_zyx_to_matrix(np.ascontiguousarray(X[:, SLICE_EULER]))   # (K, 3, 3)
-    t = X[:, SLICE_T] @ g_w0c.R.T + g_w0c.T_mm
-    return (np.einsum("kij,knj->kni", M, pos) + t[:, None, :], np.einsum("kij,knj->kni", M, nrm))
-
-
 def sight_margin_mm(points_mm: np.ndarray, capsules: HandCapsules, own: np.ndarray = OWN_PRIMITIVES) -> np.ndarray:
     """m_i = min over the capsules not ``own`` of the distance between the sight segment ``[0, p_i]``
     (camera centre to marker) and the capsule axis ``[a_k, b_k]``, less r_k: ``points_mm (K, n, 3)``,
@@ -177,10 +149,9 @@ def marker_visibility(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: RigidT
     markers ``markers`` (indices, default all 21): each array (K, len(markers))."""
     X = np.atleast_2d(X)
     idx = np.arange(N_MARKERS) if markers is None else np.asarray(markers, dtype=int)
-    pos, nrm = markers_and_normals_in_camera(geometry, g_w0c, X)
+    pos, nrm, caps = markers_normals_and_capsules_in_camera(geometry, sizes, g_w0c, X)   # one FK
     pos, nrm = pos[:, idx], nrm[:, idx]
     facing = -np.sum(nrm * _unit(pos), axis=-1)
-    caps = capsules_in_camera(geometry, sizes, g_w0c, X[:, SLICE_THETA], X[:, SLICE_T], X[:, SLICE_EULER])
     margin = sight_margin_mm(pos, caps, OWN_PRIMITIVES[idx])
     v = (_sigmoid((facing - config.facing_cos0) / config.facing_scale)
          * _sigmoid(np.minimum(margin, 1e3) / config.sight_scale_mm))
