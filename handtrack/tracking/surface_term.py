@@ -128,6 +128,16 @@ class SurfaceData:
     far_points_mm: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     far_primitives: np.ndarray | None = None
 
+    @classmethod
+    def empty(cls) -> "SurfaceData":
+        """No depth pixel (a frame without depth, or the depth term off)."""
+        return cls(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
+
+    @property
+    def has_rows(self) -> bool:
+        """Any depth point, far point or free-space ray: the depth gives residual rows."""
+        return len(self.points_mm) > 0 or len(self.rays_uv) > 0 or len(self.far_points_mm) > 0
+
 
 @dataclass(frozen=True, eq=False)
 class SurfaceRefinement:
@@ -407,7 +417,7 @@ def refine_with_surface(geometry: HandGeometry, sizes: SurfaceSizes, g_w0c: Rigi
     at the last linearisation of the winner."""
     free = np.flatnonzero(free_joints) + SLICE_THETA.start
     clamp = constrain if constrain is not None else (lambda X: X)
-    has_data = len(data.points_mm) > 0 or len(data.rays_uv) > 0 or len(data.far_points_mm) > 0
+    has_data = data.has_rows
 
     def res(X: np.ndarray) -> np.ndarray:
         X = np.atleast_2d(X)

@@ -303,8 +303,8 @@ class Tracker:
             data = select_surface_data(depth_mm, self.intrinsics, caps, JOINT_PRIMITIVES[free].any(axis=0),
                                        cfg.pixels, self._surface_rng, rgb=rgb, skin=self.skin, segment=cfg.segment)
         else:
-            data = SurfaceData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0))
-        if extra is None and not (len(data.points_mm) or len(data.rays_uv) or len(data.far_points_mm)):
+            data = SurfaceData.empty()
+        if extra is None and not data.has_rows:
             return replace(corr, depth_joints=np.zeros_like(free))
         out = refine_with_surface(f.geometry, self.surface_sizes, f.g_w0c, self.intrinsics, f.x.copy(), f.P.copy(),
                                   free, data, cfg, constrain=f.constrain, extra_residuals=extra)
