@@ -180,7 +180,6 @@ class HandCapsules:
 # flat indices into the frame-major (K, 6 · 5, 3) frames of _frame_origins_axes (frame f of chain c is
 # row 5 f + c): start, end and joint-axis frame of the 15 phalanx capsules (chain-major)
 _SEG_FLAT = (_SEG * 5 + np.arange(5)[:, None, None]).reshape(15, 3)
-_FK_CACHE: list = [None, None]        # (geometry, its kinematics FK tables): one hand is tracked at a time
 _Z = np.array([0.0, 0.0, 1.0])
 _ROT1, _ROT2 = np.array([1, 2, 0]), np.array([2, 0, 1])                # (u × v)_i = u_{i+1} v_{i+2} − u_{i+2} v_{i+1}
 
@@ -190,9 +189,7 @@ def _frame_origins_axes(geometry: HandGeometry, theta: np.ndarray) -> tuple[np.n
     frames of :func:`handtrack.model.kinematics.chain_frames` without their x, y columns, by the
     recursion of ``kinematics._origins_flat`` (each frame's (x, y) columns as one complex vector;
     ``Rz(θ)``: ``w ← e^{−iθ} w``, ``Rx(±π/2)`` swaps y and z) that also keeps each frame's z."""
-    if _FK_CACHE[0] is not geometry:
-        _FK_CACHE[:] = [geometry, _kin._fk_tables(geometry)]
-    tab = _FK_CACHE[1]
+    tab = _kin._fk_tables(geometry)       # 16 µs: derived per call, no module-level cache
     n_rows = _kin._N_ROWS
     K = theta.shape[0]
     th = (theta @ _kin._THETA_MAP_ROWS).reshape(K, n_rows, 5, 1)
