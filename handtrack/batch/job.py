@@ -138,6 +138,9 @@ class _StepChild:
             signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+_DASK_TRIM = "MALLOC_TRIM_THRESHOLD_"
+
+
 def _step_environment() -> dict[str, str] | None:
     """The step's environment: the worker's (None: inherit it), less the ``MALLOC_TRIM_THRESHOLD_`` that
     Dask's nanny sets for its worker processes (``distributed.nanny.pre-spawn-environ``). It is meant for
@@ -153,8 +156,6 @@ def _step_environment() -> dict[str, str] | None:
         return None
     return {k: v for k, v in os.environ.items() if k != _DASK_TRIM}
 
-
-_DASK_TRIM = "MALLOC_TRIM_THRESHOLD_"
 
 
 def _step(args: list[str], log) -> int:
